@@ -1,0 +1,1 @@
+"""HMM reaction classification (GMM emissions, BIC), threshold model, online windowed scorer; classifier node."""

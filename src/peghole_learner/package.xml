@@ -1,0 +1,28 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>peghole_learner</name>
+  <version>0.1.0</version>
+  <description>Demonstrations, PoWER/iPoWER/gPoWER, Algorithm 1, skill library; learner node and the peghole command line.</description>
+  <maintainer email="dev@peghole.invalid">peghole developers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>peghole_interfaces</exec_depend>
+  <exec_depend>peghole_sim_bridge</exec_depend>
+  <exec_depend>peghole_dmp</exec_depend>
+  <exec_depend>peghole_classifier</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>
