@@ -1,0 +1,93 @@
+"""The ``peghole`` command line: one entry point for every job on the cell.
+
+Each subcommand is a thin wrapper: it parses arguments, calls a library function that returns
+plain data, and prints either a human-readable summary or, with ``--json``, one JSON object on
+stdout (progress bars go to stderr so ``--json`` output stays machine-readable).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Callable
+
+from peghole_learner import commands
+
+
+def _add_json(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="peghole",
+        description=(
+            "peghole: robots that learn peg-in-hole assembly from demonstrations and then "
+            "improve and generalise the skills by themselves (HMM + DMP motor skills, PoWER). "
+            "Start with `peghole demo`, or `peghole sim teach --shape rect --trials 5`."
+        ),
+        epilog="Every subcommand has its own --help. ROS processes always run on loopback only.",
+    )
+    sub = parser.add_subparsers(dest="group", metavar="COMMAND", required=True)
+
+    # peghole sim ...
+    sim = sub.add_parser("sim", help="the simulated cell (MuJoCo UR3 + FT300 + camera)")
+    simsub = sim.add_subparsers(dest="action", metavar="ACTION", required=True)
+    teach = simsub.add_parser(
+        "teach",
+        help="run the scripted teacher (kinesthetic-teaching stand-in) and report successes",
+        description="Run the scripted 'human hand' through tilt search and two-point-contact "
+        "insertion on the simulated cell, in process and faster than real time.",
+    )
+    teach.add_argument("--shape", default="rect", help="rect, triangle, pentagon, hexagon or star (config/shapes.yaml)")
+    teach.add_argument("--trials", type=int, default=20, help="number of episodes (default 20)")
+    teach.add_argument("--seed", type=int, default=7, help="seed of the first episode; episode i uses seed+i")
+    teach.add_argument("--no-vision-error", action="store_true", help="give the teacher the true hole pose")
+    teach.add_argument("--config", default=None, help="cell config YAML (default: config/cell.yaml)")
+    _add_json(teach)
+    teach.set_defaults(func=commands.sim_teach)
+
+    # peghole bench ...
+    bench = sub.add_parser("bench", help="benchmarks that print figures (JSON)")
+    benchsub = bench.add_subparsers(dest="action", metavar="WHAT", required=True)
+    bsim = benchsub.add_parser("sim", help="real-time factor of physics + controller per shape, one core")
+    bsim.add_argument("--shapes", default="rect,triangle,pentagon,hexagon,star")
+    bsim.add_argument("--episodes", type=int, default=2, help="contact-rich episodes per shape")
+    bsim.add_argument("--seed", type=int, default=0)
+    _add_json(bsim)
+    bsim.set_defaults(func=commands.bench_sim)
+    bbridge = benchsub.add_parser("bridge", help="bridge node rates and command-to-state latency")
+    bbridge.add_argument("--duration", type=float, default=10.0, help="seconds to measure")
+    bbridge.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: a free one)")
+    _add_json(bbridge)
+    bbridge.set_defaults(func=commands.bench_bridge)
+
+    # peghole demo
+    demo = sub.add_parser("demo", help="the guided tour on the simulated cell (what `make demo` runs)")
+    demo.add_argument("--trials", type=int, default=3, help="teaching episodes per shape")
+    demo.add_argument("--seed", type=int, default=1)
+    demo.add_argument("--out", default="runs/demo", help="run directory for the report")
+    demo.set_defaults(func=commands.demo)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    func: Callable[[argparse.Namespace], dict] = args.func
+    try:
+        result = func(args)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"peghole: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("peghole: interrupted", file=sys.stderr)
+        return 130
+    if getattr(args, "json", False) and result is not None:
+        json.dump(result, sys.stdout, indent=None, sort_keys=False)
+        sys.stdout.write("\n")
+    return 0 if (result or {}).get("ok", True) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,82 @@
+"""FT300-like sensor model: white noise, a slowly drifting bias, and tare.
+
+The simulation itself has no sensor noise. A Robotiq FT300 shows about 0.1-0.2 N and
+0.005 N m of noise and a bias that drifts slowly with temperature; zeroing it in free space is
+the normal practice before a skill. The drift is an Ornstein-Uhlenbeck process (bounded, so a
+long run does not wander off), sampled exactly at whatever times the sensor is read.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import math
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class FTNoise:
+    """Noise and bias parameters (per axis group: forces N, moments N m)."""
+
+    force_std: float = 0.15
+    moment_std: float = 0.005
+    bias_force_std: float = 0.3  # stationary spread of the drifting bias
+    bias_moment_std: float = 0.01
+    bias_time_constant_s: float = 60.0
+    initial_offset_force: float = 2.0  # untared offset of a real sensor (removed by tare)
+    initial_offset_moment: float = 0.05
+
+    def __post_init__(self):
+        for k, v in self.__dict__.items():
+            if not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"FTNoise.{k} must be finite and >= 0, got {v}")
+        if self.bias_time_constant_s <= 0:
+            raise ValueError("FTNoise.bias_time_constant_s must be positive")
+
+
+class FTSensorModel:
+    """Turns the true wrench into a reading; one instance per episode, seeded."""
+
+    def __init__(self, noise: FTNoise, rng: np.random.Generator):
+        self.noise = noise
+        self.rng = rng
+        self._white = np.array([noise.force_std] * 3 + [noise.moment_std] * 3)
+        self._bias_std = np.array([noise.bias_force_std] * 3 + [noise.bias_moment_std] * 3)
+        offset = np.array([noise.initial_offset_force] * 3 + [noise.initial_offset_moment] * 3)
+        self._offset = rng.uniform(-1, 1, 6) * offset
+        self._bias = rng.normal(0, 1, 6) * self._bias_std
+        self._t = 0.0
+        self._tare = np.zeros(6)
+        self._buf = np.empty((0, 12))
+        self._i = 0
+
+    def _normals(self) -> np.ndarray:
+        """12 standard normals (6 white noise, 6 bias innovation) from a pre-drawn block.
+
+        Drawing in blocks of 1024 keeps the per-sample cost low; the stream is the same
+        for the same seed.
+        """
+        if self._i >= len(self._buf):
+            self._buf = self.rng.standard_normal((1024, 12))
+            self._i = 0
+        row = self._buf[self._i]
+        self._i += 1
+        return row
+
+    def raw(self, true_wrench: np.ndarray, t: float) -> np.ndarray:
+        """Untared reading at time ``t`` (s), shape (6,)."""
+        z = self._normals()
+        dt = t - self._t
+        if dt > 0:  # exact Ornstein-Uhlenbeck step over the time since the last reading
+            a = math.exp(-dt / self.noise.bias_time_constant_s)
+            self._bias = a * self._bias + math.sqrt(1 - a * a) * self._bias_std * z[6:]
+            self._t = t
+        return true_wrench + self._offset + self._bias + self._white * z[:6]
+
+    def sample(self, true_wrench: np.ndarray, t: float) -> np.ndarray:
+        """Tared reading at time ``t``, shape (6,)."""
+        return self.raw(true_wrench, t) - self._tare
+
+    def tare(self, true_wrench: np.ndarray, t: float, n_average: int = 20) -> None:
+        """Zero the sensor: average a few readings (as the driver does) and subtract them."""
+        self._tare = np.mean([self.raw(true_wrench, t) for _ in range(n_average)], axis=0)

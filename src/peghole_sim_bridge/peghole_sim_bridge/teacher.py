@@ -1,0 +1,355 @@
+"""Kinesthetic-teaching stand-in: a scripted "human hand" guiding the compliant arm.
+
+It performs the paper's two strategies, with a person's variability:
+
+* hole search (tilt search): the peg, resting on the plate next to the hole with a 5-10 mm
+  offset, is pressed down and tilted (about 10 degrees) so that the corner facing the hole
+  leads, without moving its position, until that corner drops into the hole;
+* peg insertion (two-point contact): a lateral push toward the hole centre wedges the
+  lowered corner into the hole's corner (two walls fix x and y) while the opposite side
+  rests on the rim; the peg is tilted back upright with the arm compliant in x, y, z and
+  nearly free in yaw, so the edges next to the corner slide along the walls and align the
+  yaw; then it is pushed down to full depth, with a yaw wiggle if it sticks (pentagon and
+  star under the 2-3 degree vision error need it).
+
+The teacher sees what a person sees: the hole's true direction from the peg (the person looks
+at it), but not the exact offset, and it feels the wrench through the arm. It moves the arm
+only through the freedrive emulation (:mod:`peghole_sim_bridge.freedrive`), with the robot's
+own kinematics (no simulator internals), so the same controller can run in process or behind
+the bridge's topics. Phases are recorded so demonstrations can be cut into the two skills.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from peghole_dmp.kinematics import cross3
+
+from peghole_dmp.kinematics import IKError, flange_transform, inverse_kinematics
+from peghole_sim_bridge.freedrive import AdmittanceGains, CartesianAdmittance, contact_wrench_at_tcp
+from peghole_sim_bridge.shapes import ShapeSpec
+from peghole_sim_bridge.transforms import rot_from_rotvec, rotz
+
+#: Skill of each phase ("hole search" = tilt search, "peg insertion" = two-point contact).
+PHASE_SKILL = {
+    "approach": None,
+    "press": "hole_search",
+    "tilt": "hole_search",
+    "slide": "hole_search",
+    "two_point": "peg_insertion",
+    "align": "peg_insertion",
+    "upright": "peg_insertion",
+    "push": "peg_insertion",
+    "done": None,
+    "failed": None,
+}
+CONTROL_DT = 0.002  # 500 Hz, the UR's command rate
+
+
+@dataclass(frozen=True)
+class TeachingPlan:
+    """One demonstration's intent and a person's variability.
+
+    Attributes
+    ----------
+    hole_xy_seen : tuple of float
+        Hole centre (world, m) as the person sees it (to about a millimetre).
+    yaw : float
+        Peg yaw the person holds (from the vision estimate; error 2-3 degrees).
+    tilt : float
+        Tilt-search angle (rad).
+    """
+
+    hole_xy_seen: tuple[float, float]
+    yaw: float
+    corner_inside_m: float = 0.0025
+    tilt: float = np.radians(10.0)
+    press_force: float = 10.0
+    contact_force: float = 3.0
+    tilt_time: float = 1.0
+    lateral_force: float = 4.0
+    upright_time: float = 1.5
+    push_force: float = 15.0
+    tremor_m: float = 0.0002
+    timeout_s: float = 14.0
+
+    @classmethod
+    def sample(cls, rng: np.random.Generator, hole_xy: np.ndarray, yaw: float) -> "TeachingPlan":
+        """A person's variability: angles, forces and timings vary by 10-20 %, and the hole
+        is seen to within about a millimetre (0.7 mm standard deviation per axis)."""
+        seen = np.asarray(hole_xy, dtype=float) + rng.normal(0.0, 0.0007, 2)
+        return cls(
+            hole_xy_seen=(float(seen[0]), float(seen[1])),
+            yaw=float(yaw),
+            corner_inside_m=float(rng.uniform(0.002, 0.003)),
+            tilt=float(np.radians(rng.uniform(8.5, 11.5))),
+            press_force=float(rng.uniform(8.5, 11.5)),
+            tilt_time=float(rng.uniform(0.8, 1.2)),
+            lateral_force=float(rng.uniform(3.5, 4.5)),
+            upright_time=float(rng.uniform(1.3, 1.8)),
+            push_force=float(rng.uniform(13.0, 17.0)),
+        )
+
+
+@dataclass
+class Observation:
+    """What the controller reads each command period."""
+
+    t: float
+    q: np.ndarray  # (6,) joint positions
+    wrench: np.ndarray  # (6,) FT reading, sensor frame
+
+
+@dataclass
+class TeacherLog:
+    t: list = field(default_factory=list)
+    phase: list = field(default_factory=list)
+
+
+class ScriptedTeacher:
+    """The scripted hand. Call :meth:`tick` every :data:`CONTROL_DT` seconds.
+
+    Parameters
+    ----------
+    spec : ShapeSpec
+        The peg and hole (the person knows the peg they hold and the hole depth).
+    plan : TeachingPlan
+    tcp : ndarray, shape (4, 4)
+        TCP (peg tip) in the flange frame.
+    plate_top_z : float
+        Height of the plate's top surface (the table is known).
+    rng : numpy.random.Generator
+        For the hand tremor.
+    """
+
+    def __init__(self, spec: ShapeSpec, plan: TeachingPlan, tcp: np.ndarray, plate_top_z: float,
+                 rng: np.random.Generator):
+        self.spec, self.plan, self.tcp = spec, plan, tcp
+        self.top = plate_top_z
+        self.rng = rng
+        self.phase = "approach"
+        self.reason = ""
+        self._phase_t0 = 0.0
+        self._t0 = None
+        self.admittance: CartesianAdmittance | None = None
+        self._w_filt = np.zeros(6)
+        self._tremor = np.zeros(3)
+        self._q_prev = None
+        self.log = TeacherLog()
+        self.hole_seen = np.array(plan.hole_xy_seen, dtype=float)
+        self.R_vertical = rotz(plan.yaw) @ np.diag([1.0, -1.0, -1.0])
+        self.c = self.u = self.tilt_axis = self.aim_xy = None  # set from the start pose
+        self._anchor_xy = None
+        self._stuck_since = None
+        self._best_z = np.inf
+        self._push_anchor = None
+
+    def plan_corner(self, peg_xy: np.ndarray) -> None:
+        """Choose the leading corner and where to put the peg so it hangs over the hole.
+
+        A person leads with the corner that faces the hole from where the peg is (least
+        motion) and places the peg so that this corner is ``corner_inside_m`` inside the
+        hole's matching corner, with the rest of the peg on the plate: tilting then lowers
+        the corner into the hole (the design notes' "aim the corner inside the hole corner").
+        The corner is moved inward along its bisector; the distance follows from the
+        corner's interior angle, so sharp corners (star tips) are aimed further in.
+        """
+        peg = (self.R_vertical[:2, :2] @ self.spec.peg_outline.T).T
+        to_hole = self.hole_seen - peg_xy
+        dist = np.linalg.norm(to_hole)
+        u = to_hole / dist if dist > 1e-9 else np.array([1.0, 0.0])
+        dirs = peg / np.linalg.norm(peg, axis=1, keepdims=True)
+        k = int(np.argmax(dirs @ u))
+        prev, nxt = peg[k - 1] - peg[k], peg[(k + 1) % len(peg)] - peg[k]
+        half_angle = 0.5 * np.arccos(np.clip(prev @ nxt / (np.linalg.norm(prev) * np.linalg.norm(nxt)), -1, 1))
+        shift = float(np.clip(self.plan.corner_inside_m / np.sin(half_angle), 0.003, 0.010))
+        self.lead_corner = k
+        self.c = np.array([dirs[k, 0], dirs[k, 1], 0.0])
+        self.aim_xy = self.hole_seen - dirs[k] * shift
+        self.u = np.array([*(self.hole_seen - self.aim_xy) / shift, 0.0])
+        # Tilting by +angle about z x c lowers the peg's side toward c (the leading corner).
+        self.tilt_axis = cross3(np.array([0.0, 0.0, 1.0]), self.c)
+
+    # ------------------------------------------------------------------ helpers
+    @property
+    def done(self) -> bool:
+        return self.phase in ("done", "failed")
+
+    @property
+    def skill(self) -> str | None:
+        return PHASE_SKILL[self.phase]
+
+    def _enter(self, phase: str, t: float) -> None:
+        self.phase, self._phase_t0 = phase, t
+        self._stuck_since = None
+
+    def _lowest_point_depth(self, T_tcp: np.ndarray) -> float:
+        """How far the peg's lowest bottom vertex is below the plate top (m, >0 = in hole)."""
+        outline3 = np.column_stack([self.spec.peg_outline, np.zeros(len(self.spec.peg_outline))])
+        pts = (T_tcp[:3, :3] @ outline3.T).T + T_tcp[:3, 3]
+        return float(self.top - pts[:, 2].min())
+
+    # ------------------------------------------------------------------ control
+    def tick(self, obs: Observation) -> tuple[np.ndarray, np.ndarray]:
+        """One command period: returns (joint setpoint (6,), setpoint velocity (6,))."""
+        if self._t0 is None:
+            self._t0 = obs.t
+            T = flange_transform(obs.q) @ self.tcp
+            self.admittance = CartesianAdmittance(T[:3, 3], T[:3, :3], AdmittanceGains())
+            self._hand_pos = T[:3, 3].copy()
+            self._q_prev = obs.q.copy()
+            self.plan_corner(T[:2, 3])
+            self._enter("approach", obs.t)
+        t = obs.t - self._t0
+        tp = obs.t - self._phase_t0
+        p = self.plan
+        T_flange = flange_transform(obs.q)
+        T_tcp = T_flange @ self.tcp
+        # The person feels a smoothed wrench (10 ms), not the sensor's noise.
+        self._w_filt += 0.2 * (obs.wrench - self._w_filt)
+        f_c, m_c = contact_wrench_at_tcp(self._w_filt, T_flange[:3, :3], T_flange[:3, 3], T_tcp[:3, 3])
+        press = f_c[2]  # how hard the plate pushes back up = how hard we press
+        self._tremor += 0.05 * (self.rng.normal(0, p.tremor_m, 3) - self._tremor)
+        depth = self.top - T_tcp[2, 3]  # tip below the plate surface
+        adm = self.admittance
+        hand_pos = self._hand_pos.copy()
+        hand_rot = self.R_vertical
+        f_hand = np.zeros(3)
+        m_hand = np.zeros(3)
+        k_lin = np.array([2000.0, 2000.0, 0.0])
+        k_rot = np.array([6.0, 6.0, 2.0])
+        d_rot = None
+        # Inside the hole (0.1 mm per side) any speed wedges the peg: a person slows down.
+        v_max = 0.008 if depth > 0.001 else None
+        if self.phase == "approach" and depth > -0.003:
+            v_max = 0.004  # slow down over the last 3 mm above the plate: softer first contact
+
+        if t > p.timeout_s and not self.done:
+            self.reason = f"timeout in phase {self.phase}"
+            self._enter("failed", obs.t)
+
+        if self.phase == "approach":
+            # Move over the aim point first, then push down gently (about 15 mm/s).
+            hand_pos[:2] = self.aim_xy
+            if np.linalg.norm(T_tcp[:2, 3] - self.aim_xy) < 0.0007:
+                f_hand[2] = -6.0
+            else:
+                k_lin = np.array([2000.0, 2000.0, 2000.0])
+            if press > p.contact_force:
+                self._anchor_xy = T_tcp[:2, 3].copy()
+                self._enter("press", obs.t)
+            elif depth > 0.004:  # went straight into the hole (small error): finish the insertion
+                self._enter("push", obs.t)
+        elif self.phase == "press":
+            f_hand[2] = -min(p.press_force, 6.0 + (p.press_force - 6.0) * tp / 0.3)
+            hand_pos[:2] = self._anchor_xy
+            if tp > 0.4:
+                self._enter("tilt", obs.t)
+        elif self.phase in ("tilt", "slide"):
+            f_hand[2] = -p.press_force
+            angle = p.tilt * min(1.0, tp / p.tilt_time) if self.phase == "tilt" else p.tilt
+            hand_rot = rot_from_rotvec(self.tilt_axis * angle) @ self.R_vertical
+            k_rot = np.array([12.0, 12.0, 2.0])
+            if self.phase == "tilt":
+                hand_pos[:2] = self._anchor_xy
+            else:  # slide slowly toward the hole when the tilt alone did not find it
+                hand_pos[:2] = self._anchor_xy + self.u[:2] * min(0.012, 0.004 * tp)
+            if self._lowest_point_depth(T_tcp) > 0.0015 and tp > 0.3:
+                self._anchor_xy = T_tcp[:2, 3].copy()
+                self._enter("two_point", obs.t)
+            elif self.phase == "tilt" and tp > p.tilt_time + 0.5:
+                self._enter("slide", obs.t)
+            elif self.phase == "slide" and tp > 4.0:
+                self.reason = "hole not found"
+                self._enter("failed", obs.t)
+        elif self.phase == "two_point":
+            f_hand[2] = -0.8 * p.press_force
+            f_hand[:2] = self.u[:2] * p.lateral_force
+            k_lin = np.array([0.0, 0.0, 0.0])
+            hand_rot = rot_from_rotvec(self.tilt_axis * p.tilt) @ self.R_vertical
+            # Yaw stays stiff while sliding: rim friction would otherwise twist the peg.
+            k_rot = np.array([12.0, 12.0, 2.0])
+            if (tp > 0.6 and np.linalg.norm(adm.vel[:2]) < 0.002) or tp > 2.5:
+                self._enter("align", obs.t)
+        elif self.phase == "align":
+            # The corner sits in the hole's corner; pushed into it with the yaw free, the walls
+            # touching the two edges next to the corner turn the peg into alignment.
+            f_hand[2] = -0.8 * p.press_force
+            f_hand[:2] = self.c[:2] * p.lateral_force
+            k_lin = np.array([0.0, 0.0, 0.0])
+            hand_rot = rot_from_rotvec(self.tilt_axis * p.tilt) @ self.R_vertical
+            k_rot = np.array([12.0, 12.0, 0.0])
+            d_rot = np.array([0.6, 0.6, 0.05])
+            if tp > 0.3 and abs(adm.omega[2]) < np.radians(0.5) or tp > 1.5:
+                self._enter("upright", obs.t)
+        elif self.phase == "upright":
+            f_hand[2] = -p.press_force
+            f_hand[:2] = self.c[:2] * 0.5 * p.lateral_force
+            k_lin = np.array([0.0, 0.0, 0.0])
+            s = min(1.0, tp / p.upright_time)
+            # Upright about the current yaw (the walls' alignment), not the estimate.
+            yaw_now = np.arctan2(adm.rot[1, 0], adm.rot[0, 0])
+            R_upright = rotz(yaw_now) @ np.diag([1.0, -1.0, -1.0])
+            hand_rot = rot_from_rotvec(self.tilt_axis * p.tilt * (1 - s)) @ R_upright
+            # Nearly free and lightly damped in yaw: the walls at the corner align it.
+            k_rot = np.array([8.0, 8.0, 0.02])
+            d_rot = np.array([0.6, 0.6, 0.05])
+            if s >= 1.0 and tp > p.upright_time + 0.2:
+                self._enter("push", obs.t)
+        elif self.phase == "push":
+            f_hand[2] = -p.push_force
+            if self._push_anchor is None:
+                # Where uprighting left the peg is (within the clearance) where the hole is:
+                # hold it there gently, vertical, while pushing and rocking.
+                yaw_now = np.arctan2(adm.rot[1, 0], adm.rot[0, 0])
+                self._push_anchor = (adm.pos[:2].copy(), rotz(yaw_now) @ np.diag([1.0, -1.0, -1.0]))
+            hand_pos[:2] = self._push_anchor[0]
+            k_lin = np.array([800.0, 800.0, 0.0])
+            k_rot = np.array([1.5, 1.5, 0.02])  # soft tilt: the hole's axis aligns the peg
+            d_rot = np.array([0.6, 0.6, 0.1])
+            hand_rot = self._push_anchor[1]
+            # Yaw wiggle when stuck: a person rocks the peg about its axis until it drops.
+            if depth > self._best_z + 0.0003 or not np.isfinite(self._best_z):
+                self._best_z = depth
+                self._stuck_since = obs.t
+            stuck = obs.t - (self._stuck_since or obs.t)
+            # Only while still on the rim: twisting a peg that is already in the hole wedges it.
+            if stuck > 0.3 and depth < 0.001:
+                # Rock lightly (less push, so rim friction does not hold the yaw) through
+                # +-3.5 degrees about the yaw the walls left, which brackets what is left of
+                # the 2-3 degree error.
+                f_hand[2] = -0.5 * p.push_force
+                wiggle = np.radians(3.5) * np.sin(2 * np.pi * 0.5 * (stuck - 0.3))
+                hand_rot = rotz(wiggle) @ self._push_anchor[1]
+                k_rot = np.array([4.0, 4.0, 6.0])
+                d_rot = np.array([0.6, 0.6, 0.3])
+            if depth >= self.spec.depth - 0.0005:
+                if tp > 0.1:
+                    self._enter("done", obs.t)
+        if self.done:
+            # Hold still: stop pushing, keep the pose.
+            f_hand[:] = 0.0
+            hand_pos = adm.pos.copy()
+            hand_rot = adm.rot.copy()
+            k_lin = np.zeros(3)
+            k_rot = np.zeros(3)
+            m_c = np.zeros(3)
+            f_c = np.zeros(3)
+
+        hand_pos = hand_pos + self._tremor
+        pos, rot = adm.update(CONTROL_DT, hand_pos, hand_rot, f_hand, m_hand, f_c, m_c, k_lin=k_lin, k_rot=k_rot, d_rot=d_rot,
+                             v_max=v_max)
+        T_cmd = np.eye(4)
+        T_cmd[:3, :3], T_cmd[:3, 3] = rot, pos
+        try:
+            q = inverse_kinematics(T_cmd, self._q_prev, self.tcp)
+        except IKError as exc:
+            self.reason = f"IK: {exc}"
+            self._enter("failed", obs.t)
+            q = self._q_prev.copy()
+        qd = (q - self._q_prev) / CONTROL_DT
+        self._q_prev = q
+        self.log.t.append(t)
+        self.log.phase.append(self.phase)
+        return q, qd

@@ -1,0 +1,97 @@
+"""Run the teaching stand-in in process against a :class:`~peghole_sim_bridge.cell.Cell`."""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from peghole_sim_bridge.cell import Cell, PhysicsError
+from peghole_sim_bridge.teacher import CONTROL_DT, Observation, ScriptedTeacher, TeachingPlan
+
+
+@dataclass
+class EpisodeResult:
+    shape: str
+    seed: int
+    success: bool
+    reason: str
+    sim_time_s: float
+    wall_time_s: float
+    max_penetration_mm: float
+    max_force_n: float
+    final_depth_mm: float
+    phases: dict = field(default_factory=dict)
+    trace: dict | None = None
+
+    @property
+    def realtime_factor(self) -> float:
+        return self.sim_time_s / self.wall_time_s if self.wall_time_s > 0 else float("inf")
+
+
+def run_teaching_episode(cell: Cell, shape: str, seed: int, record: bool = False,
+                         direction_deg: float | None = None, offset_mm: tuple[float, float] | None = None) -> EpisodeResult:
+    """One demonstration episode on ``cell``.
+
+    Parameters
+    ----------
+    direction_deg : float, optional
+        Place the peg at this azimuth (hole frame, degrees) from the true hole centre, with
+        ``offset_mm`` (min, max) magnitude, instead of starting above the vision estimate.
+        This is how demonstrations "from the four directions" are staged.
+    record : bool
+        Keep a 500 Hz trace (time, phase, q, wrench, tcp position) for recording.
+    """
+    rng = np.random.default_rng([seed, 0x7EAC])
+    if direction_deg is None:
+        info = cell.reset(shape=shape, seed=seed)
+    else:
+        info = cell.reset(shape=shape, seed=seed)
+        lo, hi = offset_mm or (5.0, 10.0)
+        az = cell.hole_yaw + np.radians(direction_deg + rng.uniform(-8, 8))
+        r = rng.uniform(lo, hi) * 1e-3
+        start_true = cell.hole_pose.pos[:2] + r * np.array([np.cos(az), np.sin(az)])
+        offset = start_true - cell.hole_pose_estimate.pos[:2]
+        info = cell.reset(shape=shape, seed=seed, hole_xy_yaw=(*cell.hole_pose.pos[:2], cell.hole_yaw),
+                          start_offset_xy=tuple(offset))
+    plan = TeachingPlan.sample(rng, hole_xy=cell.hole_pose.pos[:2], yaw=cell.hole_yaw_estimate)
+    teacher = ScriptedTeacher(cell.spec, plan, cell.tcp_transform, plate_top_z=cell.hole_pose.pos[2], rng=rng)
+    steps_per_tick = int(round(CONTROL_DT / cell.dt))
+    trace = {"t": [], "phase": [], "q": [], "wrench": [], "tcp": []} if record else None
+    max_force = 0.0
+    reason = ""
+    t_wall = time.perf_counter()
+    try:
+        while not teacher.done:
+            w = cell.wrench()
+            q = cell.joint_positions()
+            f = cell.true_wrench_cached()
+            max_force = max(max_force, math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2]))
+            if record:
+                trace["t"].append(cell.time)
+                trace["phase"].append(teacher.phase)
+                trace["q"].append(q)
+                trace["wrench"].append(w)
+                trace["tcp"].append(cell.tcp_position())
+            q_cmd, qd_cmd = teacher.tick(Observation(cell.time, q, w))
+            cell.command_joint_positions(q_cmd, qd_cmd)
+            cell.step(steps_per_tick)
+        # Let the arm settle for a moment so the final state is physical, not transient.
+        cell.step(100)
+        reason = teacher.reason
+    except PhysicsError as exc:
+        reason = f"physics: {exc}"
+    wall = time.perf_counter() - t_wall
+    success = reason == "" and teacher.phase == "done" and cell.peg_in_hole()
+    if not success and not reason:
+        reason = f"peg not at full depth ({cell.insertion_depth_m() * 1e3:.2f} mm of {cell.spec.depth * 1e3:.1f})"
+    phases = {}
+    for t, ph in zip(teacher.log.t, teacher.log.phase):
+        phases.setdefault(ph, [t, t])[1] = t
+    return EpisodeResult(
+        shape=shape, seed=seed, success=success, reason=reason, sim_time_s=cell.time, wall_time_s=wall,
+        max_penetration_mm=cell.max_penetration_m * 1e3, max_force_n=max_force,
+        final_depth_mm=cell.insertion_depth_m() * 1e3, phases={k: round(v[1] - v[0], 3) for k, v in phases.items()},
+        trace={k: np.asarray(v) for k, v in trace.items()} if record else None,
+    )
