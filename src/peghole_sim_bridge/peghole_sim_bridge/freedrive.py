@@ -33,9 +33,9 @@ class AdmittanceGains:
     # inertia about its own axis is ~0.001, and a large virtual yaw inertia coasts into walls.
     inertia: np.ndarray = field(default_factory=lambda: np.array([0.1, 0.1, 0.005]))
     k_lin: np.ndarray = field(default_factory=lambda: np.array([2000.0, 2000.0, 2000.0]))
-    d_lin: np.ndarray = field(default_factory=lambda: np.array([400.0, 400.0, 400.0]))
+    d_lin: np.ndarray = field(default_factory=lambda: np.array([800.0, 800.0, 800.0]))
     k_rot: np.ndarray = field(default_factory=lambda: np.array([6.0, 6.0, 2.0]))
-    d_rot: np.ndarray = field(default_factory=lambda: np.array([0.6, 0.6, 0.3]))
+    d_rot: np.ndarray = field(default_factory=lambda: np.array([0.6, 0.6, 0.3]))  # yaw: damping ratio ~0.5 against a peg in its slot
     v_max: float = 0.05
     w_max: float = 0.6
 

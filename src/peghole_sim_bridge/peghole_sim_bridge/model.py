@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from peghole_dmp.kinematics import DH_A, DH_ALPHA, DH_D, JOINT_NAMES, JOINT_TORQUE_MAX, LINK_MASSES
-from peghole_sim_bridge.shapes import ShapeSpec, axis_aligned_rectangle, hole_pieces, peg_pieces
+from peghole_sim_bridge.shapes import ShapeSpec, axis_aligned_rectangle, hole_pieces, peg_pieces, plate_radius
 
 #: Tool stack along the flange z axis (m): FT300 body, gripper, fingers; the peg below.
 FT_THICKNESS = 0.0375
@@ -91,6 +91,7 @@ def build_mjcf(spec: ShapeSpec, contact: ContactSettings = ContactSettings(), ca
     assets, peg_geoms, hole_geoms = [], [], []
     peg_bottom = FINGER_TIP + spec.peg_length
     r_out = spec.peg_radius + spec.plate_margin
+    r_plate = plate_radius(spec) if axis_aligned_rectangle(spec.hole_outline) is None else r_out
     peg_box = axis_aligned_rectangle(spec.peg_outline)
     hole_box = axis_aligned_rectangle(spec.hole_outline)
     if peg_box is not None:
@@ -120,7 +121,7 @@ def build_mjcf(spec: ShapeSpec, contact: ContactSettings = ContactSettings(), ca
             hole_geoms.append(f'<geom name="hole{k}" class="plate" type="mesh" mesh="hole{k}"/>')
     slab = spec.plate_thickness_below
     hole_geoms.append(
-        f'<geom name="hole_bottom" class="plate" type="box" size="{r_out} {r_out} {slab / 2}" pos="0 0 {-spec.depth - slab / 2}"/>'
+        f'<geom name="hole_bottom" class="plate" type="box" size="{r_plate} {r_plate} {slab / 2}" pos="0 0 {-spec.depth - slab / 2}"/>'
     )
 
     # Arm: nested DH bodies.

@@ -154,28 +154,6 @@ def _is_convex(poly: np.ndarray) -> bool:
     return bool(np.all(cross > -1e-12))
 
 
-def subdivide_edges(poly: np.ndarray, max_span: float) -> np.ndarray:
-    """Insert points on edges whose angular span about the origin exceeds ``max_span`` (rad).
-
-    The outline does not change (new points are on the edges); only the radial pieces get
-    narrower, so the plate's outer boundary approximates a circle.
-    """
-    pts = []
-    for i in range(len(poly)):
-        a, b = poly[i], poly[(i + 1) % len(poly)]
-        span = abs(np.angle(complex(*b) / complex(*a)))
-        k = max(1, int(np.ceil(span / max_span)))
-        for j in range(k):
-            # Split at equal angles (ray-edge intersection) so pieces span equal arcs.
-            ang = np.arctan2(a[1], a[0]) + j * np.angle(complex(*b) / complex(*a)) / k
-            d = np.array([np.cos(ang), np.sin(ang)])
-            e = b - a
-            A = np.array([d, -e]).T
-            t = np.linalg.solve(A, a)
-            pts.append(t[0] * d)
-    return np.array(pts)
-
-
 def axis_aligned_rectangle(poly: np.ndarray) -> tuple[float, float] | None:
     """Half sizes (hx, hy) when ``poly`` is an axis-aligned rectangle centred on the origin.
 
@@ -190,28 +168,40 @@ def axis_aligned_rectangle(poly: np.ndarray) -> tuple[float, float] | None:
     return None
 
 
-def hole_pieces(spec: ShapeSpec, max_span: float = np.radians(50)) -> list[np.ndarray]:
+def hole_pieces(spec: ShapeSpec) -> list[np.ndarray]:
     """Convex 2-D pieces whose union is the plate minus the hole, in the hole frame.
+
+    One piece per hole edge: the edge and its radial projection onto an outer circle. The
+    seams between pieces lie on rays through the hole's corners, never inside a wall: a
+    seam in a wall is a non-physical internal face that a peg corner pressed near it can be
+    pushed out through. The outer radius is chosen so the plate extends at least
+    ``peg_radius + plate_margin`` from the centre in every direction.
 
     Returns
     -------
     list of ndarray, each shape (4, 2)
-        Quadrilaterals (edge, radial projection onto the outer circle).
     """
-    hole = subdivide_edges(spec.hole_outline, max_span)
-    r_out = spec.peg_radius + spec.plate_margin
+    hole = spec.hole_outline
+    nxt = np.roll(hole, -1, axis=0)
+    spans = np.abs(np.angle((nxt[:, 0] + 1j * nxt[:, 1]) / (hole[:, 0] + 1j * hole[:, 1])))
+    if spans.max() >= np.pi * 0.9:
+        raise ValueError(f"shape {spec.name!r}: a hole edge spans {np.degrees(spans.max()):.0f} degrees about the centre")
+    r_out = (spec.peg_radius + spec.plate_margin) / np.cos(spans.max() / 2)
     pieces = []
     for i in range(len(hole)):
-        a, b = hole[i], hole[(i + 1) % len(hole)]
-        a_out = a / np.linalg.norm(a) * r_out
-        b_out = b / np.linalg.norm(b) * r_out
-        quad = np.array([a, a_out, b_out, b])  # CCW seen from +z? ensure below
+        a, b = hole[i], nxt[i]
+        quad = np.array([a, a / np.linalg.norm(a) * r_out, b / np.linalg.norm(b) * r_out, b])
         if signed_area(quad) < 0:
             quad = quad[::-1]
         if not _is_convex(quad):
             raise ValueError(f"shape {spec.name!r}: hole piece {i} is not convex; the outline is not star-shaped enough")
         pieces.append(quad)
     return pieces
+
+
+def plate_radius(spec: ShapeSpec) -> float:
+    """Radius of the circle through the plate's outer corners (m)."""
+    return float(max(np.linalg.norm(q, axis=1).max() for q in hole_pieces(spec)))
 
 
 def peg_pieces(spec: ShapeSpec) -> list[np.ndarray]:

@@ -72,7 +72,7 @@ class TeachingPlan:
     upright_time: float = 1.5
     push_force: float = 15.0
     tremor_m: float = 0.0002
-    timeout_s: float = 14.0
+    timeout_s: float = 20.0
 
     @classmethod
     def sample(cls, rng: np.random.Generator, hole_xy: np.ndarray, yaw: float) -> "TeachingPlan":
@@ -160,7 +160,14 @@ class ScriptedTeacher:
         dist = np.linalg.norm(to_hole)
         u = to_hole / dist if dist > 1e-9 else np.array([1.0, 0.0])
         dirs = peg / np.linalg.norm(peg, axis=1, keepdims=True)
-        k = int(np.argmax(dirs @ u))
+        # Only convex corners can lead (a star's valleys are vertices too, but tilting toward
+        # one lowers the two tips beside it).
+        e_in = peg - np.roll(peg, 1, axis=0)
+        e_out = np.roll(peg, -1, axis=0) - peg
+        turn = e_in[:, 0] * e_out[:, 1] - e_in[:, 1] * e_out[:, 0]
+        orientation = np.sign(np.sum(peg[:, 0] * np.roll(peg[:, 1], -1) - np.roll(peg[:, 0], -1) * peg[:, 1]))
+        score = np.where(turn * orientation > 0, dirs @ u, -np.inf)
+        k = int(np.argmax(score))
         prev, nxt = peg[k - 1] - peg[k], peg[(k + 1) % len(peg)] - peg[k]
         half_angle = 0.5 * np.arccos(np.clip(prev @ nxt / (np.linalg.norm(prev) * np.linalg.norm(nxt)), -1, 1))
         shift = float(np.clip(self.plan.corner_inside_m / np.sin(half_angle), 0.003, 0.010))
@@ -206,8 +213,8 @@ class ScriptedTeacher:
         p = self.plan
         T_flange = flange_transform(obs.q)
         T_tcp = T_flange @ self.tcp
-        # The person feels a smoothed wrench (10 ms), not the sensor's noise.
-        self._w_filt += 0.2 * (obs.wrench - self._w_filt)
+        # Light smoothing (2 ms): more would add lag to a stiff contact loop and make it chatter.
+        self._w_filt += 0.5 * (obs.wrench - self._w_filt)
         f_c, m_c = contact_wrench_at_tcp(self._w_filt, T_flange[:3, :3], T_flange[:3, 3], T_tcp[:3, 3])
         press = f_c[2]  # how hard the plate pushes back up = how hard we press
         self._tremor += 0.05 * (self.rng.normal(0, p.tremor_m, 3) - self._tremor)
@@ -233,7 +240,7 @@ class ScriptedTeacher:
             # Move over the aim point first, then push down gently (about 15 mm/s).
             hand_pos[:2] = self.aim_xy
             if np.linalg.norm(T_tcp[:2, 3] - self.aim_xy) < 0.0007:
-                f_hand[2] = -6.0
+                f_hand[2] = -12.0  # about 15 mm/s in free space
             else:
                 k_lin = np.array([2000.0, 2000.0, 2000.0])
             if press > p.contact_force:
@@ -280,7 +287,7 @@ class ScriptedTeacher:
             k_lin = np.array([0.0, 0.0, 0.0])
             hand_rot = rot_from_rotvec(self.tilt_axis * p.tilt) @ self.R_vertical
             k_rot = np.array([12.0, 12.0, 0.0])
-            d_rot = np.array([0.6, 0.6, 0.05])
+            d_rot = np.array([0.6, 0.6, 0.08])  # light: the alignment torques are small
             if tp > 0.3 and abs(adm.omega[2]) < np.radians(0.5) or tp > 1.5:
                 self._enter("upright", obs.t)
         elif self.phase == "upright":
@@ -294,7 +301,7 @@ class ScriptedTeacher:
             hand_rot = rot_from_rotvec(self.tilt_axis * p.tilt * (1 - s)) @ R_upright
             # Nearly free and lightly damped in yaw: the walls at the corner align it.
             k_rot = np.array([8.0, 8.0, 0.02])
-            d_rot = np.array([0.6, 0.6, 0.05])
+            d_rot = np.array([0.6, 0.6, 0.3])
             if s >= 1.0 and tp > p.upright_time + 0.2:
                 self._enter("push", obs.t)
         elif self.phase == "push":
@@ -307,7 +314,7 @@ class ScriptedTeacher:
             hand_pos[:2] = self._push_anchor[0]
             k_lin = np.array([800.0, 800.0, 0.0])
             k_rot = np.array([1.5, 1.5, 0.02])  # soft tilt: the hole's axis aligns the peg
-            d_rot = np.array([0.6, 0.6, 0.1])
+            d_rot = np.array([0.6, 0.6, 0.3])
             hand_rot = self._push_anchor[1]
             # Yaw wiggle when stuck: a person rocks the peg about its axis until it drops.
             if depth > self._best_z + 0.0003 or not np.isfinite(self._best_z):

@@ -22,12 +22,20 @@ class EpisodeResult:
     max_penetration_mm: float
     max_force_n: float
     final_depth_mm: float
+    physics_wall_s: float = 0.0
     phases: dict = field(default_factory=dict)
     trace: dict | None = None
 
     @property
     def realtime_factor(self) -> float:
         return self.sim_time_s / self.wall_time_s if self.wall_time_s > 0 else float("inf")
+
+
+SUCCESS_CRITERION = (
+    "the scripted teacher finishes, no physics error occurred (no MuJoCo warning, peg/plate "
+    "penetration <= 0.1 mm at every 1 ms step), and after 0.1 s of settling the peg tip is "
+    "within 1 mm of the hole axis and within 1 mm of the hole bottom (depth >= depth - 1 mm)"
+)
 
 
 def run_teaching_episode(cell: Cell, shape: str, seed: int, record: bool = False,
@@ -61,7 +69,9 @@ def run_teaching_episode(cell: Cell, shape: str, seed: int, record: bool = False
     trace = {"t": [], "phase": [], "q": [], "wrench": [], "tcp": []} if record else None
     max_force = 0.0
     reason = ""
-    t_wall = time.perf_counter()
+    physics_wall = 0.0
+    clock = time.perf_counter
+    t_wall = clock()
     try:
         while not teacher.done:
             w = cell.wrench()
@@ -76,7 +86,9 @@ def run_teaching_episode(cell: Cell, shape: str, seed: int, record: bool = False
                 trace["tcp"].append(cell.tcp_position())
             q_cmd, qd_cmd = teacher.tick(Observation(cell.time, q, w))
             cell.command_joint_positions(q_cmd, qd_cmd)
+            t_phys = clock()
             cell.step(steps_per_tick)
+            physics_wall += clock() - t_phys
         # Let the arm settle for a moment so the final state is physical, not transient.
         cell.step(100)
         reason = teacher.reason
@@ -93,5 +105,6 @@ def run_teaching_episode(cell: Cell, shape: str, seed: int, record: bool = False
         shape=shape, seed=seed, success=success, reason=reason, sim_time_s=cell.time, wall_time_s=wall,
         max_penetration_mm=cell.max_penetration_m * 1e3, max_force_n=max_force,
         final_depth_mm=cell.insertion_depth_m() * 1e3, phases={k: round(v[1] - v[0], 3) for k, v in phases.items()},
+        physics_wall_s=physics_wall,
         trace={k: np.asarray(v) for k, v in trace.items()} if record else None,
     )
