@@ -539,6 +539,10 @@ class SimBridgeNode(Node):
                 trajectories_completed=self.arbiter.counters.trajectories_completed,
                 trajectories_preempted=self.arbiter.counters.trajectories_preempted,
                 max_lag_ms=round(self._max_lag_ns * 1e-6, 3),
+                # Ground truth a simulator can give (a fixture would measure it on a real cell):
+                max_penetration_mm=round(self.cell.max_penetration_m * 1e3, 4),
+                insertion_depth_mm=round(self.cell.insertion_depth_m() * 1e3, 3),
+                hole_depth_mm=round(self.cell.spec.depth * 1e3, 3),
             )
             status.update({f"rejected_{k}": v for k, v in self.guard.rejected.items()})
         return status

@@ -144,6 +144,8 @@ class ScriptedTeacher:
         self._stuck_since = None
         self._best_z = np.inf
         self._push_anchor = None
+        self._tilt = 0.0  # commanded tilt (rad): changed only at bounded rates, never jumps
+        self._tilt0 = 0.0  # tilt when uprighting began
 
     def plan_corner(self, peg_xy: np.ndarray) -> None:
         """Choose the leading corner and where to put the peg so it hangs over the hole.
@@ -255,8 +257,8 @@ class ScriptedTeacher:
                 self._enter("tilt", obs.t)
         elif self.phase in ("tilt", "slide"):
             f_hand[2] = -p.press_force
-            angle = p.tilt * min(1.0, tp / p.tilt_time) if self.phase == "tilt" else p.tilt
-            hand_rot = rot_from_rotvec(self.tilt_axis * angle) @ self.R_vertical
+            self._tilt = min(p.tilt, self._tilt + p.tilt / p.tilt_time * CONTROL_DT)
+            hand_rot = rot_from_rotvec(self.tilt_axis * self._tilt) @ self.R_vertical
             k_rot = np.array([12.0, 12.0, 2.0])
             if self.phase == "tilt":
                 hand_pos[:2] = self._anchor_xy
@@ -274,7 +276,8 @@ class ScriptedTeacher:
             f_hand[2] = -0.8 * p.press_force
             f_hand[:2] = self.u[:2] * p.lateral_force
             k_lin = np.array([0.0, 0.0, 0.0])
-            hand_rot = rot_from_rotvec(self.tilt_axis * p.tilt) @ self.R_vertical
+            # Keep the tilt at which the corner dropped: tilting on would plunge it deeper.
+            hand_rot = rot_from_rotvec(self.tilt_axis * self._tilt) @ self.R_vertical
             # Yaw stays stiff while sliding: rim friction would otherwise twist the peg.
             k_rot = np.array([12.0, 12.0, 2.0])
             if (tp > 0.6 and np.linalg.norm(adm.vel[:2]) < 0.002) or tp > 2.5:
@@ -285,10 +288,11 @@ class ScriptedTeacher:
             f_hand[2] = -0.8 * p.press_force
             f_hand[:2] = self.c[:2] * p.lateral_force
             k_lin = np.array([0.0, 0.0, 0.0])
-            hand_rot = rot_from_rotvec(self.tilt_axis * p.tilt) @ self.R_vertical
+            hand_rot = rot_from_rotvec(self.tilt_axis * self._tilt) @ self.R_vertical
             k_rot = np.array([12.0, 12.0, 0.0])
             d_rot = np.array([0.6, 0.6, 0.08])  # light: the alignment torques are small
             if tp > 0.3 and abs(adm.omega[2]) < np.radians(0.5) or tp > 1.5:
+                self._tilt0 = self._tilt
                 self._enter("upright", obs.t)
         elif self.phase == "upright":
             f_hand[2] = -p.press_force
@@ -298,7 +302,7 @@ class ScriptedTeacher:
             # Upright about the current yaw (the walls' alignment), not the estimate.
             yaw_now = np.arctan2(adm.rot[1, 0], adm.rot[0, 0])
             R_upright = rotz(yaw_now) @ np.diag([1.0, -1.0, -1.0])
-            hand_rot = rot_from_rotvec(self.tilt_axis * p.tilt * (1 - s)) @ R_upright
+            hand_rot = rot_from_rotvec(self.tilt_axis * self._tilt0 * (1 - s)) @ R_upright
             # Nearly free and lightly damped in yaw: the walls at the corner align it.
             k_rot = np.array([8.0, 8.0, 0.02])
             d_rot = np.array([0.6, 0.6, 0.3])

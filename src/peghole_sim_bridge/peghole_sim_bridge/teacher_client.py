@@ -1,0 +1,223 @@
+"""The teaching stand-in over topics: the scripted hand drives the arm through the bridge.
+
+The same :class:`~peghole_sim_bridge.teacher.ScriptedTeacher` as in process, but it reads
+``/joint_states`` and the wrench topic and streams ``/forward_position_controller/commands`` at
+500 Hz from a thread that sleeps to absolute deadlines, exactly as it would against the real UR
+driver. Episodes are set up with the bridge's reset service (the person sees the true hole,
+which the service returns; the peg's yaw comes from the vision estimate).
+"""
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import WrenchStamped
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+from sensor_msgs.msg import Image, JointState
+from std_msgs.msg import Float64MultiArray
+
+from peghole_interfaces.srv import ResetEpisode
+from peghole_sim_bridge.model import tcp_offset
+from peghole_sim_bridge.shapes import ShapeCatalogue
+from peghole_sim_bridge.teacher import CONTROL_DT, Observation, ScriptedTeacher, TeachingPlan
+from peghole_sim_bridge.teaching import SUCCESS_CRITERION
+
+JOINTS = ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint", "wrist_2_joint", "wrist_3_joint")
+
+
+@dataclass
+class GraphEpisode:
+    shape: str
+    seed: int
+    success: bool
+    reason: str
+    duration_s: float
+    max_force_n: float
+    max_penetration_mm: float
+    insertion_depth_mm: float
+    trace: dict
+    camera_at_contact: np.ndarray | None = None
+
+
+def _yaw(q) -> float:
+    return float(np.arctan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z)))
+
+
+class TeacherClient(Node):
+    """A node that runs teaching episodes against the bridge (or a real cell's topics)."""
+
+    def __init__(self, shapes_yaml: str | None = None):
+        super().__init__("sim_teacher")
+        self.catalogue = ShapeCatalogue.from_yaml(shapes_yaml) if shapes_yaml else ShapeCatalogue.from_yaml()
+        qos = QoSProfile(depth=50)
+        self._lock = threading.Lock()
+        self._q = None
+        self._q_stamp = 0.0
+        self._wrench = None
+        self._diag = {}
+        self.create_subscription(JointState, "/joint_states", self._on_joints, qos)
+        self.create_subscription(WrenchStamped, "/force_torque_sensor_broadcaster/wrench", self._on_wrench, qos)
+        self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 10)
+        self._image = None
+        self.create_subscription(Image, "/wrist_camera/image_raw", self._on_image, 2)
+        self.pub = self.create_publisher(Float64MultiArray, "/forward_position_controller/commands", qos)
+        self.reset_client = self.create_client(ResetEpisode, "/peghole/reset_episode")
+
+    # ------------------------------------------------------------------ callbacks
+    def _on_joints(self, msg: JointState) -> None:
+        try:
+            q = np.array([msg.position[list(msg.name).index(n)] for n in JOINTS])
+        except ValueError:
+            return
+        with self._lock:
+            self._q, self._q_stamp = q, time.monotonic()
+
+    def _on_wrench(self, msg: WrenchStamped) -> None:
+        f, t = msg.wrench.force, msg.wrench.torque
+        with self._lock:
+            self._wrench = np.array([f.x, f.y, f.z, t.x, t.y, t.z])
+
+    def _on_image(self, msg: Image) -> None:
+        if msg.encoding != "rgb8":
+            return
+        img = np.frombuffer(bytes(msg.data), dtype=np.uint8).reshape(msg.height, msg.width, 3)
+        with self._lock:
+            self._image = img
+
+    def _on_diag(self, msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            if st.name.startswith("sim_bridge"):
+                with self._lock:
+                    self._diag = {kv.key: kv.value for kv in st.values}
+
+    # ------------------------------------------------------------------ helpers
+    def wait_ready(self, timeout: float = 20.0) -> None:
+        """Wait until the bridge's topics and reset service are matched and flowing."""
+        if not self.reset_client.wait_for_service(timeout_sec=timeout):
+            raise TimeoutError("reset service /peghole/reset_episode not available")
+        t0 = time.monotonic()
+        while self.pub.get_subscription_count() < 1 or self._q is None or self._wrench is None:
+            if time.monotonic() - t0 > timeout:
+                raise TimeoutError("bridge topics not flowing (joint states, wrench, command subscriber)")
+            time.sleep(0.02)
+
+    def _diagnostics_after(self, t: float, timeout: float = 3.0) -> dict:
+        """The first diagnostics snapshot received after monotonic time ``t``."""
+        start = time.monotonic()
+        while time.monotonic() - start < timeout:
+            with self._lock:
+                d = dict(self._diag)
+            if d and time.monotonic() - t > 0.6:  # diagnostics publish at 2 Hz
+                return d
+            time.sleep(0.05)
+        return self._diag
+
+    def run_episode(self, shape: str, seed: int, timeout_s: float = 25.0) -> GraphEpisode:
+        spec = self.catalogue[shape]
+        req = ResetEpisode.Request(shape=shape, use_hole_pose=False, seed=int(seed))
+        future = self.reset_client.call_async(req)
+        t0 = time.monotonic()
+        while not future.done():
+            if time.monotonic() - t0 > 10.0:
+                raise TimeoutError("reset service did not answer")
+            time.sleep(0.005)
+        res = future.result()
+        if not res.success:
+            raise RuntimeError(f"reset refused: {res.message}")
+        t_reset = time.monotonic()
+        while True:  # joint states from after the reset
+            with self._lock:
+                stamp, q = self._q_stamp, self._q
+            if stamp > t_reset + 0.05:
+                break
+            time.sleep(0.005)
+        hole = res.hole_pose.position
+        plan = TeachingPlan.sample(np.random.default_rng([seed, 0x7EAC]), hole_xy=np.array([hole.x, hole.y]),
+                                   yaw=_yaw(res.hole_pose_estimate.orientation))
+        tcp = np.eye(4)
+        tcp[2, 3] = tcp_offset(spec)
+        teacher = ScriptedTeacher(spec, plan, tcp, plate_top_z=hole.z, rng=np.random.default_rng([seed, 0x7EAD]))
+        trace = {"t": [], "phase": [], "fz": [], "tip_z": []}
+        max_force = 0.0
+        image = None
+        start = time.monotonic()
+        next_tick = start
+        msg = Float64MultiArray()
+        while not teacher.done:
+            now = time.monotonic()
+            if now - start > timeout_s:
+                teacher.reason = f"timeout after {timeout_s:.0f} s in phase {teacher.phase}"
+                break
+            with self._lock:
+                q, w = self._q.copy(), self._wrench.copy()
+                fault = self._diag.get("fault", "") if now - start > 1.0 else ""
+            if fault:  # the bridge froze the physics: stop commanding, report it
+                teacher.reason = f"physics error reported by the bridge: {fault}"
+                break
+            max_force = max(max_force, float(np.linalg.norm(w[:3])))
+            q_cmd, _ = teacher.tick(Observation(now - start, q, w))
+            if image is None and teacher.phase == "tilt":
+                with self._lock:
+                    image = None if self._image is None else self._image.copy()
+            msg.data = [float(x) for x in q_cmd]
+            self.pub.publish(msg)
+            trace["t"].append(now - start)
+            trace["phase"].append(teacher.phase)
+            trace["fz"].append(float(w[2]))
+            next_tick += CONTROL_DT
+            delay = next_tick - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            else:
+                next_tick = time.monotonic()  # behind: do not try to catch up in a burst
+        # Hold the final setpoint briefly, then read the bridge's measurements.
+        hold_until = time.monotonic() + 0.3
+        while time.monotonic() < hold_until:
+            self.pub.publish(msg)
+            time.sleep(CONTROL_DT)
+        diag = self._diagnostics_after(time.monotonic())
+        depth = float(diag.get("insertion_depth_mm", "nan"))
+        pen = float(diag.get("max_penetration_mm", "nan"))
+        fault = diag.get("fault", "")
+        success = teacher.phase == "done" and not fault and depth >= spec.depth * 1e3 - 1.0
+        reason = fault or teacher.reason or ("" if success else f"depth {depth:.2f} mm of {spec.depth * 1e3:.0f}")
+        return GraphEpisode(shape, seed, success, reason, time.monotonic() - start, max_force, pen, depth,
+                            {k: np.asarray(v) for k, v in trace.items()}, image)
+
+
+class SpinningNode:
+    """Context manager: init rclpy, spin the node in its own thread, shut down cleanly."""
+
+    def __init__(self, node_factory):
+        self.node_factory = node_factory
+
+    def __enter__(self):
+        rclpy.init()
+        self.node = self.node_factory()
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+        return self.node
+
+    def _spin(self):
+        try:
+            self.executor.spin()
+        except (ExternalShutdownException, KeyboardInterrupt):
+            pass
+
+    def __exit__(self, *exc):
+        self.executor.shutdown()
+        self.thread.join(timeout=5.0)  # join before destroying the node (else abort at exit)
+        self.node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+
+
+__all__ = ["TeacherClient", "SpinningNode", "GraphEpisode", "SUCCESS_CRITERION"]

@@ -1,0 +1,224 @@
+"""Model tests of the simulated cell, parametrised over every shape (MuJoCo Menagerie style:
+build, step with noise, fail on any warning) plus kinematics, sensor and geometry checks."""
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from peghole_dmp.kinematics import JOINT_TORQUE_MAX, LINK_MASSES, forward_kinematics
+from peghole_sim_bridge.cell import Cell, CellConfig, CommandRejected, PhysicsError
+from peghole_sim_bridge.freedrive import contact_wrench_at_tcp
+from peghole_sim_bridge.model import build_mjcf
+from peghole_sim_bridge.shapes import ShapeCatalogue, ShapeSpec, hole_pieces, peg_pieces, signed_distance
+
+CATALOGUE = ShapeCatalogue.from_yaml()
+SHAPES = CATALOGUE.names()
+
+
+@pytest.fixture(scope="module")
+def cell():
+    c = Cell(CellConfig.from_yaml())
+    yield c
+    c.close()
+
+
+def test_the_five_paper_shapes_are_configured():
+    assert set(SHAPES) >= {"rect", "triangle", "pentagon", "hexagon", "star"}
+
+
+@pytest.mark.parametrize("shape", SHAPES)
+def test_model_steps_with_noisy_controls_without_warnings(shape):
+    """Menagerie-style: compile, perturb the controls randomly, and fail on any warning."""
+    m = mujoco.MjModel.from_xml_string(build_mjcf(CATALOGUE[shape]))
+    d = mujoco.MjData(m)
+    d.qpos[:6] = [0.0, -1.3, 1.6, -1.87, -1.57, 0.0]
+    rng = np.random.default_rng(0)
+    for _ in range(500):
+        d.ctrl[:] = d.qpos[:6] + rng.normal(0, 0.01, 6)
+        mujoco.mj_step(m, d)
+    assert np.all(d.warning.number == 0), [mujoco.mjtWarning(i).name for i in np.flatnonzero(d.warning.number)]
+    assert np.all(np.isfinite(d.qpos))
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_model_forward_kinematics_equals_dh(cell, seed):
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(-np.pi, np.pi, 6)
+    cell.data.qpos[:6] = q
+    mujoco.mj_kinematics(cell.model, cell.data)
+    T = forward_kinematics(q)
+    site = cell.data.site("ft_sensor")
+    assert np.abs(site.xpos - T[:3, 3]).max() < 1e-9
+    assert np.abs(site.xmat.reshape(3, 3) - T[:3, :3]).max() < 1e-9
+    cell.reset(seed=0)
+
+
+def test_masses_and_torque_limits_are_the_ur3s(cell):
+    m = cell.model
+    masses = [m.body_mass[m.body(f"link{i + 1}").id] for i in range(6)]
+    assert np.allclose(masses, LINK_MASSES)
+    assert np.allclose(m.actuator_forcerange[:, 1], JOINT_TORQUE_MAX)
+    assert np.allclose(m.actuator_forcerange[:, 0], -JOINT_TORQUE_MAX)
+
+
+@pytest.mark.parametrize("shape", SHAPES)
+def test_reset_places_hole_with_the_papers_vision_error(cell, shape):
+    for seed in range(10):
+        info = cell.reset(shape=shape, seed=seed)
+        err = np.linalg.norm(info.hole_pose_estimate.pos[:2] - info.hole_pose.pos[:2]) * 1e3
+        yaw_err = abs(np.degrees(cell.hole_yaw_estimate - cell.hole_yaw))
+        assert 5.0 <= err <= 10.0
+        assert 2.0 <= yaw_err <= 3.0
+
+
+def test_same_seed_gives_bit_identical_trajectories(cell):
+    def run():
+        cell.reset(shape="rect", seed=4)
+        q = cell.joint_positions()
+        out = []
+        for k in range(200):
+            cell.command_joint_positions(q + 0.002 * np.sin(0.05 * k))
+            cell.step(2)
+            out.append(np.concatenate([cell.joint_positions(), cell.wrench()]))
+        return np.array(out)
+
+    a, b = run(), run()
+    assert np.array_equal(a, b)
+    cell.reset(shape="rect", seed=5)
+    q = cell.joint_positions()
+    cell.command_joint_positions(q)
+    cell.step(2)
+    assert not np.array_equal(a[0, 6:], cell.wrench())  # another seed, other noise
+
+
+def test_servo_tracks_setpoints_stiffly(cell):
+    cell.reset(shape="rect", seed=1)
+    q0 = cell.joint_positions()
+    target = q0 + np.array([0.05, -0.03, 0.04, 0.02, -0.02, 0.05])
+    for k in range(1, 251):  # ramp over 0.5 s at 500 Hz, then settle
+        cell.command_joint_positions(q0 + (target - q0) * min(1.0, k / 200))
+        cell.step(2)
+    assert np.abs(cell.joint_positions() - target).max() < 1e-3
+
+
+def test_wrench_is_payload_compensated_tared_and_noisy(cell):
+    cell.reset(shape="rect", seed=2)
+    samples = []
+    q = cell.joint_positions()
+    for _ in range(300):
+        cell.command_joint_positions(q)
+        cell.step(1)
+        samples.append(cell.wrench())
+    samples = np.array(samples)
+    assert np.abs(samples.mean(axis=0)[:3]).max() < 0.1  # tared, weight compensated
+    assert 0.05 < samples[:, :3].std(axis=0).mean() < 0.3  # FT300-like noise
+    assert np.abs(cell.true_wrench()).max() < 1e-6
+
+
+@pytest.mark.parametrize("force,height", [((5.0, 0.0, 0.0), 0.0), ((0.0, 4.0, 0.0), 0.03), ((0.0, 0.0, 6.0), 0.0)])
+def test_contact_wrench_at_tcp_recovers_an_external_force(cell, force, height):
+    """An external force applied on the tool is read back, with its moment about the TCP."""
+    cell.reset(shape="rect", seed=1)
+    d, m = cell.data, cell.model
+    body = m.body("tool0").id
+    for _ in range(300):
+        point = cell.tcp_position() + np.array([0.0, 0.0, height])
+        d.xfrc_applied[body, :3] = force
+        d.xfrc_applied[body, 3:] = np.cross(point - d.xipos[body], force)
+        cell.step(1)
+    T_flange = forward_kinematics(cell.joint_positions())
+    f, mom = contact_wrench_at_tcp(cell.true_wrench(), T_flange[:3, :3], T_flange[:3, 3], cell.tcp_position())
+    assert np.allclose(f, force, atol=0.05)
+    assert np.allclose(mom, np.cross([0.0, 0.0, height], force), atol=0.01)
+
+
+def test_bad_commands_are_rejected(cell):
+    cell.reset(shape="rect", seed=0)
+    with pytest.raises(CommandRejected, match="shape"):
+        cell.command_joint_positions(np.zeros(5))
+    with pytest.raises(CommandRejected, match="non-finite"):
+        cell.command_joint_positions(np.array([0, 0, np.nan, 0, 0, 0]))
+    with pytest.raises(CommandRejected, match="limits"):
+        cell.command_joint_positions(np.array([0, 0, 7.0, 0, 0, 0]))
+
+
+def test_driving_the_peg_into_the_plate_fails_loudly():
+    """Honest physics: forcing the stiff servo deep into the plate is a PhysicsError."""
+    from peghole_dmp.kinematics import inverse_kinematics
+
+    c = Cell(CellConfig.from_yaml())
+    c.reset(shape="rect", seed=0, start_offset_xy=(0.02, 0.0))
+    T = forward_kinematics(c.joint_positions(), c.tcp_transform)
+    with pytest.raises(PhysicsError):
+        q = c.joint_positions()
+        for k in range(2000):
+            T[2, 3] -= 0.0001  # 5 cm/s straight down onto the plate, beyond any force limit
+            q = inverse_kinematics(T, q, c.tcp_transform)
+            c.command_joint_positions(q)
+            c.step(2)
+    c.close()
+
+
+@pytest.mark.parametrize("shape", SHAPES)
+def test_hole_is_peg_offset_by_half_the_clearance(shape):
+    spec = CATALOGUE[shape]
+    mirrored = spec.peg_outline * [1, -1]
+    d = signed_distance(spec.hole_outline, mirrored)
+    assert np.allclose(d, 0.0, atol=1e-9) is False  # vertices of the peg are inside the hole
+    # every peg vertex is inside the hole and at least clearance/2 from its boundary
+    assert np.all(d >= spec.clearance / 2 - 1e-9)
+
+
+@pytest.mark.parametrize("shape", SHAPES)
+def test_pieces_are_convex_and_cover_the_plate(shape):
+    spec = CATALOGUE[shape]
+    for piece in hole_pieces(spec) + peg_pieces(spec):
+        e = np.roll(piece, -1, axis=0) - piece
+        cross = e[:, 0] * np.roll(e[:, 1], -1) - e[:, 1] * np.roll(e[:, 0], -1)
+        assert np.all(cross >= -1e-12) or np.all(cross <= 1e-12)
+    # A point just outside the hole outline is inside some plate piece; one just inside is not.
+    hole = spec.hole_outline
+    mid = 0.5 * (hole + np.roll(hole, -1, axis=0))
+    normal = mid / np.linalg.norm(mid, axis=1, keepdims=True)
+    outside, inside = mid + 1e-4 * normal, mid - 1e-4 * normal
+    pieces = hole_pieces(spec)
+    in_piece = lambda p: any(signed_distance(q, p[None])[0] > 0 for q in pieces)  # noqa: E731
+    assert all(in_piece(p) for p in outside)
+    assert not any(in_piece(p) for p in inside)
+
+
+def test_any_star_shaped_polygon_builds():
+    """Not only the five: an irregular star-shaped polygon gives a valid, steppable cell model."""
+    outline = np.array([[16, 2], [6, 9], [-4, 14], [-12, 3], [-9, -10], [3, -7], [12, -12]], float) * 1e-3
+    spec = ShapeSpec("blob", outline)
+    m = mujoco.MjModel.from_xml_string(build_mjcf(spec))
+    d = mujoco.MjData(m)
+    mujoco.mj_step(m, d)
+    assert m.ngeom > 10
+
+
+@pytest.mark.parametrize("bad,msg", [
+    (np.array([[0, 0], [1, 0]]) * 1e-3, "shape"),
+    (np.array([[10, 0], [0, 10], [-10, 0], [0, np.nan]]) * 1e-3, "non-finite"),
+    (np.array([[10, 10], [20, 10], [20, 20], [10, 20]]) * 1e-3, "star-shaped"),
+])
+def test_bad_outlines_are_refused_with_a_clear_error(bad, msg):
+    with pytest.raises(ValueError, match=msg):
+        ShapeSpec("bad", bad)
+
+
+def test_unknown_shape_and_bad_seed_are_refused(cell):
+    with pytest.raises(ValueError, match="unknown shape"):
+        cell.reset(shape="octagon")
+    with pytest.raises(ValueError, match="seed"):
+        cell.reset(shape="rect", seed=-1)
+
+
+def test_camera_renders_the_hole(cell):
+    cell.reset(shape="rect", seed=0)
+    img = cell.render_camera()
+    assert img.shape == (cell.config.camera_height, cell.config.camera_width, 3)
+    assert img.dtype == np.uint8 and img.std() > 5
+    info = cell.camera_info()
+    assert info["fx"] > 0 and info["width"] == img.shape[1]
