@@ -200,42 +200,50 @@ def inverse_kinematics(
         Unreachable pose, every solution outside the joint limits, too far from the
         reference, or near a singularity.
     """
-    # This runs at the command rate (500 Hz): checks are written to stay cheap.
-    T_target = np.asarray(T_target, dtype=float)
-    if T_target.shape != (4, 4) or not math.isfinite(float(T_target.sum())):
-        raise ValueError(f"T_target must be a finite (4, 4) transform, got shape {T_target.shape}")
-    q_ref = np.asarray(q_reference, dtype=float)
-    if q_ref.shape != (6,) or not math.isfinite(float(q_ref.sum())):
-        raise ValueError(f"q_reference must be finite with shape (6,), got {q_ref}")
-    T_c = np.ascontiguousarray(T_target)
+    # This runs at the command rate (500 Hz) and in thousands of rollouts: the checks use
+    # Python scalars, since each numpy call on a 6-vector costs a few microseconds.
+    T_c = np.ascontiguousarray(T_target, dtype=float)
+    if T_c.shape != (4, 4):
+        raise ValueError(f"T_target must be a (4, 4) transform, got shape {T_c.shape}")
+    ref = np.asarray(q_reference, dtype=float)
+    if ref.shape != (6,):
+        raise ValueError(f"q_reference must have shape (6,), got {ref.shape}")
+    r = ref.tolist()
+    if not all(map(math.isfinite, r)):
+        raise ValueError(f"q_reference has non-finite values: {r}")
     if tcp is None:
-        sols = _ur3_ik.inverse_kinematics_closest(T_c, *q_ref)
+        sols = _ur3_ik.inverse_kinematics_closest(T_c, *r)
         T_flange = T_c
     else:
         tcp = np.ascontiguousarray(tcp, dtype=float)
-        sols = _ur3_ik.inverse_kinematics_closest_with_tcp(T_c, tcp, *q_ref)
+        sols = _ur3_ik.inverse_kinematics_closest_with_tcp(T_c, tcp, *r)
         T_flange = T_c @ _inverse_transform_cached(tcp)
     if not sols:
         raise IKError("pose is out of reach")
-    q = np.asarray(sols[0], dtype=float)
-    if not math.isfinite(float(q.sum())):
-        raise IKError("IK returned non-finite joints")
+    raw = sols[0].tolist()
+    if not all(map(math.isfinite, raw)):  # also catches a non-finite T_target
+        raise IKError(f"IK returned non-finite joints for this target: {raw}")
+    two_pi = 2.0 * math.pi
     # Unwrap each joint to the angle nearest the reference (the library returns [-pi, pi)).
-    q = q_ref + np.remainder(q - q_ref + np.pi, 2 * np.pi) - np.pi
-    if (q < JOINT_LOWER).any() or (q > JOINT_UPPER).any():
-        raise IKError(f"IK solution outside joint limits: {np.round(q, 3)}")
-    jump = float(np.abs(q - q_ref).max())
+    q = [ri + (qi - ri + math.pi) % two_pi - math.pi for qi, ri in zip(raw, r)]
+    lo, hi = _JOINT_LOWER_LIST, _JOINT_UPPER_LIST
+    if any(qi < l or qi > h for qi, l, h in zip(q, lo, hi)):
+        raise IKError(f"IK solution outside joint limits: {[round(x, 3) for x in q]}")
+    jump = max(abs(qi - ri) for qi, ri in zip(q, r))
     if jump > guard.max_joint_jump:
         raise IKError(f"IK solution {jump:.3f} rad from the reference (limit {guard.max_joint_jump})")
     s_elbow, s_wrist = abs(math.sin(q[2])), abs(math.sin(q[4]))
-    wrist = T_flange[:3, 3] - DH_D[5] * T_flange[:3, 2]
-    r_wrist = math.hypot(wrist[0], wrist[1])
+    F = T_flange
+    wx, wy = F[0, 3] - DH_D[5] * F[0, 2], F[1, 3] - DH_D[5] * F[1, 2]
+    r_wrist = math.hypot(wx, wy)
     if s_elbow < guard.min_sin_elbow or s_wrist < guard.min_sin_wrist or r_wrist < guard.min_wrist_radius:
         raise IKError(f"IK solution near a singularity (|sin q3|={s_elbow:.3f}, |sin q5|={s_wrist:.3f}, "
                       f"wrist radius={r_wrist:.3f} m)")
-    return q
+    return np.array(q)
 
 
+_JOINT_LOWER_LIST = JOINT_LOWER.tolist()
+_JOINT_UPPER_LIST = JOINT_UPPER.tolist()
 _TCP_INVERSES: dict[bytes, np.ndarray] = {}
 
 
