@@ -62,6 +62,13 @@ def build_parser() -> argparse.ArgumentParser:
     _add_json(bbridge)
     bbridge.set_defaults(func=commands.bench_bridge)
 
+    bclf = benchsub.add_parser("classifier", help="online HMM/TM scorer cost vs rescoring with hmmlearn")
+    bclf.add_argument("--window", type=int, default=50, help="sliding window W (samples at 50 Hz)")
+    bclf.add_argument("--samples", type=int, default=2000, help="samples streamed through the scorer")
+    bclf.add_argument("--seed", type=int, default=0)
+    _add_json(bclf)
+    bclf.set_defaults(func=commands.bench_classifier)
+
     # peghole demo
     demo = sub.add_parser("demo", help="the guided tour on the simulated cell (what `make demo` runs)")
     demo.add_argument("--trials", type=int, default=3, help="teaching episodes per shape")

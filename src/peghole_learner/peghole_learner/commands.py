@@ -131,6 +131,19 @@ def bench_bridge(args: argparse.Namespace) -> dict:
     return out
 
 
+def bench_classifier(args: argparse.Namespace) -> dict:
+    from peghole_classifier.bench import bench_classifier as run
+
+    if args.window < 2 or args.samples < args.window:
+        raise ValueError(f"need --window >= 2 and --samples >= --window, got {args.window} and {args.samples}")
+    out = run(window=args.window, n_samples=args.samples, seed=args.seed)
+    if not args.json:
+        print(f"online scorer: {out['per_sample_us']:.1f} us/sample for {out['n_models']} skills + TM at W={out['window']} "
+              f"(hmmlearn rescoring {out['baseline_per_sample_us']:.0f} us: {out['speedup']:.0f}x); "
+              f"max relative log-likelihood error {out['max_rel_loglik_error']:.1e}")
+    return out
+
+
 def demo(args: argparse.Namespace) -> dict:
     from peghole_learner.demo import run_demo
 

@@ -145,17 +145,24 @@ def build_mjcf(spec: ShapeSpec, contact: ContactSettings = ContactSettings(), ca
 
     A6 = dh_transform(0.0, DH_D[5], DH_A[5], DH_ALPHA[5])
     tcp_z = tcp_offset(spec)
+    # The wrist camera sits on the gripper's side and looks at the plate just below the peg tip
+    # (MuJoCo cameras look along their -z axis).
+    cam_pos = np.array([0.08, 0.0, FT_THICKNESS + 0.065])  # beside the gripper, clear of its body
+    look = np.array([0.0, 0.0, tcp_z + 0.02]) - cam_pos
+    cam_z = -look / np.linalg.norm(look)
+    cam_x = np.array([0.0, -1.0, 0.0])
+    cam_y = np.cross(cam_z, cam_x)
     gw = 0.085 / 2
     tool = f"""
 <body name="tool0" pos="{_fmt(A6[:3, 3])}" quat="{_fmt(_rot_to_quat(A6[:3, :3]))}" gravcomp="1">
-  <site name="ft_sensor" pos="0 0 0" size="0.005"/>
+  <site name="ft_sensor" pos="0 0 0" size="0.005" group="4"/>
   <geom class="visual" name="ft300" type="cylinder" size="0.0375 {FT_THICKNESS / 2}" pos="0 0 {FT_THICKNESS / 2}" mass="{TOOL_MASSES['ft300']}" rgba="0.2 0.2 0.2 1"/>
   <geom class="visual" name="gripper" type="box" size="{gw} 0.03 {GRIPPER_LENGTH / 2}" pos="0 0 {FT_THICKNESS + GRIPPER_LENGTH / 2}" mass="{TOOL_MASSES['gripper']}" rgba="0.15 0.15 0.15 1"/>
   <geom class="visual" name="finger_l" type="box" size="0.006 0.012 {FINGER_LENGTH / 2}" pos="{spec.peg_radius + 0.006} 0 {FT_THICKNESS + GRIPPER_LENGTH + FINGER_LENGTH / 2}" mass="{TOOL_MASSES['fingers'] / 2}" rgba="0.3 0.3 0.3 1"/>
   <geom class="visual" name="finger_r" type="box" size="0.006 0.012 {FINGER_LENGTH / 2}" pos="{-spec.peg_radius - 0.006} 0 {FT_THICKNESS + GRIPPER_LENGTH + FINGER_LENGTH / 2}" mass="{TOOL_MASSES['fingers'] / 2}" rgba="0.3 0.3 0.3 1"/>
   {''.join(peg_geoms)}
-  <site name="tcp" pos="0 0 {tcp_z}" size="0.002" rgba="1 0 0 1"/>
-  <camera name="wrist_camera" pos="0.07 0 {FT_THICKNESS + 0.02}" xyaxes="0 -1 0 -0.966 0 0.259" fovy="58"/>
+  <site name="tcp" pos="0 0 {tcp_z}" size="0.002" rgba="1 0 0 1" group="4"/>
+  <camera name="wrist_camera" pos="{_fmt(cam_pos)}" xyaxes="{_fmt(cam_x)} {_fmt(cam_y)}" fovy="75"/>
 </body>"""
     peg_mass = TOOL_MASSES["peg"]
     n_pieces = len(peg_geoms)
@@ -191,7 +198,7 @@ def build_mjcf(spec: ShapeSpec, contact: ContactSettings = ContactSettings(), ca
     <geom class="visual" name="base_visual" type="cylinder" size="0.06 0.02" pos="0 0 0.02" rgba="0.4 0.45 0.55 1"/>
     <body name="hole" mocap="true" pos="0.3 0 0">
       {''.join(hole_geoms)}
-      <site name="hole_frame" size="0.003" rgba="0 1 0 1"/>
+      <site name="hole_frame" size="0.003" rgba="0 1 0 1" group="4"/>
     </body>
     {''.join(arm_open)}
     {tool}
