@@ -180,12 +180,13 @@ def test_streamed_commands_move_the_arm(bridge):
     q_end = bridge.position()
     assert q_end[5] - q0[5] == pytest.approx(amplitude, abs=2e-3)
     np.testing.assert_allclose(q_end[:5], q0[:5], atol=2e-3)
-    # The joint followed the ramp on the way, not only at the end.
+    # The joint followed the ramp on the way, not only at the end: many intermediate positions,
+    # in order. (Not tied to wall-clock windows: a loaded machine may start the stream late.)
     states = bridge.states_since(t_start)
-    mid = [m for m in states if 0.25 < (_stamp_ns(m) - t_start) * 1e-9 < 0.35]
-    assert mid, "no joint states during the ramp"
-    progress = np.array([m.position[5] - q0[5] for m in mid])
-    assert np.all((progress > 0.02) & (progress < 0.1)), progress
+    progress = np.array([m.position[5] - q0[5] for m in states])
+    intermediate = progress[(progress > 0.1 * amplitude) & (progress < 0.9 * amplitude)]
+    assert len(intermediate) >= 50, f"only {len(intermediate)} joint states during the ramp"
+    assert np.all(np.diff(intermediate) > -2e-4), "the joint moved backwards during the ramp"
 
 
 def test_watchdog_holds_when_commands_stop(bridge):
