@@ -1,0 +1,100 @@
+"""Imitation learning (paper Section 2.1 and 3.2): cluster demonstrations by their initial
+reaction, average each cluster, fit DMPs.
+
+The paper clusters the reaction force/moment at the initial contact of about 50 demonstrations
+with k-means into the four peg directions (30, 120, 210, 300 degrees), then learns one "hole
+search" and one "peg insertion" skill per cluster. k-means is scikit-learn's (seeded); the
+features are standardised first because forces (N) and moments (N m) differ by an order of
+magnitude.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from sklearn.cluster import KMeans
+
+from peghole_dmp.alignment import average_demonstrations
+from peghole_dmp.dmp import DMP
+
+DIRECTIONS_DEG = (30.0, 120.0, 210.0, 300.0)
+
+
+@dataclass
+class Clustering:
+    """k-means of initial reactions.
+
+    Attributes
+    ----------
+    labels_ : ndarray of int, shape (n_demos,)
+        Cluster of each demonstration.
+    cluster_direction_ : dict
+        Majority true direction of each cluster (for naming and reporting only: k-means is not
+        told the directions).
+    purity : float
+        Fraction of demonstrations whose cluster's majority direction is their own.
+    centres_ : ndarray, shape (n_clusters, n_features)
+        Cluster centres in the original units.
+    """
+
+    labels_: np.ndarray
+    cluster_direction_: dict
+    purity: float
+    centres_: np.ndarray
+
+
+def cluster_initial_reactions(reactions: np.ndarray, n_clusters: int = 4, seed: int = 0,
+                              true_directions: np.ndarray | None = None) -> Clustering:
+    """Cluster initial-contact reactions (k-means, standardised features).
+
+    Parameters
+    ----------
+    reactions : ndarray, shape (n_demos, n_features)
+        The reaction force/moment at the initial contact of each demonstration.
+    n_clusters : int
+        Number of clusters (the paper's four directions).
+    seed : int
+        k-means random_state.
+    true_directions : ndarray, shape (n_demos,), optional
+        The staged directions, used only to name clusters and to report purity.
+    """
+    X = np.asarray(reactions, dtype=float)
+    if X.ndim != 2 or X.shape[0] < n_clusters:
+        raise ValueError(f"reactions must have shape (n_demos >= {n_clusters}, n_features), got {X.shape}")
+    if not np.all(np.isfinite(X)):
+        raise ValueError("reactions contain non-finite values")
+    mean, scale = X.mean(axis=0), X.std(axis=0)
+    scale = np.where(scale > 1e-12, scale, 1.0)
+    km = KMeans(n_clusters=n_clusters, n_init=10, random_state=seed).fit((X - mean) / scale)
+    labels = km.labels_.astype(int)
+    names, purity = {}, float("nan")
+    if true_directions is not None:
+        truth = np.asarray(true_directions)
+        if truth.shape != (X.shape[0],):
+            raise ValueError(f"true_directions must have shape ({X.shape[0]},), got {truth.shape}")
+        correct = 0
+        for k in range(n_clusters):
+            members = truth[labels == k]
+            values, counts = np.unique(members, return_counts=True)
+            names[k] = float(values[np.argmax(counts)]) if len(values) else None
+            correct += int(counts.max()) if len(counts) else 0
+        purity = correct / len(truth)
+    return Clustering(labels, names, purity, km.cluster_centers_ * scale + mean)
+
+
+def fit_skill_dmp(trajectories: list[np.ndarray], n_weights: int = 30, dt: float = 0.02) -> tuple[DMP, np.ndarray, dict]:
+    """Fit a DMP to the time-aligned average of a cluster's trajectories.
+
+    Returns
+    -------
+    dmp : DMP
+    average : ndarray, shape (T, n_dims)
+        The averaged demonstration.
+    error : dict
+        :meth:`DMP.reproduction_error` of the average (relative RMSE per axis, max).
+    """
+    if not trajectories:
+        raise ValueError("no trajectories to fit")
+    average = average_demonstrations(trajectories)
+    dmp = DMP(n_dims=average.shape[1], n_weights=n_weights, dt=dt).fit(average)
+    return dmp, average, dmp.reproduction_error(average)
