@@ -46,7 +46,9 @@ def test_bad_reactions_are_refused():
 def test_dmp_reproduces_the_cluster_average_within_one_percent():
     rng = np.random.default_rng(2)
     t = np.linspace(0, 1, 70)
-    base = np.stack([0.17 * np.sin(np.pi * t), -0.05 * t, 0.02 * np.sin(2 * np.pi * t)], axis=1)
+    # A tilt and return, starting and ending at rest as a demonstrated motion does.
+    base = np.stack([0.17 * np.sin(np.pi * t) ** 2, -0.05 * (3 * t**2 - 2 * t**3),
+                     0.02 * np.sin(np.pi * t) ** 2 * np.cos(np.pi * t)], axis=1)
     # Rotations come from joint encoders: sub-milliradian noise.
     demos = [base + rng.normal(0, 0.0003, base.shape) for _ in range(6)]
     dmp, avg, err = fit_skill_dmp(demos)
