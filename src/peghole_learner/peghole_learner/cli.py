@@ -18,6 +18,38 @@ def _add_json(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
 
 
+def _add_demos(sub) -> None:
+    """``peghole demos record|info|show`` (handlers in peghole_learner.demos)."""
+    from peghole_learner import demos
+
+    group = sub.add_parser("demos", help="demonstrations: record them as rosbag2 on the node graph, verify, load")
+    dsub = group.add_subparsers(dest="action", metavar="ACTION", required=True)
+    rec = dsub.add_parser(
+        "record",
+        help="record teaching demonstrations from the four directions (bridge + recorder nodes)",
+        description="Start the sim bridge and the demo recorder as ROS processes (loopback only, a domain of "
+        "their own), run the teaching stand-in in real time N times per direction, one rosbag2 (MCAP) per "
+        "demonstration in OUT/<shape>_d<direction>_<k>/ plus OUT/index.json; every bag is read back and checked.",
+    )
+    rec.add_argument("--shape", default="rect", help="peg shape (config/shapes.yaml); the paper taught on rect")
+    rec.add_argument("--per-direction", type=int, default=12, help="demonstrations per direction (default 12)")
+    rec.add_argument("--seed", type=int, default=3, help="seed of the first demonstration; demo i uses seed+i")
+    rec.add_argument("--out", required=True, help="output directory (must not hold demonstrations yet)")
+    rec.add_argument("--directions", default="30,120,210,300", help="directions in degrees, comma separated")
+    rec.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: a free one of 60-99)")
+    rec.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_json(rec)
+    rec.set_defaults(func=demos.cmd_record)
+    info = dsub.add_parser("info", help="read every bag of a demonstrations directory back and check the rates")
+    info.add_argument("dir", help="a directory written by `peghole demos record`")
+    _add_json(info)
+    info.set_defaults(func=demos.cmd_info)
+    show = dsub.add_parser("show", help="load demonstrations at 50 Hz and describe the arrays (Table 1 states)")
+    show.add_argument("path", help="one bag directory, or a demonstrations directory (all of it)")
+    _add_json(show)
+    show.set_defaults(func=demos.cmd_show)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="peghole",
@@ -69,9 +101,12 @@ def build_parser() -> argparse.ArgumentParser:
     _add_json(bclf)
     bclf.set_defaults(func=commands.bench_classifier)
 
+    # peghole demos ...
+    _add_demos(sub)
+
     # peghole demo
     demo = sub.add_parser("demo", help="the guided tour on the simulated cell (what `make demo` runs)")
-    demo.add_argument("--trials", type=int, default=3, help="teaching episodes per shape")
+    demo.add_argument("--trials", type=int, default=2, help="teaching episodes per shape (real time, ~15 s each)")
     demo.add_argument("--seed", type=int, default=1)
     demo.add_argument("--out", default="runs/demo", help="run directory for the report")
     demo.set_defaults(func=commands.demo)
