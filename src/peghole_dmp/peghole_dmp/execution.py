@@ -1,0 +1,813 @@
+r"""Skill execution: DMP at 50 Hz -> Cartesian references -> admittance -> IK -> ruckig at 500 Hz.
+
+One code path for both runners. :class:`SkillExecutor` is a pure state machine fed one
+observation per command tick (time, measured joints, FT reading) that returns the joint
+setpoint and its velocity; :func:`run_skill_in_process` ticks it against the simulated cell
+directly (faster than real time, deterministic for a seed), and the skill-execution node feeds
+it from topics at 500 Hz (with the stamps of the joint state and wrench for the watchdog).
+
+Per tick (2 ms)::
+
+    safety.check_inputs (NaN/inf, stale stamps, |F|, |M|, joints, workspace)
+    DMP sample every 20 ms (DMPRunner.step), cubic Hermite between samples (positions and
+        velocities of the DMP: the references have continuous velocity)
+    references of the skill type (below)  ->  CartesianAdmittance.update(contact wrench)
+    inverse_kinematics (closest solution, guards)  ->  JointSmoother.update (ruckig)
+    safety.check_command (limits, step, following error, workspace)
+Any violation (or an IK failure, or :meth:`SkillExecutor.request_stop`) latches a stop that
+brings the arm to rest through ruckig (:meth:`JointSmoother.stop_step`), starting on the same
+tick: the stop latency is at most one command period after the offending sample arrives.
+
+Skill types (the paper's Table 1):
+
+``"hole_search"`` (tilt search, no change of position)
+    DMP state X = (rx, ry, rz): the TCP rotation relative to the orientation at the start of
+    the skill, as a rotation vector in the tool (body) frame, R_ref = R_start exp([X]),
+    as :mod:`peghole_dmp.rotations` defines it (``frame="body"``). Position: x, y stiff
+    around the start position; z force-controlled, the peg pressing down on the plate with
+    ``press_force`` (world -z). With ``start_on_contact`` (default) the executor first lowers
+    the peg under the same force control (speed capped) until the plate pushes back with
+    ``contact_force``; the DMP (and the step count) starts there.
+``"peg_insertion"`` (two-point contact)
+    DMP state X = (fx, fy, fz, rx, ry, rz): the force the peg exerts on the environment in the
+    world frame (N; pressing down is fz < 0), tracked by force control on all three axes
+    (zero stiffness), and the rotation relative to the reference orientation (default the
+    orientation at the start of the skill), tracked with rotational stiffness.
+
+Force convention (used by the DMP state, by :func:`measured_dmp_state` and for fitting DMPs
+to demonstrations): the force the *peg exerts on the environment*, world frame. The FT
+reading is the force the flange exerts on the tool; quasi-statically that is what the tool
+passes on to the environment, so F_world = R_sensor @ reading[:3]. Use
+:func:`measured_dmp_state` to turn recorded demonstrations into DMP states: the executor's
+logs use the same function, so fitting and execution agree by construction.
+
+Cost: about 90 us of CPU per tick on this machine (FK 5, contact wrench 9, admittance 21,
+IK 31, smoother 7 in pass-through / 40 when ruckig shapes, safety 18, the rest bookkeeping);
+the cell's two physics steps and FT sample cost about as much again, so an in-process rollout
+runs ~10x faster than real time on one core. The executor holds no global state and draws no
+random numbers: a seeded cell gives bit-identical logs.
+
+The 50 Hz log (:class:`ExecutionLog`) holds one row per DMP sample: time, joints, FT reading,
+TCP pose, the DMP set-point and the measured DMP state, and the paper's RL state (Table 1):
+F, M (the FT reading, sensor frame, as the HMMs see it) with R (hole search: the measured
+rotation) or P_z (insertion: TCP height, world). ``n_steps`` of the result is the number of
+50 Hz samples the skill ran (the paper's "execution time steps").
+"""
+from __future__ import annotations
+
+import math
+import time as _time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from peghole_dmp.admittance import (
+    AdmittanceGains,
+    CartesianAdmittance,
+    contact_wrench_at_tcp,
+    rotation_matrix_from_rotvec,
+    rotvec_from_rotation_matrix,
+)
+from peghole_dmp.dmp import DMP, DMPRunner, Rollout
+from peghole_dmp.kinematics import IKError, IKGuard, flange_transform, inverse_kinematics
+from peghole_dmp.rotations import quaternion_from_matrix
+from peghole_dmp.safety import SafetyLimits, SafetyMonitor
+from peghole_dmp.smoothing import JointLimits, JointSmoother, UR3_LIMITS
+
+__all__ = [
+    "SKILL_TYPES",
+    "SKILL_DIMS",
+    "ExecutionConfig",
+    "ExecutionLog",
+    "ExecutionResult",
+    "SkillExecutor",
+    "measured_dmp_state",
+    "run_skill_in_process",
+]
+
+SKILL_TYPES = ("hole_search", "peg_insertion")
+#: DMP dimensions per skill type (Table 1: rotation; force and rotation).
+SKILL_DIMS = {"hole_search": 3, "peg_insertion": 6}
+
+# Executor states.
+_INIT, _APPROACH, _RUNNING, _STOPPING, _DONE = "init", "approach", "running", "stopping", "done"
+
+#: Result statuses; ``success`` is True for the first two.
+STATUS_COMPLETED = "completed"  # the DMP horizon T was reached
+STATUS_STOP_REQUESTED = "stop_requested"  # the early stop signal (iPoWER's T~ < T), a cancel
+STATUS_SAFETY = "safety"  # a safety limit, an IK failure
+STATUS_NO_CONTACT = "no_contact"  # hole search: the plate was not found within the approach time
+STATUS_TIMEOUT = "timeout"  # the runner's max_time
+STATUS_PHYSICS = "physics_error"  # the simulation failed (in-process runner only)
+
+
+def _triple(value, name: str) -> np.ndarray:
+    array = np.asarray(value, dtype=float)
+    if array.ndim == 0:
+        array = np.full(3, float(array))
+    if array.shape != (3,) or not np.all(np.isfinite(array)) or np.any(array < 0.0):
+        raise ValueError(f"{name} must be 3 finite numbers >= 0, got {value!r}")
+    return array
+
+
+@dataclass(frozen=True)
+class ExecutionConfig:
+    """Settings of :class:`SkillExecutor`.
+
+    Attributes
+    ----------
+    command_period : float
+        Tick period (s); the DMP period (``dmp.dt``, 0.02 s) must be a whole multiple of it.
+    press_force : float
+        Hole search: force (N) the peg presses down on the plate with (world -z).
+    force_damping : float
+        Damping (N s/m) on the force-controlled axes (hole search z; insertion x, y, z);
+        free-space speed |f| / D (12.5 mm/s at 10 N, capped by ``approach_speed`` before
+        contact). Measured on the cell (6 degree tilt search, 10 N): 800 gives a press-force
+        standard deviation of 1.4 N, 2500 gives 4.2 N.
+    search_stiffness_xy : float
+    search_stiffness_xy : float
+        Hole search: stiffness (N/m) holding x and y at the start position.
+    search_rotational_stiffness : ndarray, shape (3,)
+        Hole search: rotational stiffness (N m/rad, world axes) toward the DMP rotation.
+    insertion_rotational_stiffness : ndarray, shape (3,)
+        Peg insertion: rotational stiffness toward the DMP rotation.
+    start_on_contact : bool
+        Hole search: lower the peg under force control until contact before starting the DMP.
+    contact_force : float
+        Hole search: the push-back (N) that counts as contact.
+    approach_speed : float
+        Hole search: speed cap (m/s) while approaching (a soft first contact).
+    approach_timeout : float
+        Hole search: give up (status "no_contact") after this long without contact (s).
+    wrench_filter : float
+        Weight in (0, 1] of the newest FT sample in a first-order filter (1 = no filter).
+        Default 0.5, a 2 ms smoothing (the teaching stand-in's): on the cell the contact
+        force alternates between the two physics steps of a tick, and without it the tilt
+        search bounces off the plate into the force limit (measured: 45-60 N trips with 1.0,
+        none with 0.5); more smoothing would add lag inside the contact loop.
+    gains : AdmittanceGains
+        Default: the freedrive gains with tilt damping 1.5 N m s/rad (0.6 lets a tilting peg
+        chatter on its edge: press-force std 2.2 N against 1.4 N).
+    phase_coupling : float
+        alpha_e of the DMP's phase stopping (0 = off), fed with the measured DMP state.
+    sensor_in_flange : ndarray, shape (4, 4)
+        FT sensor frame in the flange frame (identity: the FT300 frame as tool0_controller).
+    safety : SafetyLimits
+    joint_limits : JointLimits
+        Ruckig limits.
+    ik_guard : IKGuard
+        IK guards; ``max_joint_jump`` is per tick here (a larger jump is a branch switch).
+    """
+
+    command_period: float = 0.002
+    gains: AdmittanceGains = field(default_factory=lambda: AdmittanceGains(rotational_damping=np.array([1.5, 1.5, 0.3])))
+    press_force: float = 10.0
+    force_damping: float = 800.0
+    search_stiffness_xy: float = 2000.0
+    search_rotational_stiffness: np.ndarray = field(default_factory=lambda: np.array([12.0, 12.0, 2.0]))
+    insertion_rotational_stiffness: np.ndarray = field(default_factory=lambda: np.array([8.0, 8.0, 2.0]))
+    start_on_contact: bool = True
+    contact_force: float = 3.0
+    approach_speed: float = 0.005
+    approach_timeout: float = 5.0
+    wrench_filter: float = 0.5
+    phase_coupling: float = 0.0
+    sensor_in_flange: np.ndarray = field(default_factory=lambda: np.eye(4))
+    safety: SafetyLimits = field(default_factory=SafetyLimits)
+    joint_limits: JointLimits = field(default_factory=lambda: UR3_LIMITS)
+    ik_guard: IKGuard = field(default_factory=lambda: IKGuard(max_joint_jump=0.05))
+
+    def __post_init__(self):
+        for name, may_be_zero in (("command_period", False), ("press_force", True), ("force_damping", False),
+                                  ("search_stiffness_xy", True), ("contact_force", False),
+                                  ("approach_speed", False), ("approach_timeout", False)):
+            value = float(getattr(self, name))
+            if not math.isfinite(value) or value < 0.0 or (value == 0.0 and not may_be_zero):
+                raise ValueError(f"ExecutionConfig.{name} must be a finite number > 0"
+                                 f"{' (or 0)' if may_be_zero else ''}, got {value!r}")
+            object.__setattr__(self, name, value)
+        object.__setattr__(self, "search_rotational_stiffness",
+                           _triple(self.search_rotational_stiffness, "ExecutionConfig.search_rotational_stiffness"))
+        object.__setattr__(self, "insertion_rotational_stiffness",
+                           _triple(self.insertion_rotational_stiffness,
+                                   "ExecutionConfig.insertion_rotational_stiffness"))
+        alpha = float(self.wrench_filter)
+        if not 0.0 < alpha <= 1.0:
+            raise ValueError(f"ExecutionConfig.wrench_filter must be in (0, 1], got {self.wrench_filter!r}")
+        object.__setattr__(self, "wrench_filter", alpha)
+        sensor = np.asarray(self.sensor_in_flange, dtype=float)
+        if sensor.shape != (4, 4) or not np.all(np.isfinite(sensor)):
+            raise ValueError(f"ExecutionConfig.sensor_in_flange must be a finite (4, 4) transform, got {sensor.shape}")
+        object.__setattr__(self, "sensor_in_flange", sensor)
+
+
+@dataclass(frozen=True)
+class ExecutionLog:
+    """The 50 Hz log of one execution: row k is DMP sample k (t_k = k dt after the DMP start).
+
+    Attributes
+    ----------
+    skill_type : str
+    time : ndarray, shape (n,)
+        Tick time of the sample (the observation's t, s).
+    q : ndarray, shape (n, 6)
+        Measured joints (rad).
+    wrench : ndarray, shape (n, 6)
+        FT reading (sensor frame, N and N m).
+    tcp_position : ndarray, shape (n, 3)
+        TCP position from the measured joints (world, m).
+    tcp_quaternion : ndarray, shape (n, 4)
+        TCP orientation (w, x, y, z), world.
+    dmp_setpoint : ndarray, shape (n, n_dims)
+        The DMP's X(t_k).
+    dmp_measured : ndarray, shape (n, n_dims)
+        The measured counterpart (:func:`measured_dmp_state`).
+    """
+
+    skill_type: str
+    time: np.ndarray
+    q: np.ndarray
+    wrench: np.ndarray
+    tcp_position: np.ndarray
+    tcp_quaternion: np.ndarray
+    dmp_setpoint: np.ndarray
+    dmp_measured: np.ndarray
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.time.shape[0])
+
+    @property
+    def rl_state(self) -> np.ndarray:
+        """The paper's RL state (Table 1).
+
+        Returns
+        -------
+        state : ndarray, shape (n, 9) for hole search, (n, 7) for insertion
+            (fx, fy, fz, mx, my, mz, rx, ry, rz) with F, M the FT reading (sensor frame) and R
+            the measured rotation relative to the reference; or (fx, ..., mz, p_z) with p_z the
+            TCP height (world, m).
+        """
+        if self.skill_type == "hole_search":
+            return np.hstack([self.wrench, self.dmp_measured])
+        return np.hstack([self.wrench, self.tcp_position[:, 2:3]])
+
+    def as_arrays(self) -> dict:
+        """Plain dict of the arrays (for npz files), with ``rl_state``."""
+        return {
+            "time": self.time, "q": self.q, "wrench": self.wrench, "tcp_position": self.tcp_position,
+            "tcp_quaternion": self.tcp_quaternion, "dmp_setpoint": self.dmp_setpoint,
+            "dmp_measured": self.dmp_measured, "rl_state": self.rl_state,
+        }
+
+
+@dataclass(frozen=True)
+class ExecutionResult:
+    """Outcome of one skill execution.
+
+    Attributes
+    ----------
+    skill_type : str
+    status : str
+        "completed", "stop_requested", "safety", "no_contact", "timeout" or "physics_error".
+    reason : str
+        Human-readable detail (the safety violation, ...).
+    n_steps : int
+        50 Hz DMP samples executed (the paper's execution time steps; 0 if the DMP never
+        started).
+    duration : float
+        Seconds from the DMP start to its last sample.
+    stop_time : float or None
+        Tick time at which the stop began (None if it never did).
+    rest_time : float or None
+        Tick time at which the arm came to rest.
+    ticks : int
+        Command ticks processed.
+    log : ExecutionLog
+    rollout : Rollout or None
+        The DMP samples (phase, basis activations, exploration) for PoWER; None if the DMP
+        never started.
+    """
+
+    skill_type: str
+    status: str
+    reason: str
+    n_steps: int
+    duration: float
+    stop_time: float | None
+    rest_time: float | None
+    ticks: int
+    log: ExecutionLog
+    rollout: Rollout | None
+
+    @property
+    def success(self) -> bool:
+        """True when the skill ran to its end or was stopped on request (not a fault)."""
+        return self.status in (STATUS_COMPLETED, STATUS_STOP_REQUESTED)
+
+
+def measured_dmp_state(skill_type: str, rotation, wrench, sensor_rotation, reference_rotation) -> np.ndarray:
+    """The DMP state of a measured configuration (for logs, phase coupling and DMP fitting).
+
+    Parameters
+    ----------
+    skill_type : {"hole_search", "peg_insertion"}
+    rotation : ndarray, shape (3, 3)
+        TCP orientation (world).
+    wrench : ndarray, shape (6,)
+        FT reading (sensor frame).
+    sensor_rotation : ndarray, shape (3, 3)
+        Sensor orientation (world).
+    reference_rotation : ndarray, shape (3, 3)
+        The skill's reference orientation (world; usually the TCP orientation at the skill start).
+
+    Returns
+    -------
+    state : ndarray, shape (3,) or (6,)
+        Hole search: rotation vector of R_ref^T R (tool frame). Insertion: the force the peg
+        exerts on the environment (world, R_sensor @ F_reading) followed by that rotation.
+    """
+    if skill_type not in SKILL_TYPES:
+        raise ValueError(f"skill_type must be one of {SKILL_TYPES}, got {skill_type!r}")
+    relative = rotvec_from_rotation_matrix(reference_rotation.T @ rotation)
+    if skill_type == "hole_search":
+        return relative
+    force = sensor_rotation @ np.asarray(wrench, dtype=float)[:3]
+    return np.concatenate([force, relative])
+
+
+class SkillExecutor:
+    """Executes one skill, one command tick at a time (see the module docstring).
+
+    Parameters
+    ----------
+    skill_type : {"hole_search", "peg_insertion"}
+    dmp : DMP
+        Fitted, with ``n_dims`` 3 (hole search) or 6 (insertion).
+    tcp : ndarray, shape (4, 4)
+        TCP (peg tip) in the flange frame.
+    n_steps : int, optional
+        Horizon T (50 Hz samples); default the DMP's. The DMP's tau follows (time scaling).
+    goal : array-like, shape (n_dims,), optional
+        Target X^g; default the DMP's.
+    start : array-like, shape (n_dims,), optional
+        X0; default: the measured rotation relative to the reference (zero with the default
+        reference) and, for insertion, the DMP's fitted start force.
+    exploration : array-like, shape (n_dims, n_weights) or (T, n_dims, n_weights), optional
+        PoWER's eps on the weights (passed to :class:`DMPRunner`).
+    rotation_reference : ndarray, shape (3, 3), optional
+        Reference orientation (world) of the rotation state; default the TCP orientation when
+        the DMP starts.
+    config : ExecutionConfig, optional
+    initial_command : array-like, shape (6,), optional
+        The joint setpoint in force before the skill (default: the first measured joints).
+
+    Attributes
+    ----------
+    state : str
+        "init", "approach", "running", "stopping" or "done".
+    done : bool
+    ticks : int
+    """
+
+    def __init__(
+        self,
+        skill_type: str,
+        dmp: DMP,
+        tcp,
+        *,
+        n_steps: int | None = None,
+        goal=None,
+        start=None,
+        exploration=None,
+        rotation_reference=None,
+        config: ExecutionConfig | None = None,
+        initial_command=None,
+    ):
+        if skill_type not in SKILL_TYPES:
+            raise ValueError(f"skill_type must be one of {SKILL_TYPES}, got {skill_type!r}")
+        if not isinstance(dmp, DMP) or not dmp.is_fitted:
+            raise ValueError("dmp must be a fitted peghole_dmp.DMP")
+        if dmp.n_dims != SKILL_DIMS[skill_type]:
+            raise ValueError(
+                f"a {skill_type} DMP has n_dims = {SKILL_DIMS[skill_type]}, got n_dims = {dmp.n_dims}"
+            )
+        tcp = np.asarray(tcp, dtype=float)
+        if tcp.shape != (4, 4) or not np.all(np.isfinite(tcp)):
+            raise ValueError(f"tcp must be a finite (4, 4) transform, got shape {tcp.shape}")
+        self.skill_type = skill_type
+        self.dmp = dmp
+        self.tcp = tcp.copy()
+        self.config = config or ExecutionConfig()
+        cfg = self.config
+        ratio = dmp.dt / cfg.command_period
+        self._ticks_per_sample = int(round(ratio))
+        if self._ticks_per_sample < 1 or abs(ratio - self._ticks_per_sample) > 1e-9:
+            raise ValueError(
+                f"the DMP period {dmp.dt} s must be a whole multiple of the command period {cfg.command_period} s"
+            )
+        self._runner_args = dict(n_steps=n_steps, goal=goal, exploration=exploration,
+                                 phase_coupling=cfg.phase_coupling)
+        self._start_override = None if start is None else np.asarray(start, dtype=float)
+        if self._start_override is not None and self._start_override.shape != (dmp.n_dims,):
+            raise ValueError(f"start must have shape (n_dims,) = ({dmp.n_dims},), got {self._start_override.shape}")
+        # Validate the runner arguments now (shapes of goal and exploration), not mid-skill.
+        DMPRunner(dmp, n_steps, goal=goal, exploration=exploration)
+        if rotation_reference is not None:
+            rotation_reference = np.asarray(rotation_reference, dtype=float)
+            if rotation_reference.shape != (3, 3) or not np.all(np.isfinite(rotation_reference)):
+                raise ValueError(f"rotation_reference must be a finite (3, 3) matrix, got {rotation_reference.shape}")
+        self._rotation_reference = rotation_reference
+        self._initial_command = None if initial_command is None else np.asarray(initial_command, dtype=float)
+
+        self.safety = SafetyMonitor(cfg.safety)
+        self.admittance: CartesianAdmittance | None = None
+        self.smoother: JointSmoother | None = None
+        self.runner: DMPRunner | None = None
+        self.state = _INIT
+        self.ticks = 0
+        self._status = ""
+        self._reason = ""
+        self._stop_request: str | None = None
+        self._stop_time: float | None = None
+        self._rest_time: float | None = None
+        self._approach_start = 0.0
+        self._log: dict[str, list] = {k: [] for k in ("time", "q", "wrench", "tcp_position", "tcp_rotation",
+                                                          "dmp_setpoint", "dmp_measured")}
+        self._filtered_wrench: np.ndarray | None = None
+        self._previous_command: np.ndarray | None = None
+        self._ik_reference: np.ndarray | None = None
+        self.tick_seconds = 0.0  # wall time spent in tick() (for the per-tick cost)
+
+        n = dmp.n_dims
+        self._sensor_at_flange = bool(np.array_equal(cfg.sensor_in_flange, np.eye(4)))
+        if skill_type == "hole_search":
+            self._stiffness = np.array([cfg.search_stiffness_xy, cfg.search_stiffness_xy, 0.0])
+            self._rotational_stiffness = cfg.search_rotational_stiffness
+            self._press = np.array([0.0, 0.0, -cfg.press_force])
+            self._damping = cfg.gains.damping.copy()
+            self._damping[2] = cfg.force_damping
+        else:
+            self._stiffness = np.zeros(3)
+            self._damping = np.full(3, cfg.force_damping)
+            self._rotational_stiffness = cfg.insertion_rotational_stiffness
+            self._press = None
+        self._hermite = np.zeros((4, n))
+
+    # ------------------------------------------------------------------ public API
+    @property
+    def done(self) -> bool:
+        return self.state == _DONE
+
+    @property
+    def stopping(self) -> bool:
+        return self.state in (_STOPPING, _DONE)
+
+    @property
+    def running(self) -> bool:
+        """True while the DMP is being executed."""
+        return self.state == _RUNNING
+
+    @property
+    def command_period(self) -> float:
+        return self.config.command_period
+
+    @property
+    def n_steps_done(self) -> int:
+        """DMP samples executed so far."""
+        return len(self._log["time"])
+
+    def request_stop(self, reason: str = "stop requested", status: str = STATUS_STOP_REQUESTED) -> None:
+        """Ask for an early stop (iPoWER's stop signal, a cancel): the next tick starts
+        braking through ruckig. Ignored once a stop is under way."""
+        if self._stop_request is None and not self.stopping:
+            self._stop_request = (status, reason)
+
+    def abort(self, status: str, reason: str) -> None:
+        """End immediately without further commands (the plant failed, e.g. a physics error)."""
+        if self.state != _DONE:
+            self._status, self._reason = status, reason
+            self.state = _DONE
+
+    def tick(self, t: float, q, wrench, q_stamp: float | None = None, wrench_stamp: float | None = None):
+        """Process one observation and return the command for this tick.
+
+        Parameters
+        ----------
+        t : float
+            Time of the tick (s, any monotonic clock; the cell's time in process).
+        q : ndarray, shape (6,)
+            Measured joint positions (rad).
+        wrench : ndarray, shape (6,)
+            FT reading (sensor frame, payload-compensated, tared).
+        q_stamp, wrench_stamp : float, optional
+            Measurement times, for the stale-input watchdog; default ``t``.
+
+        Returns
+        -------
+        position : ndarray, shape (6,)
+            Joint setpoint (rad). Do not modify (it may be the executor's own array).
+        velocity : ndarray, shape (6,)
+            Setpoint velocity (rad/s), the servo's feed-forward.
+
+        Raises
+        ------
+        ValueError
+            Only if the very first observation is unusable (non-finite joints) and no
+            ``initial_command`` was given: there is then no setpoint that is safe to send.
+            Any later bad input stops the arm through ruckig instead.
+        """
+        started = _time.perf_counter()
+        try:
+            return self._tick(t, q, wrench, q_stamp, wrench_stamp)
+        finally:
+            self.ticks += 1
+            self.tick_seconds += _time.perf_counter() - started
+
+    def result(self) -> ExecutionResult:
+        """The outcome (call when :attr:`done`; before that it reports the state so far)."""
+        log = self._log
+        n = len(log["time"])
+        n_dims = self.dmp.n_dims
+        rotations = np.array(log["tcp_rotation"]) if n else np.zeros((0, 3, 3))
+        execution_log = ExecutionLog(
+            skill_type=self.skill_type,
+            time=np.array(log["time"], dtype=float),
+            q=np.array(log["q"]).reshape(n, 6),
+            wrench=np.array(log["wrench"]).reshape(n, 6),
+            tcp_position=np.array(log["tcp_position"]).reshape(n, 3),
+            tcp_quaternion=quaternion_from_matrix(rotations) if n else np.zeros((0, 4)),
+            dmp_setpoint=np.array(log["dmp_setpoint"]).reshape(n, n_dims),
+            dmp_measured=np.array(log["dmp_measured"]).reshape(n, n_dims),
+        )
+        rollout = None
+        if self.runner is not None:
+            rollout = self.runner.result(stopped_early=not self.runner.done)
+            if rollout.n_steps > n:
+                # The runner is one sample ahead (the target of the interpolation in progress):
+                # keep the samples actually executed, aligned with the log rows.
+                rollout = replace(rollout, **{name: getattr(rollout, name)[:n] for name in (
+                    "times", "positions", "velocities", "accelerations", "phase", "activations",
+                    "features", "exploration")})
+        status = self._status or ("" if self.done else self.state)
+        duration = (n - 1) * self.dmp.dt if n else 0.0
+        return ExecutionResult(self.skill_type, status, self._reason, n, duration, self._stop_time,
+                               self._rest_time, self.ticks, execution_log, rollout)
+
+    # ------------------------------------------------------------------ internals
+    def _begin(self, t: float, q: np.ndarray) -> None:
+        """First tick: initialise the admittance, the smoother and (maybe) the DMP."""
+        T = flange_transform(q) @ self.tcp
+        self.admittance = CartesianAdmittance(T[:3, 3], T[:3, :3], self.config.gains)
+        command = q if self._initial_command is None else self._initial_command
+        self.smoother = JointSmoother(command, self.config.joint_limits, self.config.command_period)
+        self._previous_command = self.smoother.position.copy()
+        self._ik_reference = np.array(command, dtype=float)
+        self._hold_position = T[:3, 3].copy()
+        self._hold_rotation = T[:3, :3].copy()
+        if self.skill_type == "hole_search" and self.config.start_on_contact:
+            self.state = _APPROACH
+            self._approach_start = t
+        else:
+            self._start_dmp(T)
+
+    def _start_dmp(self, T_tcp: np.ndarray) -> None:
+        """Start the DMP at the current (commanded) pose."""
+        adm = self.admittance
+        # Hold the position and orientation the DMP starts from (the commanded pose, which
+        # the stiff servo tracks to within its small error).
+        self._hold_position = adm.position.copy()
+        self._hold_rotation = adm.rotation.copy()
+        self._reference = (self._hold_rotation if self._rotation_reference is None
+                           else self._rotation_reference)
+        if self._start_override is not None:
+            start = self._start_override
+        else:
+            relative = rotvec_from_rotation_matrix(self._reference.T @ adm.rotation)
+            if self.skill_type == "hole_search":
+                start = relative
+            else:
+                start = np.concatenate([self.dmp.start_[:3], relative])
+        args = self._runner_args
+        self.runner = DMPRunner(self.dmp, args["n_steps"], start=start, goal=args["goal"],
+                                exploration=args["exploration"], phase_coupling=args["phase_coupling"])
+        self._sample_position = self.runner.position.copy()
+        self._sample_velocity = self.runner.velocity.copy()
+        self._run_tick = 0
+        self.state = _RUNNING
+
+    def _begin_stop(self, t: float, status: str, reason: str) -> None:
+        if self.stopping:
+            return
+        self._status, self._reason = status, reason
+        self._stop_time = t
+        self.state = _STOPPING
+
+    def _stop_command(self, t: float):
+        position, velocity = self.smoother.stop_step()
+        if self.smoother.at_rest:
+            self.state = _DONE
+            self._rest_time = t
+        self._previous_command = position
+        return position, velocity
+
+    def _advance_dmp(self, t, q, wrench, T_flange, T_tcp, sensor_rotation) -> bool:
+        """At a 50 Hz sample tick: log sample k and step the DMP. False when it has ended."""
+        runner = self.runner
+        measured = measured_dmp_state(self.skill_type, T_tcp[:3, :3], wrench, sensor_rotation, self._reference)
+        log = self._log
+        log["time"].append(float(t))
+        log["q"].append(q.copy())
+        log["wrench"].append(np.array(wrench, dtype=float))
+        log["tcp_position"].append(T_tcp[:3, 3].copy())
+        log["tcp_rotation"].append(T_tcp[:3, :3].copy())
+        log["dmp_setpoint"].append(runner.position.copy())
+        log["dmp_measured"].append(measured)
+        if runner.done:
+            return False
+        x0, v0 = runner.position.copy(), runner.velocity.copy()
+        runner.step(measured if runner.phase_coupling > 0.0 else None)
+        x1, v1 = runner.position, runner.velocity
+        # Cubic Hermite on s in [0, 1] over one DMP period h: p(s) = c0 + c1 s + c2 s^2 + c3 s^3.
+        h = self.dmp.dt
+        m0, m1 = h * v0, h * v1
+        delta = x1 - x0
+        c = self._hermite
+        c[0] = x0
+        c[1] = m0
+        c[2] = 3.0 * delta - 2.0 * m0 - m1
+        c[3] = -2.0 * delta + m0 + m1
+        return True
+
+    def _tick(self, t, q, wrench, q_stamp, wrench_stamp):
+        if self.state == _DONE:
+            return self.smoother.hold() if self.smoother is not None else (np.asarray(q, dtype=float), np.zeros(6))
+        q = np.asarray(q, dtype=float)
+        wrench = np.asarray(wrench, dtype=float)
+        ok, reason = self.safety.check_inputs(t, q, wrench,
+                                              t if q_stamp is None else q_stamp,
+                                              t if wrench_stamp is None else wrench_stamp)
+        if self.state == _INIT:
+            if not ok:
+                # Never started, nothing moved: hold the setpoint in force (the initial command,
+                # else the measured joints). With neither finite there is nothing safe to send.
+                self.abort(STATUS_SAFETY, reason)
+                if self._initial_command is not None:
+                    hold = self._initial_command
+                elif q.shape == (6,) and np.all(np.isfinite(q)):
+                    hold = q
+                else:
+                    raise ValueError(f"{reason}, and no finite joint state or initial_command to hold")
+                self.smoother = JointSmoother(hold, self.config.joint_limits, self.config.command_period)
+                return self.smoother.hold()
+            self._begin(t, q)
+        if not ok:
+            self._begin_stop(t, STATUS_SAFETY, reason)
+        elif self._stop_request is not None and not self.stopping:
+            self._begin_stop(t, *self._stop_request)
+        if self.state == _STOPPING:
+            return self._stop_command(t)
+
+        cfg = self.config
+        T_flange = flange_transform(q)
+        T_tcp = T_flange @ self.tcp
+        ok, reason = self.safety.check_workspace(t, T_tcp[:3, 3], "measured TCP")
+        if not ok:
+            self._begin_stop(t, STATUS_SAFETY, reason)
+            return self._stop_command(t)
+        sensor = T_flange if self._sensor_at_flange else T_flange @ cfg.sensor_in_flange
+        if cfg.wrench_filter < 1.0:
+            if self._filtered_wrench is None:
+                self._filtered_wrench = wrench.copy()
+            else:
+                self._filtered_wrench += cfg.wrench_filter * (wrench - self._filtered_wrench)
+            used_wrench = self._filtered_wrench
+        else:
+            used_wrench = wrench
+        sensor_rotation = sensor[:3, :3]
+        contact_force, contact_moment = contact_wrench_at_tcp(used_wrench, sensor_rotation, sensor[:3, 3],
+                                                              T_tcp[:3, 3])
+        adm = self.admittance
+        max_speed = None
+        if self.state == _APPROACH:
+            # The plate pushes back up (world +z) with the force the peg presses with.
+            if contact_force[2] >= cfg.contact_force:
+                self._start_dmp(T_tcp)
+            elif t - self._approach_start > cfg.approach_timeout:
+                self._begin_stop(t, STATUS_NO_CONTACT,
+                                 f"no contact within {cfg.approach_timeout:.1f} s of approach")
+                return self._stop_command(t)
+            else:
+                max_speed = cfg.approach_speed
+                reference_rotation = self._hold_rotation
+                exerted = self._press
+        if self.state == _RUNNING:
+            phase_tick = self._run_tick % self._ticks_per_sample
+            if phase_tick == 0 and not self._advance_dmp(t, q, wrench, T_flange, T_tcp, sensor_rotation):
+                self._begin_stop(t, STATUS_COMPLETED, f"DMP horizon of {self.runner.n_steps} samples reached")
+                return self._stop_command(t)
+            self._run_tick += 1
+            s = phase_tick / self._ticks_per_sample
+            c = self._hermite
+            x = c[0] + s * (c[1] + s * (c[2] + s * c[3]))
+            if self.skill_type == "hole_search":
+                reference_rotation = self._reference @ rotation_matrix_from_rotvec(x)
+                exerted = self._press
+            else:
+                reference_rotation = self._reference @ rotation_matrix_from_rotvec(x[3:])
+                exerted = x[:3]
+
+        adm.update(cfg.command_period, self._hold_position, reference_rotation, contact_force, contact_moment,
+                   exerted, None, stiffness=self._stiffness, rotational_stiffness=self._rotational_stiffness,
+                   damping=self._damping, max_speed=max_speed)
+        try:
+            q_target = inverse_kinematics(adm.pose_matrix(), self._ik_reference, self.tcp, guard=cfg.ik_guard)
+        except IKError as error:
+            self.safety.trip(f"IK: {error}", t)
+            self._begin_stop(t, STATUS_SAFETY, f"IK: {error}")
+            return self._stop_command(t)
+        self._ik_reference = q_target
+        smoother = self.smoother
+        saved = smoother.snapshot()
+        position, velocity = smoother.update(q_target)
+        ok, reason = self.safety.check_command(t, position, self._previous_command, q, adm.position)
+        if not ok:
+            # Brake from the state before this (rejected) setpoint.
+            smoother.restore(saved)
+            self._begin_stop(t, STATUS_SAFETY, reason)
+            return self._stop_command(t)
+        self._previous_command = position
+        return position, velocity
+
+
+def run_skill_in_process(
+    cell,
+    executor: SkillExecutor,
+    max_time: float,
+    *,
+    stop_condition: Callable[[object, SkillExecutor], bool] | None = None,
+    on_tick: Callable[[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray], None] | None = None,
+) -> ExecutionResult:
+    """Run a skill against the simulated cell in this process, faster than real time.
+
+    Each tick reads the joints and the FT reading at the cell's time, calls
+    :meth:`SkillExecutor.tick`, sends the setpoint (with velocity feed-forward) and advances
+    the physics by one command period. Deterministic for a seeded cell.
+
+    Parameters
+    ----------
+    cell : peghole_sim_bridge.cell.Cell
+        Anything with ``time``, ``dt``, ``joint_positions()``, ``wrench()``,
+        ``command_joint_positions(q, qd)`` and ``step(n)``.
+    executor : SkillExecutor
+        A fresh executor (state "init").
+    max_time : float
+        Seconds of simulated time after which a stop is requested (status "timeout").
+    stop_condition : callable(cell, executor) -> bool, optional
+        Checked every tick while the DMP runs; True requests the early stop (status
+        "stop_requested"), e.g. the peg reached the hole's bottom.
+    on_tick : callable(t, q, wrench, q_command, qd_command), optional
+        Observer called every tick (tests, benchmarks).
+
+    Returns
+    -------
+    result : ExecutionResult
+        A physics failure (a RuntimeError from ``cell.step``, e.g. PhysicsError) ends the run
+        with status "physics_error".
+    """
+    if executor.state != _INIT:
+        raise ValueError(f"the executor must be fresh (state 'init'), got state {executor.state!r}")
+    max_time = float(max_time)
+    if not math.isfinite(max_time) or max_time <= 0.0:
+        raise ValueError(f"max_time must be a positive number of seconds, got {max_time!r}")
+    steps = int(round(executor.command_period / cell.dt))
+    if steps < 1 or abs(steps * cell.dt - executor.command_period) > 1e-9:
+        raise ValueError(f"the command period {executor.command_period} s is not a multiple of the "
+                         f"physics step {cell.dt} s")
+    t_start = cell.time
+    # The stop after a timeout is bounded by the stopping time; allow that much beyond max_time.
+    hard_limit = max_time + 2.0
+    while not executor.done:
+        t = cell.time
+        elapsed = t - t_start
+        if elapsed > max_time:
+            executor.request_stop(f"max_time {max_time:.2f} s reached", STATUS_TIMEOUT)
+            if elapsed > hard_limit:
+                executor.abort(STATUS_TIMEOUT, f"did not come to rest within {hard_limit:.1f} s")
+                break
+        elif stop_condition is not None and executor.running and stop_condition(cell, executor):
+            executor.request_stop("stop condition met")
+        q = cell.joint_positions()
+        wrench = cell.wrench()
+        q_command, qd_command = executor.tick(t, q, wrench)
+        cell.command_joint_positions(q_command, qd_command)
+        if on_tick is not None:
+            on_tick(t, q, wrench, q_command, qd_command)
+        try:
+            cell.step(steps)
+        except RuntimeError as error:
+            executor.abort(STATUS_PHYSICS, str(error))
+            break
+    return executor.result()

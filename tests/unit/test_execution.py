@@ -1,0 +1,209 @@
+"""Skill executor against the real simulated cell (in process): tilt, force, stops, determinism."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from peghole_dmp.dmp import DMP
+from peghole_dmp.execution import (
+    ExecutionConfig,
+    SkillExecutor,
+    measured_dmp_state,
+    run_skill_in_process,
+)
+from peghole_dmp.safety import SafetyLimits
+
+cell_module = pytest.importorskip("peghole_sim_bridge.cell")
+
+TILT = np.radians(6.0)
+SEARCH_STEPS = 100  # 2 s at 50 Hz: tilt and return in 1.2 s, then hold
+OFFSET = (0.0, 0.025)  # the peg on the plate beside the hole (clear of its edge)
+
+
+def _tilt_profile(n=SEARCH_STEPS):
+    t = np.arange(n) * 0.02
+    s = np.clip(t / 1.2, 0.0, 1.0)
+    profile = np.zeros((n, 3))
+    profile[:, 0] = TILT * np.sin(np.pi * s) ** 2
+    return profile
+
+
+@pytest.fixture(scope="module")
+def tilt_dmp():
+    return DMP(3, 25).fit(_tilt_profile())
+
+
+@pytest.fixture(scope="module")
+def cell():
+    # Start 3 mm above the plate so the approach is short.
+    return cell_module.Cell(cell_module.CellConfig(start_height_m=0.003))
+
+
+def _search(cell, dmp, seed=3, config=None, **kwargs):
+    cell.reset("rect", seed=seed, start_offset_xy=OFFSET)
+    executor = SkillExecutor("hole_search", dmp, cell.tcp_transform, config=config)
+    return executor, run_skill_in_process(cell, executor, 5.0, **kwargs)
+
+
+def test_hole_search_tilts_as_commanded_and_presses_with_the_desired_force(cell, tilt_dmp):
+    executor, result = _search(cell, tilt_dmp)
+    assert result.status == "completed" and result.success, result.reason
+    assert result.n_steps == SEARCH_STEPS
+    log = result.log
+    assert log.rl_state.shape == (SEARCH_STEPS, 9)
+    assert log.q.shape == (SEARCH_STEPS, 6) and log.tcp_quaternion.shape == (SEARCH_STEPS, 4)
+    measured, setpoint = log.dmp_measured, log.dmp_setpoint
+    assert np.allclose(setpoint, tilt_dmp.rollout().positions, atol=1e-9)  # the DMP, unchanged
+    # The commanded tilt is reached: peak within 0.5 deg, back within 0.3 deg, no other axis.
+    assert abs(measured[:, 0].max() - TILT) < np.radians(0.5)
+    assert np.abs(measured[-25:, 0]).max() < np.radians(0.3)
+    assert np.abs(measured[:, 1:]).max() < np.radians(0.5)
+    # Pressing with the desired 10 N in steady state (the hold after the tilt).
+    assert abs(log.wrench[-25:, 2].mean() - 10.0) < 1.0
+    # Position held (tilt search without changing position).
+    drift = np.abs(log.tcp_position[:, :2] - log.tcp_position[0, :2]).max()
+    assert drift < 0.5e-3
+    assert np.max(np.linalg.norm(log.wrench[:, :3], axis=1)) < 25.0
+    assert result.rollout.n_steps == SEARCH_STEPS
+
+
+def test_force_limit_violation_stops_within_one_command_period(cell, tilt_dmp):
+    ticks = []
+    config = ExecutionConfig(press_force=20.0, safety=SafetyLimits(max_force=15.0))
+    cell.reset("rect", seed=3, start_offset_xy=OFFSET)
+    executor = SkillExecutor("hole_search", tilt_dmp, cell.tcp_transform, config=config)
+    result = run_skill_in_process(
+        cell, executor, 5.0, on_tick=lambda t, q, w, qc, qd: ticks.append((t, np.linalg.norm(w[:3]), executor.state)))
+    assert result.status == "safety" and "force limit" in result.reason and not result.success
+    first_violation = next(t for t, force, _ in ticks if force > 15.0)
+    # The tick that sees the violating sample already commands the ruckig stop.
+    assert result.stop_time - first_violation <= 0.002 + 1e-9
+    state_at_violation = next(state for t, _, state in ticks if t == first_violation)
+    assert state_at_violation in ("stopping", "done")
+    assert result.rest_time - result.stop_time < 0.05
+
+
+def test_same_seed_gives_bit_identical_logs(cell, tilt_dmp):
+    runs = [_search(cell, tilt_dmp, seed=5)[1] for _ in range(2)]
+    a, b = (run.log.as_arrays() for run in runs)
+    for key in a:
+        assert np.array_equal(a[key], b[key]), key
+    assert runs[0].n_steps == runs[1].n_steps and runs[0].status == runs[1].status
+
+
+def test_stop_condition_ends_early_through_a_ruckig_stop(cell, tilt_dmp):
+    executor, result = _search(cell, tilt_dmp, stop_condition=lambda c, ex: ex.n_steps_done >= 30)
+    assert result.status == "stop_requested" and result.success
+    assert result.n_steps == 30 and result.rollout.n_steps == 30 and result.rollout.stopped_early
+    assert executor.smoother.at_rest
+
+
+def test_peg_insertion_tracks_the_desired_force(cell, tilt_dmp):
+    cell.reset("rect", seed=3, start_offset_xy=OFFSET)
+    search = SkillExecutor("hole_search", tilt_dmp, cell.tcp_transform, n_steps=10)
+    assert run_skill_in_process(cell, search, 3.0).status == "completed"
+    n = 50
+    profile = np.zeros((n, 6))
+    profile[:, 2] = -8.0 + 0.5 * np.sin(np.pi * np.arange(n) / (n - 1))  # push down 7.5-8 N
+    force_dmp = DMP(6, 10).fit(profile)
+    exploration = np.zeros((6, 10))
+    insertion = SkillExecutor("peg_insertion", force_dmp, cell.tcp_transform, exploration=exploration,
+                              initial_command=cell.last_command)
+    result = run_skill_in_process(cell, insertion, 3.0)
+    assert result.status == "completed", result.reason
+    log = result.log
+    assert log.rl_state.shape == (n, 7)
+    error = log.dmp_measured[-20:, 2] - log.dmp_setpoint[-20:, 2]
+    assert abs(error.mean()) < 1.0
+    assert np.abs(log.dmp_measured[-20:, 3:]).max() < np.radians(1.0)  # rotation held
+    assert np.array_equal(result.rollout.exploration[0], exploration)
+
+
+def test_stale_and_non_finite_inputs_stop_the_arm(cell, tilt_dmp):
+    cell.reset("rect", seed=3, start_offset_xy=OFFSET)
+    q, w = cell.joint_positions(), cell.wrench()
+    executor = SkillExecutor("hole_search", tilt_dmp, cell.tcp_transform)
+    executor.tick(0.0, q, w)
+    executor.tick(0.002, q, w)
+    assert executor.state == "approach"
+    executor.tick(0.1, q, w, q_stamp=0.1, wrench_stamp=0.004)  # the wrench stream froze
+    assert executor.stopping and "stale wrench" in executor.result().reason
+    executor = SkillExecutor("hole_search", tilt_dmp, cell.tcp_transform)
+    executor.tick(0.0, q, w)
+    bad = w.copy()
+    bad[4] = np.nan
+    position, velocity = executor.tick(0.002, q, bad)
+    assert np.all(np.isfinite(position)) and executor.stopping
+    assert "non-finite wrench" in executor.result().reason
+
+
+def test_changed_length_replays_the_tilt_faster(cell, tilt_dmp):
+    cell.reset("rect", seed=3, start_offset_xy=OFFSET)
+    executor = SkillExecutor("hole_search", tilt_dmp, cell.tcp_transform, n_steps=60,
+                             goal=np.zeros(3))
+    result = run_skill_in_process(cell, executor, 5.0)
+    assert result.status == "completed" and result.n_steps == 60
+    assert np.allclose(result.log.dmp_setpoint, tilt_dmp.rollout(60, goal=np.zeros(3)).positions, atol=1e-9)
+    assert abs(result.log.dmp_measured[:, 0].max() - TILT) < np.radians(1.0)
+
+
+class _FailingCell:
+    """A stand-in plant whose physics fails after a few steps (as PhysicsError would)."""
+
+    dt = 0.001
+
+    def __init__(self, q, fail_after):
+        self.q, self.time, self.fail_after, self.commands = q, 0.0, fail_after, 0
+
+    def joint_positions(self):
+        return self.q.copy()
+
+    def wrench(self):
+        return np.zeros(6)
+
+    def command_joint_positions(self, q, qd=None):
+        self.commands += 1
+
+    def step(self, n=1):
+        self.time += n * self.dt
+        if self.commands >= self.fail_after:
+            raise RuntimeError("peg penetrates the plate")
+
+
+def test_runner_reports_physics_errors_and_timeouts(tilt_dmp):
+    q0 = np.array([np.pi, -1.3, 1.6, -1.87, -1.57, 0.0])  # flange at (0.35, 0.11, 0.24) m, in the box
+    executor = SkillExecutor("hole_search", tilt_dmp, np.eye(4))
+    result = run_skill_in_process(_FailingCell(q0, 5), executor, 1.0)
+    assert result.status == "physics_error" and "penetrates" in result.reason and not result.success
+    # A plant that never pushes back: the approach finds no contact, then the runner's max_time.
+    executor = SkillExecutor("hole_search", tilt_dmp, np.eye(4), config=ExecutionConfig(approach_timeout=10.0))
+    result = run_skill_in_process(_FailingCell(q0, 10**9), executor, 0.05)
+    assert result.status == "timeout" and result.n_steps == 0
+    with pytest.raises(ValueError, match="fresh"):
+        run_skill_in_process(_FailingCell(q0, 10**9), executor, 0.05)
+
+
+def test_unusable_first_observation_holds_the_initial_command_or_raises(tilt_dmp):
+    q0 = np.array([0.0, -1.3, 1.6, -1.87, -1.57, 0.0])
+    bad_q = q0.copy()
+    bad_q[1] = np.inf
+    executor = SkillExecutor("hole_search", tilt_dmp, np.eye(4), initial_command=q0)
+    position, velocity = executor.tick(0.0, bad_q, np.zeros(6))
+    assert np.array_equal(position, q0) and not np.any(velocity) and executor.done
+    assert executor.result().status == "safety"
+    with pytest.raises(ValueError, match="initial_command"):
+        SkillExecutor("hole_search", tilt_dmp, np.eye(4)).tick(0.0, bad_q, np.zeros(6))
+
+
+def test_measured_state_convention_and_validation(tilt_dmp):
+    R_down = np.diag([1.0, -1.0, -1.0])
+    state = measured_dmp_state("peg_insertion", R_down, np.array([0.0, 0.0, 10.0, 0, 0, 0]), R_down, R_down)
+    assert np.allclose(state, [0.0, 0.0, -10.0, 0.0, 0.0, 0.0])  # pressing down: fz < 0 (world)
+    with pytest.raises(ValueError, match="n_dims = 6"):
+        SkillExecutor("peg_insertion", tilt_dmp, np.eye(4))
+    with pytest.raises(ValueError, match="skill_type"):
+        SkillExecutor("screwing", tilt_dmp, np.eye(4))
+    with pytest.raises(ValueError, match="exploration"):
+        SkillExecutor("hole_search", tilt_dmp, np.eye(4), exploration=np.zeros((3, 2)))
+    with pytest.raises(ValueError, match="wrench_filter"):
+        ExecutionConfig(wrench_filter=0.0)
