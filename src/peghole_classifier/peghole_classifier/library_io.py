@@ -47,7 +47,10 @@ class LibraryFormatError(ValueError):
 
 
 # ------------------------------------------------------------------------------------ writing
-def _atomic_write_bytes(path: Path, payload: bytes) -> None:
+def atomic_write_bytes(path: Path, payload: bytes) -> None:
+    """Write ``payload`` to ``path`` atomically: a temporary file in the same directory, fsync,
+    then rename, so a reader sees the old file or the new one, never a torn one."""
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
@@ -116,8 +119,8 @@ def save_skill_hmm(model: SkillHMM, stem: os.PathLike | str) -> tuple[Path, Path
         npz_sha256=hashlib.sha256(payload).hexdigest(),
     )
     # npz first: a JSON is only ever published next to the npz whose hash it names.
-    _atomic_write_bytes(npz_path, payload)
-    _atomic_write_bytes(json_path, json.dumps(meta, indent=1, allow_nan=False).encode())
+    atomic_write_bytes(npz_path, payload)
+    atomic_write_bytes(json_path, json.dumps(meta, indent=1, allow_nan=False).encode())
     return npz_path, json_path
 
 
@@ -132,7 +135,7 @@ def save_hmm_library(models: Sequence[SkillHMM], directory: os.PathLike | str) -
         save_skill_hmm(model, directory / model.skill_id)
     index = dict(format="peghole.hmm_library", version=FORMAT_VERSION, skills=[m.skill_id for m in models])
     index_path = directory / LIBRARY_INDEX
-    _atomic_write_bytes(index_path, json.dumps(index, indent=1).encode())
+    atomic_write_bytes(index_path, json.dumps(index, indent=1).encode())
     return index_path
 
 
