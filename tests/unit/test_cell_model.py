@@ -222,3 +222,15 @@ def test_camera_renders_the_hole(cell):
     assert img.dtype == np.uint8 and img.std() > 5
     info = cell.camera_info()
     assert info["fx"] > 0 and info["width"] == img.shape[1]
+
+
+@pytest.mark.parametrize("direction_deg", [30.0, 120.0, 210.0, 300.0])
+def test_staged_offset_is_measured_from_the_true_hole_and_keeps_the_vision_error(cell, direction_deg):
+    info0 = cell.reset(shape="rect", seed=77)
+    info = cell.reset_offset_from_hole("rect", 77, np.radians(direction_deg), 0.0075)
+    # Same seed: same hole and same vision error whether or not the hole pose is passed in.
+    assert np.allclose(info.hole_pose.pos, info0.hole_pose.pos)
+    assert np.allclose(info.hole_pose_estimate.pos, info0.hole_pose_estimate.pos)
+    rel = cell.tcp_position()[:2] - cell.hole_pose.pos[:2]
+    azimuth = np.degrees(np.arctan2(rel[1], rel[0]) - cell.hole_yaw) % 360
+    assert abs(azimuth - direction_deg) < 0.01 and abs(np.hypot(*rel) - 0.0075) < 1e-6

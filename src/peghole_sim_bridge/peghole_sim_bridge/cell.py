@@ -126,7 +126,7 @@ class Cell:
         return self.catalogue[self.shape]
 
     def reset(self, shape: str | None = None, seed: int = 0, hole_xy_yaw: tuple[float, float, float] | None = None,
-              start_offset_xy: tuple[float, float] = (0.0, 0.0)) -> ResetInfo:
+              start_offset_xy: tuple[float, float] = (0.0, 0.0), start_height_m: float | None = None) -> ResetInfo:
         """Start a new episode.
 
         Parameters
@@ -140,6 +140,8 @@ class Cell:
             True hole pose in the base frame; sampled from the seed when None.
         start_offset_xy : (dx, dy)
             Start the peg above the *estimated* hole plus this offset (base frame, m).
+        start_height_m : float, optional
+            Peg tip height above the plate at the start (default ``config.start_height_m``).
         """
         shape = shape or getattr(self, "shape", "rect")
         self.catalogue[shape]  # validates the name
@@ -154,9 +156,12 @@ class Cell:
             self._renderer.close()
             self._renderer = None
         cfg = self.config
+        # Always draw the placement, even when it is given: the draws that follow (vision error)
+        # must not depend on whether the hole pose was passed in.
+        sampled_xy = np.asarray(cfg.hole_nominal_xy) + rng.uniform(-1, 1, 2) * cfg.hole_placement_xy_range
+        sampled_yaw = np.radians(rng.uniform(-1, 1) * cfg.hole_yaw_range_deg)
         if hole_xy_yaw is None:
-            xy = np.asarray(cfg.hole_nominal_xy) + rng.uniform(-1, 1, 2) * cfg.hole_placement_xy_range
-            yaw = np.radians(rng.uniform(-1, 1) * cfg.hole_yaw_range_deg)
+            xy, yaw = sampled_xy, sampled_yaw
         else:
             x, y, yaw = map(float, hole_xy_yaw)
             if not np.all(np.isfinite([x, y, yaw])):
@@ -186,7 +191,10 @@ class Cell:
         self._tcp = np.eye(4)
         self._tcp[2, 3] = tcp_offset(self.spec)
         # Start above the estimate, peg vertical, yaw from the estimate.
-        target = self.peg_down_pose(est_pos + np.array([*start_offset_xy, cfg.start_height_m]), est_yaw)
+        height = cfg.start_height_m if start_height_m is None else float(start_height_m)
+        if not (0.0 < height <= 0.2):
+            raise ValueError(f"start_height_m must be in (0, 0.2] m, got {start_height_m!r}")
+        target = self.peg_down_pose(est_pos + np.array([*start_offset_xy, height]), est_yaw)
         q_home = np.array([0.0, -1.3, 1.6, -1.87, -1.57, 0.0])
         q_home[0] = np.arctan2(est_pos[1], est_pos[0])
         try:
@@ -205,6 +213,21 @@ class Cell:
         self._warnings0 = int(np.sum(self.data.warning.number))
         self.zero_ft_sensor()
         return ResetInfo(shape, self.seed, self.hole_pose, self.hole_pose_estimate, q0.copy())
+
+    def reset_offset_from_hole(self, shape: str, seed: int, azimuth_hole_frame: float, radius_m: float,
+                               start_height_m: float | None = None) -> ResetInfo:
+        """Reset, then start the peg ``radius_m`` from the *true* hole centre toward an azimuth.
+
+        The hole placement and the vision error come from the seed as in :meth:`reset`; the peg
+        keeps the estimated yaw (the 2-3 degree error stays). This is how experiments stage
+        "the peg is 5-10 mm off toward direction d" (the paper's four directions).
+        """
+        info = self.reset(shape=shape, seed=seed)
+        az = self.hole_yaw + float(azimuth_hole_frame)
+        start = self.hole_pose.pos[:2] + float(radius_m) * np.array([np.cos(az), np.sin(az)])
+        offset = start - self.hole_pose_estimate.pos[:2]
+        return self.reset(shape=shape, seed=seed, hole_xy_yaw=(*info.hole_pose.pos[:2], self.hole_yaw),
+                          start_offset_xy=tuple(offset), start_height_m=start_height_m)
 
     def peg_down_pose(self, tip_pos: np.ndarray, yaw: float) -> np.ndarray:
         """TCP transform (4, 4) with the peg pointing down, rotated by ``yaw`` about world z."""

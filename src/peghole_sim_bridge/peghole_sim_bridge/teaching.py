@@ -53,16 +53,11 @@ def run_teaching_episode(cell: Cell, shape: str, seed: int, record: bool = False
     """
     rng = np.random.default_rng([seed, 0x7EAC])
     if direction_deg is None:
-        info = cell.reset(shape=shape, seed=seed)
+        cell.reset(shape=shape, seed=seed)
     else:
-        info = cell.reset(shape=shape, seed=seed)
         lo, hi = offset_mm or (5.0, 10.0)
-        az = cell.hole_yaw + np.radians(direction_deg + rng.uniform(-8, 8))
-        r = rng.uniform(lo, hi) * 1e-3
-        start_true = cell.hole_pose.pos[:2] + r * np.array([np.cos(az), np.sin(az)])
-        offset = start_true - cell.hole_pose_estimate.pos[:2]
-        info = cell.reset(shape=shape, seed=seed, hole_xy_yaw=(*cell.hole_pose.pos[:2], cell.hole_yaw),
-                          start_offset_xy=tuple(offset))
+        azimuth = np.radians(direction_deg + rng.uniform(-8, 8))
+        cell.reset_offset_from_hole(shape, seed, azimuth, rng.uniform(lo, hi) * 1e-3)
     plan = TeachingPlan.sample(rng, hole_xy=cell.hole_pose.pos[:2], yaw=cell.hole_yaw_estimate)
     teacher = ScriptedTeacher(cell.spec, plan, cell.tcp_transform, plate_top_z=cell.hole_pose.pos[2], rng=rng)
     steps_per_tick = int(round(CONTROL_DT / cell.dt))
