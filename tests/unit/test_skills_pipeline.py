@@ -1,0 +1,51 @@
+"""Demonstrations from the teaching stand-in, staged from the four directions, cluster by their
+tilted-contact reaction without being told the directions (in process, no ROS)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from peghole_sim_bridge.cell import Cell
+from peghole_sim_bridge.teaching import run_teaching_episode
+from peghole_learner.imitation import DIRECTIONS_DEG, cluster_initial_reactions
+from peghole_learner.skills import Demonstration, dmp_states, resample_trace, tilted_contact_reaction
+
+
+@pytest.fixture(scope="module")
+def demos():
+    cell = Cell()
+    out = []
+    for d in DIRECTIONS_DEG:
+        for k in range(2):
+            seed = int(1000 + d + k)
+            r = run_teaching_episode(cell, "rect", seed, record=True, direction_deg=d)
+            t, q, w, ph = resample_trace(r.trace["t"], r.trace["q"], r.trace["wrench"], r.trace["phase"])
+            out.append(Demonstration(t, q, w, ph, d, "rect", seed, r.success))
+    return out, cell
+
+
+def test_resampled_to_50_hz(demos):
+    demo = demos[0][0]
+    assert np.allclose(np.diff(demo.t), 0.02)
+    assert demo.q.shape == (len(demo.t), 6) and demo.wrench.shape == (len(demo.t), 6)
+
+
+def test_tilted_reactions_cluster_into_the_four_directions(demos):
+    ok = [d for d in demos[0] if d.success]
+    assert len(ok) >= 6
+    X = np.array([tilted_contact_reaction(d) for d in ok])
+    c = cluster_initial_reactions(X, seed=0, true_directions=np.array([d.direction_deg for d in ok]))
+    assert c.purity == 1.0
+
+
+def test_dmp_states_start_vertical_and_end_tilted(demos):
+    demo = next(d for d in demos[0] if d.success)
+    search = dmp_states(demo, demos[1].tcp_transform, "hole_search")
+    insertion = dmp_states(demo, demos[1].tcp_transform, "peg_insertion")
+    assert search.shape[1] == 3 and insertion.shape[1] == 6
+    assert np.linalg.norm(search[0]) < np.radians(0.5)
+    assert np.radians(5) < np.linalg.norm(search[-1]) < np.radians(15)  # the tilt search
+    assert np.linalg.norm(insertion[-1, 3:5]) < np.radians(2)  # upright at the end
+    # ... and turned about its axis by the walls: the 2-3 degree vision yaw error, corrected.
+    assert abs(insertion[-1, 5]) < np.radians(3.5)
+    assert insertion[:, 2].min() < -5.0  # pushing down (force the peg exerts, world frame)
