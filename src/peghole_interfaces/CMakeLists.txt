@@ -13,6 +13,7 @@ find_package(unique_identifier_msgs REQUIRED)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/Classification.msg"
+  "msg/DemoMarker.msg"
   "msg/EpisodeStatus.msg"
   "srv/ResetEpisode.srv"
   "action/ExecuteSkill.action"

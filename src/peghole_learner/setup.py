@@ -22,7 +22,8 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            'peghole = peghole_learner.cli:main'
+            'peghole = peghole_learner.cli:main',
+            'demo_recorder = peghole_learner.recorder_node:main',
         ],
     },
 )

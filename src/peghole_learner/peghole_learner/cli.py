@@ -18,10 +18,17 @@ def _add_json(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
 
 
+def _demos_handler(name: str) -> Callable[[argparse.Namespace], dict]:
+    """A handler of peghole_learner.demos, imported when run (rosbags loads only then)."""
+    def run(args: argparse.Namespace) -> dict:
+        from peghole_learner import demos
+
+        return getattr(demos, name)(args)
+    return run
+
+
 def _add_demos(sub) -> None:
     """``peghole demos record|info|show`` (handlers in peghole_learner.demos)."""
-    from peghole_learner import demos
-
     group = sub.add_parser("demos", help="demonstrations: record them as rosbag2 on the node graph, verify, load")
     dsub = group.add_subparsers(dest="action", metavar="ACTION", required=True)
     rec = dsub.add_parser(
@@ -37,17 +44,19 @@ def _add_demos(sub) -> None:
     rec.add_argument("--out", required=True, help="output directory (must not hold demonstrations yet)")
     rec.add_argument("--directions", default="30,120,210,300", help="directions in degrees, comma separated")
     rec.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: a free one of 60-99)")
+    rec.add_argument("--realtime-priority", type=int, default=10,
+                     help="SCHED_FIFO priority of the bridge, recorder and teaching hand (0: normal scheduling)")
     rec.add_argument("--quiet", action="store_true", help="no progress bar")
     _add_json(rec)
-    rec.set_defaults(func=demos.cmd_record)
+    rec.set_defaults(func=_demos_handler("cmd_record"))
     info = dsub.add_parser("info", help="read every bag of a demonstrations directory back and check the rates")
     info.add_argument("dir", help="a directory written by `peghole demos record`")
     _add_json(info)
-    info.set_defaults(func=demos.cmd_info)
+    info.set_defaults(func=_demos_handler("cmd_info"))
     show = dsub.add_parser("show", help="load demonstrations at 50 Hz and describe the arrays (Table 1 states)")
     show.add_argument("path", help="one bag directory, or a demonstrations directory (all of it)")
     _add_json(show)
-    show.set_defaults(func=demos.cmd_show)
+    show.set_defaults(func=_demos_handler("cmd_show"))
 
 
 def build_parser() -> argparse.ArgumentParser:

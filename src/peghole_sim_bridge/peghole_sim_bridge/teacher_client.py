@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
+from typing import Callable
 
 import numpy as np
 import rclpy
@@ -22,6 +23,7 @@ from rclpy.qos import QoSProfile
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import Float64MultiArray
 
+from peghole_dmp.kinematics import flange_transform
 from peghole_interfaces.srv import ResetEpisode
 from peghole_sim_bridge.model import tcp_offset
 from peghole_sim_bridge.shapes import ShapeCatalogue
@@ -43,6 +45,23 @@ class GraphEpisode:
     insertion_depth_mm: float
     trace: dict
     camera_at_contact: np.ndarray | None = None
+    #: The direction asked for (deg, hole frame; None when none was), whether the teacher's
+    #: plan could stage it (TeachingPlan.lead_azimuth), and the azimuth (deg, hole frame, in
+    #: [0, 360)) of the peg's actual start offset from the true hole centre.
+    direction_deg: float | None = None
+    direction_staged: bool = False
+    start_azimuth_deg: float = float("nan")
+
+
+def direction_staging_supported() -> bool:
+    """True when TeachingPlan has ``lead_azimuth``, i.e. a requested direction can be staged."""
+    return "lead_azimuth" in {f.name for f in fields(TeachingPlan)}
+
+
+def lead_azimuth_for(direction_deg: float) -> float:
+    """TeachingPlan.lead_azimuth (rad, hole frame, in [0, 2 pi)) for a peg offset toward
+    ``direction_deg``: the leading corner is the one facing the hole, at direction + 180 deg."""
+    return float(np.radians((float(direction_deg) + 180.0) % 360.0))
 
 
 def _yaw(q) -> float:
@@ -118,7 +137,23 @@ class TeacherClient(Node):
             time.sleep(0.05)
         return self._diag
 
-    def run_episode(self, shape: str, seed: int, timeout_s: float = 25.0) -> GraphEpisode:
+    def run_episode(self, shape: str, seed: int, timeout_s: float = 25.0, direction_deg: float | None = None,
+                    on_phase: Callable[[str, str, int], None] | None = None) -> GraphEpisode:
+        """Run one teaching episode through the bridge in real time.
+
+        Parameters
+        ----------
+        direction_deg : float, optional
+            Direction (deg, hole frame) of the peg's start offset from the hole to demonstrate
+            from. Staged through ``TeachingPlan.lead_azimuth`` when the plan has that field
+            (see :func:`direction_staging_supported`); otherwise only reported back.
+        on_phase : callable, optional
+            ``on_phase(phase, skill, stamp_ns)`` when the teacher enters a phase (the first call
+            is "approach"), from the control loop: it must return quickly. ``skill`` is
+            "hole_search", "peg_insertion" or ""; ``stamp_ns`` is wall-clock time.
+        """
+        if direction_deg is not None and not np.isfinite(direction_deg):
+            raise ValueError(f"direction_deg must be a finite angle (deg), got {direction_deg!r}")
         spec = self.catalogue[shape]
         req = ResetEpisode.Request(shape=shape, use_hole_pose=False, seed=int(seed))
         future = self.reset_client.call_async(req)
@@ -140,8 +175,15 @@ class TeacherClient(Node):
         hole = res.hole_pose.position
         plan = TeachingPlan.sample(np.random.default_rng([seed, 0x7EAC]), hole_xy=np.array([hole.x, hole.y]),
                                    yaw=_yaw(res.hole_pose_estimate.orientation))
+        staged = direction_deg is not None and direction_staging_supported()
+        if staged:
+            plan = replace(plan, lead_azimuth=lead_azimuth_for(direction_deg))
         tcp = np.eye(4)
         tcp[2, 3] = tcp_offset(spec)
+        # Where the peg really starts, seen from the true hole in the hole's frame: the label
+        # to trust when the requested direction could not be staged.
+        offset = (flange_transform(q) @ tcp)[:2, 3] - np.array([hole.x, hole.y])
+        start_azimuth = float(np.degrees(np.arctan2(offset[1], offset[0]) - _yaw(res.hole_pose.orientation)) % 360.0)
         teacher = ScriptedTeacher(spec, plan, tcp, plate_top_z=hole.z, rng=np.random.default_rng([seed, 0x7EAD]))
         trace = {"t": [], "phase": [], "fz": [], "tip_z": []}
         max_force = 0.0
@@ -149,6 +191,7 @@ class TeacherClient(Node):
         start = time.monotonic()
         next_tick = start
         msg = Float64MultiArray()
+        last_phase = None
         while not teacher.done:
             now = time.monotonic()
             if now - start > timeout_s:
@@ -162,6 +205,9 @@ class TeacherClient(Node):
                 break
             max_force = max(max_force, float(np.linalg.norm(w[:3])))
             q_cmd, _ = teacher.tick(Observation(now - start, q, w))
+            if on_phase is not None and teacher.phase != last_phase:
+                last_phase = teacher.phase
+                on_phase(teacher.phase, teacher.skill or "", time.time_ns())
             if image is None and teacher.phase == "tilt":
                 with self._lock:
                     image = None if self._image is None else self._image.copy()
@@ -188,7 +234,8 @@ class TeacherClient(Node):
         success = teacher.phase == "done" and not fault and depth >= spec.depth * 1e3 - 1.0
         reason = fault or teacher.reason or ("" if success else f"depth {depth:.2f} mm of {spec.depth * 1e3:.0f}")
         return GraphEpisode(shape, seed, success, reason, time.monotonic() - start, max_force, pen, depth,
-                            {k: np.asarray(v) for k, v in trace.items()}, image)
+                            {k: np.asarray(v) for k, v in trace.items()}, image,
+                            None if direction_deg is None else float(direction_deg), staged, start_azimuth)
 
 
 class SpinningNode:
@@ -220,4 +267,5 @@ class SpinningNode:
             rclpy.shutdown()
 
 
-__all__ = ["TeacherClient", "SpinningNode", "GraphEpisode", "SUCCESS_CRITERION"]
+__all__ = ["TeacherClient", "SpinningNode", "GraphEpisode", "SUCCESS_CRITERION", "direction_staging_supported",
+           "lead_azimuth_for"]
