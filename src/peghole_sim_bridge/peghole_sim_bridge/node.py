@@ -41,6 +41,7 @@ from geometry_msgs.msg import Pose as PoseMsg
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, Image, JointState
@@ -563,26 +564,36 @@ class SimBridgeNode(Node):
         self.pub_diag.publish(msg)
 
 
-def _spin(executor: SingleThreadedExecutor) -> None:
+def _spin(executor: SingleThreadedExecutor, stop: threading.Event) -> None:
     try:
         executor.spin()
     except (ExternalShutdownException, KeyboardInterrupt):
         pass
-    except Exception:
-        if rclpy.ok():
-            raise
+    finally:
+        stop.set()  # however spinning ended, the main thread cleans up
 
 
 def main(args: list[str] | None = None) -> int:
-    """Entry point of the ``sim_bridge`` console script."""
-    rclpy.init(args=args)  # installs SIGINT/SIGTERM handlers that shut the context down
+    """Entry point of the ``sim_bridge`` console script.
+
+    SIGINT/SIGTERM only set an event; the main thread then stops the physics and publishing
+    threads, the executor and rclpy, in that order. rclpy's own signal handlers are not
+    installed: with them (a KeyboardInterrupt raised in the main thread while other threads
+    run) the process aborted at exit now and then ("terminate called without an active
+    exception", exit -6, measured after long recordings).
+    """
+    stop = threading.Event()
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
     node: SimBridgeNode | None = None
     executor = SingleThreadedExecutor()
     spin_thread: threading.Thread | None = None
+    crashed = False
     try:
         node = SimBridgeNode()
         executor.add_node(node)
-        spin_thread = threading.Thread(target=_spin, args=(executor,), name="executor", daemon=True)
+        spin_thread = threading.Thread(target=_spin, args=(executor, stop), name="executor", daemon=True)
         spin_thread.start()
         node.start()
         priority = int(node.params["realtime_priority"])
@@ -592,25 +603,21 @@ def main(args: list[str] | None = None) -> int:
                 node.get_logger().warning(why_not)
             else:
                 node.get_logger().info(f"threads run under SCHED_FIFO priority {priority}")
-        # The main thread only waits: signals shut the context down and the spin loop ends.
-        while spin_thread.is_alive() and not node._stop.is_set():
-            spin_thread.join(0.2)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        while not stop.wait(0.2) and not node._stop.is_set():
+            pass
+    except Exception as exc:  # bad parameters or a failed start: say why, exit non-zero
+        print(f"sim_bridge: {exc}", flush=True)
+        crashed = True
     finally:
-        # Shutting down is bounded by join timeouts; a second Ctrl-C or a relayed SIGTERM must
-        # not interrupt it halfway (threads left running make the process abort at exit).
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         if node is not None:
-            node.stop()
-        rclpy.try_shutdown()
+            node.stop()  # physics, publishing and camera threads first
+        executor.shutdown(timeout_sec=2.0)
         if spin_thread is not None:
-            spin_thread.join(5.0)
-        executor.shutdown(timeout_sec=1.0)
-        crashed = node is not None and node.crashed
+            spin_thread.join(5.0)  # before the node is destroyed, or the process aborts at exit
+        crashed = crashed or (node is not None and node.crashed)
         if node is not None:
             node.destroy_node()
+        rclpy.try_shutdown()
     return 1 if crashed else 0
 
 
