@@ -551,9 +551,9 @@ def record_demonstrations(shape: str, per_direction: int, seed: int, out: str | 
         from peghole_interfaces.msg import DemoMarker
         from peghole_learner.recorder import JOINT_STATES_TOPIC, MARKER_TOPIC, TCP_POSE_TOPIC, WRENCH_TOPIC
         from peghole_sim_bridge.ros_processes import apply_realtime_priority
-        from peghole_sim_bridge.teacher_client import SpinningNode, TeacherClient, direction_staging_supported
+        from peghole_sim_bridge.teacher_client import SpinningNode, TeacherClient
 
-        staged = direction_staging_supported()
+        staged = True  # the reset service stages each start offset toward its direction
         with SpinningNode(TeacherClient) as client:
             markers = client.create_publisher(DemoMarker, MARKER_TOPIC,
                                               QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
@@ -671,9 +671,8 @@ def _summary(index: dict, reports, out: Path, wall_s: float, domain_id: int) -> 
         "mean_duration_s": round(float(np.mean([e["duration_s"] for e in entries])), 2) if entries else None,
         "wall_time_s": round(wall_s, 1),
         "directions_staged": staged,
-        "direction_note": ("directions staged through TeachingPlan.lead_azimuth" if staged else
-                           "directions were REQUESTED but NOT STAGED (TeachingPlan has no lead_azimuth yet): "
-                           "direction_deg is the requested label; start_azimuth_deg is where each peg really started"),
+        "direction_note": ("each peg started 5-10 mm from the true hole toward its direction (+-8 deg), "
+                           "staged by the reset service; start_azimuth_deg is where each peg really started"),
         "bags_verified": len(reports),
         "bag_format": {"version": sorted({r.version for r in reports}), "storage": sorted({r.storage for r in reports})},
         "recording_rates_hz": topic_rates(reports),

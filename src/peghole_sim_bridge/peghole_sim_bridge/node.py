@@ -494,7 +494,16 @@ class SimBridgeNode(Node):
             hole_xy_yaw = (pos.x, pos.y, _yaw_of(request.hole_pose.orientation))
         with self._lock:
             try:
-                info = self.cell.reset(shape=shape, seed=int(request.seed), hole_xy_yaw=hole_xy_yaw)
+                if request.use_start_offset:
+                    if hole_xy_yaw is not None:
+                        raise ValueError("use_start_offset and use_hole_pose cannot be combined")
+                    if not (0.0 <= request.start_radius <= 0.03) or not np.isfinite(request.start_azimuth):
+                        raise ValueError(f"start offset must be finite with radius in [0, 0.03] m, got "
+                                         f"{request.start_radius} m at {request.start_azimuth} rad")
+                    info = self.cell.reset_offset_from_hole(shape, int(request.seed), float(request.start_azimuth),
+                                                            float(request.start_radius))
+                else:
+                    info = self.cell.reset(shape=shape, seed=int(request.seed), hole_xy_yaw=hole_xy_yaw)
             except Exception as exc:  # bad shape name, unreachable pose, ...: report, keep the old episode
                 response.success = False
                 response.message = f"reset refused: {exc}"

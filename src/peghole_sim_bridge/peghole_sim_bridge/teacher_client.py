@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import threading
 import time
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -45,23 +45,12 @@ class GraphEpisode:
     insertion_depth_mm: float
     trace: dict
     camera_at_contact: np.ndarray | None = None
-    #: The direction asked for (deg, hole frame; None when none was), whether the teacher's
-    #: plan could stage it (TeachingPlan.lead_azimuth), and the azimuth (deg, hole frame, in
-    #: [0, 360)) of the peg's actual start offset from the true hole centre.
+    #: The direction asked for (deg, hole frame; None when none was), whether it was staged
+    #: (by the reset service's start offset), and the azimuth (deg, hole frame, in [0, 360))
+    #: of the peg's actual start offset from the true hole centre.
     direction_deg: float | None = None
     direction_staged: bool = False
     start_azimuth_deg: float = float("nan")
-
-
-def direction_staging_supported() -> bool:
-    """True when TeachingPlan has ``lead_azimuth``, i.e. a requested direction can be staged."""
-    return "lead_azimuth" in {f.name for f in fields(TeachingPlan)}
-
-
-def lead_azimuth_for(direction_deg: float) -> float:
-    """TeachingPlan.lead_azimuth (rad, hole frame, in [0, 2 pi)) for a peg offset toward
-    ``direction_deg``: the leading corner is the one facing the hole, at direction + 180 deg."""
-    return float(np.radians((float(direction_deg) + 180.0) % 360.0))
 
 
 def _yaw(q) -> float:
@@ -144,9 +133,10 @@ class TeacherClient(Node):
         Parameters
         ----------
         direction_deg : float, optional
-            Direction (deg, hole frame) of the peg's start offset from the hole to demonstrate
-            from. Staged through ``TeachingPlan.lead_azimuth`` when the plan has that field
-            (see :func:`direction_staging_supported`); otherwise only reported back.
+            Direction (deg, hole frame) of the peg's start offset from the true hole to
+            demonstrate from: staged by the reset service 5-10 mm toward it (with the same
+            seeded draws as the in-process runner, peghole_sim_bridge.teaching), so the
+            teacher leads with the corner facing the hole, at direction + 180 deg.
         on_phase : callable, optional
             ``on_phase(phase, skill, stamp_ns)`` when the teacher enters a phase (the first call
             is "approach"), from the control loop: it must return quickly. ``skill`` is
@@ -155,7 +145,12 @@ class TeacherClient(Node):
         if direction_deg is not None and not np.isfinite(direction_deg):
             raise ValueError(f"direction_deg must be a finite angle (deg), got {direction_deg!r}")
         spec = self.catalogue[shape]
+        rng = np.random.default_rng([seed, 0x7EAC])
         req = ResetEpisode.Request(shape=shape, use_hole_pose=False, seed=int(seed))
+        if direction_deg is not None:
+            req.use_start_offset = True
+            req.start_azimuth = float(np.radians(direction_deg + rng.uniform(-8, 8)))
+            req.start_radius = float(rng.uniform(5.0, 10.0) * 1e-3)
         future = self.reset_client.call_async(req)
         t0 = time.monotonic()
         while not future.done():
@@ -173,11 +168,8 @@ class TeacherClient(Node):
                 break
             time.sleep(0.005)
         hole = res.hole_pose.position
-        plan = TeachingPlan.sample(np.random.default_rng([seed, 0x7EAC]), hole_xy=np.array([hole.x, hole.y]),
-                                   yaw=_yaw(res.hole_pose_estimate.orientation))
-        staged = direction_deg is not None and direction_staging_supported()
-        if staged:
-            plan = replace(plan, lead_azimuth=lead_azimuth_for(direction_deg))
+        plan = TeachingPlan.sample(rng, hole_xy=np.array([hole.x, hole.y]), yaw=_yaw(res.hole_pose_estimate.orientation))
+        staged = direction_deg is not None
         tcp = np.eye(4)
         tcp[2, 3] = tcp_offset(spec)
         # Where the peg really starts, seen from the true hole in the hole's frame: the label
@@ -267,5 +259,4 @@ class SpinningNode:
             rclpy.shutdown()
 
 
-__all__ = ["TeacherClient", "SpinningNode", "GraphEpisode", "SUCCESS_CRITERION", "direction_staging_supported",
-           "lead_azimuth_for"]
+__all__ = ["TeacherClient", "SpinningNode", "GraphEpisode", "SUCCESS_CRITERION"]
