@@ -133,6 +133,8 @@ def test_peghole_demos_record_one_demonstration_end_to_end(tmp_path):
         assert insertion.dmp_states.shape == (len(insertion.t), 6)
         assert insertion.reward_states.shape == (len(insertion.t), 7)
         assert demo.initial_contact_reaction.shape == (6,)
-        # A tilt search tilts by about 10 degrees: the rotation states must show it, unwrapped.
-        assert 5.0 < np.degrees(np.abs(search.dmp_states).max()) < 20.0
+        # A tilt search tilts the peg (toward a corner: about two axes at once) until the corner
+        # drops into the hole, a few degrees up to about 10: the rotation states must show it.
+        tilt_deg = np.degrees(np.linalg.norm(search.dmp_states[:, :2], axis=1).max())
+        assert 2.5 < tilt_deg < 20.0
     assert [d.demo_id for d in load_demonstrations(out)] == ["rect_d30_0"]
