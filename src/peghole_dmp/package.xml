@@ -14,6 +14,7 @@
   <exec_depend>peghole_interfaces</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
+  <!-- From PyPI (no rosdep key): ruckig, ur-analytic-ik; see ros2_ws/README.md. -->
 
   <test_depend>python3-pytest</test_depend>
 

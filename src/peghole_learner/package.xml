@@ -10,6 +10,8 @@
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>peghole_interfaces</exec_depend>
   <exec_depend>peghole_sim_bridge</exec_depend>
@@ -19,6 +21,9 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-sklearn</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
+  <!-- From PyPI (no rosdep key): rosbags (bag writing/reading), hmmlearn; see ros2_ws/README.md. -->
 
   <test_depend>python3-pytest</test_depend>
 
