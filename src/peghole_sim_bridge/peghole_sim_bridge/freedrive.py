@@ -71,8 +71,13 @@ class CartesianAdmittance:
         k_rot: np.ndarray | None = None,
         d_rot: np.ndarray | None = None,
         v_max: float | None = None,
+        w_max: float | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Advance by ``dt`` and return the new commanded (pos (3,), rot (3, 3))."""
+        """Advance by ``dt`` and return the new commanded (pos (3,), rot (3, 3)).
+
+        ``k_lin``, ``k_rot``, ``d_rot``, ``v_max`` (m/s) and ``w_max`` (rad/s) override the
+        gains for this step (the hand changes its grip from phase to phase).
+        """
         g = self.gains
         k_lin = g.k_lin if k_lin is None else k_lin
         k_rot = g.k_rot if k_rot is None else k_rot
@@ -87,9 +92,10 @@ class CartesianAdmittance:
         e_rot = rotvec_from_rot(hand_rot @ self.rot.T)
         m = k_rot * e_rot + hand_moment + contact_moment
         w = (g.inertia * self.omega + dt * m) / (g.inertia + dt * d_rot)
+        w_max = g.w_max if w_max is None else w_max
         rate = np.linalg.norm(w)
-        if rate > g.w_max:
-            w *= g.w_max / rate
+        if rate > w_max:
+            w *= w_max / rate
         self.vel, self.omega = v, w
         self.pos = self.pos + v * dt
         self.rot = rot_from_rotvec(w * dt) @ self.rot

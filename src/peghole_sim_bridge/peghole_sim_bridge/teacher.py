@@ -10,7 +10,8 @@ It performs the paper's two strategies, with a person's variability:
   rests on the rim; the peg is tilted back upright with the arm compliant in x, y, z and
   nearly free in yaw, so the edges next to the corner slide along the walls and align the
   yaw; then it is pushed down to full depth, with a yaw wiggle if it sticks (pentagon and
-  star under the 2-3 degree vision error need it).
+  star under the 2-3 degree vision error need it). If it still does not go in (it slipped
+  out while uprighting, or went in tilted and jammed), the person lifts it and searches again.
 
 The teacher sees what a person sees: the hole's true direction from the peg (the person looks
 at it), but not the exact offset, and it feels the wrench through the arm. It moves the arm
@@ -59,6 +60,22 @@ class TeachingPlan:
         Peg yaw the person holds (from the vision estimate; error 2-3 degrees).
     tilt : float
         Tilt-search angle (rad).
+    tilt_time : float
+        Time to reach ``tilt`` (s): slow (about 5 deg/s), below the in-contact rotation limit,
+        so the commanded tilt never runs ahead of the peg.
+    timeout_s : float
+        Give up after this long (s); a demonstration with one retry takes 20-25 s.
+    max_retries : int
+        How often the hole search is started again after the peg failed to go in.
+    insert_press_ratio : float
+        Fraction of ``press_force`` kept during the two-point push and the yaw alignment: pressing
+        harder wedges the tilted peg across the hole, and the squeeze (which the net wrench does
+        not show) then holds it by friction.
+    two_point_speed : float
+        Speed limit (m/s) while sliding the tilted peg over the rim into two-point contact.
+    corner_depth_m : float
+        How deep (m, scaled by tan of the corner's half angle) the leading corner goes in before
+        the tilt stops growing.
     """
 
     hole_xy_seen: tuple[float, float]
@@ -67,12 +84,16 @@ class TeachingPlan:
     tilt: float = np.radians(10.0)
     press_force: float = 10.0
     contact_force: float = 3.0
-    tilt_time: float = 1.0
+    tilt_time: float = 1.9
     lateral_force: float = 4.0
     upright_time: float = 1.5
     push_force: float = 15.0
     tremor_m: float = 0.0002
-    timeout_s: float = 20.0
+    timeout_s: float = 30.0
+    max_retries: int = 2
+    insert_press_ratio: float = 0.4
+    two_point_speed: float = 0.0025
+    corner_depth_m: float = 0.002
 
     @classmethod
     def sample(cls, rng: np.random.Generator, hole_xy: np.ndarray, yaw: float) -> "TeachingPlan":
@@ -85,7 +106,7 @@ class TeachingPlan:
             corner_inside_m=float(rng.uniform(0.002, 0.003)),
             tilt=float(np.radians(rng.uniform(8.5, 11.5))),
             press_force=float(rng.uniform(8.5, 11.5)),
-            tilt_time=float(rng.uniform(0.8, 1.2)),
+            tilt_time=float(rng.uniform(1.6, 2.2)),
             lateral_force=float(rng.uniform(3.5, 4.5)),
             upright_time=float(rng.uniform(1.3, 1.8)),
             push_force=float(rng.uniform(13.0, 17.0)),
@@ -146,6 +167,8 @@ class ScriptedTeacher:
         self._push_anchor = None
         self._tilt = 0.0  # commanded tilt (rad): changed only at bounded rates, never jumps
         self._tilt0 = 0.0  # tilt when uprighting began
+        self.retries = 0
+        self._descending = False  # approach: over the aim point, going down
 
     def plan_corner(self, peg_xy: np.ndarray) -> None:
         """Choose the leading corner and where to put the peg so it hangs over the hole.
@@ -174,7 +197,9 @@ class ScriptedTeacher:
         half_angle = 0.5 * np.arccos(np.clip(prev @ nxt / (np.linalg.norm(prev) * np.linalg.norm(nxt)), -1, 1))
         shift = float(np.clip(self.plan.corner_inside_m / np.sin(half_angle), 0.003, 0.010))
         self.lead_corner = k
+        self.corner_half_angle = float(half_angle)
         self.c = np.array([dirs[k, 0], dirs[k, 1], 0.0])
+        self.shift = shift
         self.aim_xy = self.hole_seen - dirs[k] * shift
         self.u = np.array([*(self.hole_seen - self.aim_xy) / shift, 0.0])
         # Tilting by +angle about z x c lowers the peg's side toward c (the leading corner).
@@ -198,6 +223,18 @@ class ScriptedTeacher:
         outline3 = np.column_stack([self.spec.peg_outline, np.zeros(len(self.spec.peg_outline))])
         pts = (T_tcp[:3, :3] @ outline3.T).T + T_tcp[:3, 3]
         return float(self.top - pts[:, 2].min())
+
+    def _retry(self, T_tcp: np.ndarray, t: float) -> None:
+        """Lift the peg a few millimetres and start the hole search again from where it is."""
+        self.retries += 1
+        self._hand_pos = T_tcp[:3, 3].copy()
+        self._hand_pos[2] = self.top + 0.003
+        self.plan_corner(T_tcp[:2, 3])
+        self._tilt = self._tilt0 = 0.0
+        self._push_anchor = None
+        self._best_z = np.inf
+        self._descending = False
+        self._enter("approach", t)
 
     # ------------------------------------------------------------------ control
     def tick(self, obs: Observation) -> tuple[np.ndarray, np.ndarray]:
@@ -231,21 +268,37 @@ class ScriptedTeacher:
         d_rot = None
         # Inside the hole (0.1 mm per side) any speed wedges the peg: a person slows down.
         v_max = 0.008 if depth > 0.001 else None
+        w_max = None
         if self.phase == "approach" and depth > -0.003:
             v_max = 0.004  # slow down over the last 3 mm above the plate: softer first contact
+        elif self.phase != "approach":
+            # In contact a person moves slowly: a corner that drops or a tilt that runs away
+            # at full speed hits the wall hard enough to dent it (the stiff servo does not
+            # yield). 0.1 rad/s (6 deg/s) is just above the scripted tilt rates.
+            v_max = min(v_max or 0.01, 0.01)
+            w_max = 0.1
+            if self.phase in ("two_point", "align"):
+                # Sliding the tilted peg over the rim: an edge that crosses the rim's edge at a
+                # small angle (the yaw error) drops in abruptly when pushed fast.
+                v_max = p.two_point_speed
 
         if t > p.timeout_s and not self.done:
             self.reason = f"timeout in phase {self.phase}"
             self._enter("failed", obs.t)
 
         if self.phase == "approach":
-            # Move over the aim point first, then push down gently (about 15 mm/s).
-            hand_pos[:2] = self.aim_xy
-            if np.linalg.norm(T_tcp[:2, 3] - self.aim_xy) < 0.0007:
+            # Move over the aim point first (clear of the plate), then push down gently.
+            self._descending |= bool(np.linalg.norm(T_tcp[:2, 3] - self.aim_xy) < 0.0007)
+            if self._descending:
+                hand_pos[:2] = self.aim_xy
                 f_hand[2] = -12.0  # about 15 mm/s in free space
             else:
                 k_lin = np.array([2000.0, 2000.0, 2000.0])
-            if press > p.contact_force:
+                # On a retry the peg starts on the plate, maybe tilted with a corner in the hole:
+                # lift it until its lowest corner is clear before moving sideways.
+                clear = self._lowest_point_depth(T_tcp) < -0.001
+                hand_pos[:2] = self.aim_xy if clear else T_tcp[:2, 3]
+            if self._descending and press > p.contact_force:
                 self._anchor_xy = T_tcp[:2, 3].copy()
                 self._enter("press", obs.t)
             elif depth > 0.004:  # went straight into the hole (small error): finish the insertion
@@ -264,19 +317,30 @@ class ScriptedTeacher:
                 hand_pos[:2] = self._anchor_xy
             else:  # slide slowly toward the hole when the tilt alone did not find it
                 hand_pos[:2] = self._anchor_xy + self.u[:2] * min(0.012, 0.004 * tp)
-            if self._lowest_point_depth(T_tcp) > 0.0015 and tp > 0.3:
+                k_lin = np.array([600.0, 600.0, 0.0])  # a push of a few newtons, not a shove
+            # 1 mm: far more than any dent in the plate, and a blunt corner tilted over the
+            # hole's centre with the far side on the rim gets no deeper than about 1.3 mm.
+            if self._lowest_point_depth(T_tcp) > 0.001 and tp > 0.3:
                 self._anchor_xy = T_tcp[:2, 3].copy()
                 self._enter("two_point", obs.t)
             elif self.phase == "tilt" and tp > p.tilt_time + 0.5:
                 self._enter("slide", obs.t)
             elif self.phase == "slide" and tp > 4.0:
-                self.reason = "hole not found"
-                self._enter("failed", obs.t)
+                if self.retries < p.max_retries:
+                    self._retry(T_tcp, obs.t)
+                else:
+                    self.reason = "hole not found"
+                    self._enter("failed", obs.t)
         elif self.phase == "two_point":
-            f_hand[2] = -0.8 * p.press_force
+            f_hand[2] = -p.insert_press_ratio * p.press_force
             f_hand[:2] = self.u[:2] * p.lateral_force
             k_lin = np.array([0.0, 0.0, 0.0])
-            # Keep the tilt at which the corner dropped: tilting on would plunge it deeper.
+            # Tilt on at the same slow rate until the corner is in deep enough, then hold. A
+            # blunt corner's edges climb out of the hole close to the corner, so it must go
+            # deeper to be held (pentagon: about 3 mm); a sharp corner (triangle, star tip) is
+            # held at once and tilting on would plunge it deep and wedge the tilted peg.
+            if self._lowest_point_depth(T_tcp) < p.corner_depth_m * np.tan(self.corner_half_angle):
+                self._tilt = min(p.tilt, self._tilt + p.tilt / p.tilt_time * CONTROL_DT)
             hand_rot = rot_from_rotvec(self.tilt_axis * self._tilt) @ self.R_vertical
             # Yaw stays stiff while sliding: rim friction would otherwise twist the peg.
             k_rot = np.array([12.0, 12.0, 2.0])
@@ -285,7 +349,7 @@ class ScriptedTeacher:
         elif self.phase == "align":
             # The corner sits in the hole's corner; pushed into it with the yaw free, the walls
             # touching the two edges next to the corner turn the peg into alignment.
-            f_hand[2] = -0.8 * p.press_force
+            f_hand[2] = -p.insert_press_ratio * p.press_force
             f_hand[:2] = self.c[:2] * p.lateral_force
             k_lin = np.array([0.0, 0.0, 0.0])
             hand_rot = rot_from_rotvec(self.tilt_axis * self._tilt) @ self.R_vertical
@@ -338,6 +402,11 @@ class ScriptedTeacher:
             if depth >= self.spec.depth - 0.0005:
                 if tp > 0.1:
                     self._enter("done", obs.t)
+            elif stuck > 2.3 and depth < 0.004 and self.retries < p.max_retries:
+                # A full rock did not drop it, or it is wedged just inside: the peg slipped out of
+                # the hole while uprighting and sits on the plate beside it, or went in tilted and
+                # jammed. A person pulls it out and searches again.
+                self._retry(T_tcp, obs.t)
         if self.done:
             # Hold still: stop pushing, keep the pose.
             f_hand[:] = 0.0
@@ -350,7 +419,7 @@ class ScriptedTeacher:
 
         hand_pos = hand_pos + self._tremor
         pos, rot = adm.update(CONTROL_DT, hand_pos, hand_rot, f_hand, m_hand, f_c, m_c, k_lin=k_lin, k_rot=k_rot, d_rot=d_rot,
-                             v_max=v_max)
+                             v_max=v_max, w_max=w_max)
         T_cmd = np.eye(4)
         T_cmd[:3, :3], T_cmd[:3, 3] = rot, pos
         try:
