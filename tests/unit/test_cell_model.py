@@ -234,3 +234,11 @@ def test_staged_offset_is_measured_from_the_true_hole_and_keeps_the_vision_error
     rel = cell.tcp_position()[:2] - cell.hole_pose.pos[:2]
     azimuth = np.degrees(np.arctan2(rel[1], rel[0]) - cell.hole_yaw) % 360
     assert abs(azimuth - direction_deg) < 0.01 and abs(np.hypot(*rel) - 0.0075) < 1e-6
+
+
+@pytest.mark.parametrize("shape", SHAPES)
+def test_every_start_is_on_the_elbow_up_wrist_down_branch(cell, shape):
+    for seed in range(40):
+        cell.reset(shape=shape, seed=seed)
+        q = cell.joint_positions()
+        assert np.sin(q[4]) < -0.5 and q[2] > 0.2, (seed, np.round(q, 2))

@@ -275,7 +275,10 @@ def _phase_spans(markers: list[Marker], t0: float, t_end: float) -> tuple[PhaseS
 
 
 def _skill_windows(spans: tuple[PhaseSpan, ...]) -> dict[str, tuple[float, float, tuple[str, ...]]]:
-    """(start, end, phases) of each skill's first contiguous run of spans."""
+    """(start, end, phases) of each skill's last contiguous run of spans.
+
+    The last run is the attempt that counted: after a retry (the teacher lifts and searches
+    again) the earlier runs are the failed attempts."""
     windows: dict[str, tuple[float, float, tuple[str, ...]]] = {}
     k = 0
     while k < len(spans):
@@ -283,7 +286,7 @@ def _skill_windows(spans: tuple[PhaseSpan, ...]) -> dict[str, tuple[float, float
         j = k
         while j + 1 < len(spans) and spans[j + 1].skill == skill:
             j += 1
-        if skill in SKILLS and skill not in windows:
+        if skill in SKILLS:
             windows[skill] = (spans[k].start_s, spans[j].end_s, tuple(s.phase for s in spans[k:j + 1]))
         k = j + 1
     return windows
@@ -485,7 +488,7 @@ def _index_entry(demo_id: str, index: int, direction: float, seed: int, episode,
 
 def record_demonstrations(shape: str, per_direction: int, seed: int, out: str | Path,
                           directions=DIRECTIONS_DEG, domain_id: int | None = None, quiet: bool = False,
-                          episode_timeout_s: float = 25.0, realtime_priority: int = 10) -> dict:
+                          episode_timeout_s: float = 35.0, realtime_priority: int = 10) -> dict:
     """Record ``per_direction`` teaching demonstrations per direction on the node graph.
 
     Starts the sim bridge and the demo recorder as processes on a leased ROS domain (loopback

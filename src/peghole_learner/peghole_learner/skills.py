@@ -59,10 +59,17 @@ class Demonstration:
     meta: dict = field(default_factory=dict)
 
     def segment(self, skill: str) -> slice:
-        idx = np.flatnonzero([SKILL_OF_PHASE.get(p) == skill for p in self.phase])
+        """The samples of the skill's last contiguous run of phases (after a retry, the earlier
+        runs are the failed attempts)."""
+        mask = np.array([SKILL_OF_PHASE.get(p) == skill for p in self.phase])
+        idx = np.flatnonzero(mask)
         if len(idx) < 3:
             raise ValueError(f"demonstration seed {self.seed}: no {skill} segment")
-        return slice(int(idx[0]), int(idx[-1]) + 1)
+        end = int(idx[-1]) + 1
+        start = end - 1
+        while start > 0 and mask[start - 1]:
+            start -= 1
+        return slice(start, end)
 
 
 def resample_trace(t: np.ndarray, q: np.ndarray, wrench: np.ndarray, phase: np.ndarray,

@@ -19,7 +19,6 @@ from peghole_dmp.kinematics import (
     JOINT_UPPER,
     IKError,
     cross3,
-    inverse_kinematics,
 )
 from peghole_sim_bridge.ft_sensor import FTSensorModel, FTNoise
 from peghole_sim_bridge.model import SERVO_KP, ContactSettings, build_mjcf, tcp_offset
@@ -195,10 +194,8 @@ class Cell:
         if not (0.0 < height <= 0.2):
             raise ValueError(f"start_height_m must be in (0, 0.2] m, got {start_height_m!r}")
         target = self.peg_down_pose(est_pos + np.array([*start_offset_xy, height]), est_yaw)
-        q_home = np.array([0.0, -1.3, 1.6, -1.87, -1.57, 0.0])
-        q_home[0] = np.arctan2(est_pos[1], est_pos[0])
         try:
-            q0 = inverse_kinematics(target, q_home, self._tcp, guard=_LOOSE_GUARD)
+            q0 = start_configuration(target, self._tcp)
         except IKError as exc:
             raise ValueError(f"start pose unreachable: {exc}") from exc
         self.data.qpos[:6] = q0
@@ -426,6 +423,31 @@ class Cell:
             self._renderer = None
 
 
-from peghole_dmp.kinematics import IKGuard  # noqa: E402
+#: The usual working configuration: elbow up, wrist down, base turned toward +x (with UR's DH
+#: convention the arm reaches along -x of the base at q1 = 0, so +x needs q1 near pi).
+Q_HOME = np.array([np.pi, -1.6, 1.9, -1.9, -np.pi / 2, 0.0])
 
-_LOOSE_GUARD = IKGuard(max_joint_jump=4.0)
+
+def start_configuration(T_target: np.ndarray, tcp: np.ndarray) -> np.ndarray:
+    """The start joints for a TCP pose: always the same IK branch (elbow up, wrist down).
+
+    The closest-solution search alone can land on the wrist-flipped branch for some yaws
+    (q5 = +pi/2, the elbow nearly stretched), which later runs into a singularity; so the
+    branch is chosen explicitly among the eight analytic solutions, then wrist 3 is unwrapped
+    toward the home value.
+    """
+    from ur_analytic_ik import ur3 as _ur3
+
+    sols = _ur3.inverse_kinematics_with_tcp(np.ascontiguousarray(T_target), np.ascontiguousarray(tcp))
+    best, best_cost = None, np.inf
+    for q in sols:
+        q = np.asarray(q, dtype=float)
+        if not np.all(np.isfinite(q)) or np.sin(q[4]) > -0.5 or q[2] < 0.2:  # wrist down, elbow up
+            continue
+        d = (q - Q_HOME + np.pi) % (2 * np.pi) - np.pi
+        cost = float(np.sum(d[:5] ** 2))
+        if cost < best_cost:
+            best, best_cost = Q_HOME + d, cost
+    if best is None:
+        raise IKError("no elbow-up, wrist-down solution for the start pose")
+    return best

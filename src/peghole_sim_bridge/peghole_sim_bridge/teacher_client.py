@@ -126,7 +126,7 @@ class TeacherClient(Node):
             time.sleep(0.05)
         return self._diag
 
-    def run_episode(self, shape: str, seed: int, timeout_s: float = 25.0, direction_deg: float | None = None,
+    def run_episode(self, shape: str, seed: int, timeout_s: float = 35.0, direction_deg: float | None = None,
                     on_phase: Callable[[str, str, int], None] | None = None) -> GraphEpisode:
         """Run one teaching episode through the bridge in real time.
 
