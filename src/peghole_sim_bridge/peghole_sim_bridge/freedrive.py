@@ -12,6 +12,11 @@ for the stiff position servo. The virtual mass matters: the sensor also feels th
 inertia, and a massless law (v = F / D) feeds that back with gain m_tool / (D dt), which is
 above 1 for any usefully soft D at 500 Hz; with M several times the tool mass the gain is
 m_tool / M. Velocities are bounded so no command can fling the arm.
+
+The law itself is the robot's (:class:`peghole_dmp.admittance.CartesianAdmittance`, also used
+by the skill executor): a UR in freedrive is the same admittance with the person's hand as its
+input. This module only names its inputs the way the teacher thinks of them (a hand spring
+``k_lin``/``k_rot`` toward a hand pose, plus a hand push).
 """
 from __future__ import annotations
 
@@ -19,9 +24,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from peghole_dmp.kinematics import cross3
-
-from peghole_sim_bridge.transforms import rot_from_rotvec, rotvec_from_rot
+from peghole_dmp.admittance import AdmittanceGains as RobotAdmittanceGains
+from peghole_dmp.admittance import CartesianAdmittance as RobotAdmittance
+from peghole_dmp.admittance import contact_wrench_at_tcp  # noqa: F401  (the teacher imports it from here)
 
 
 @dataclass
@@ -39,9 +44,17 @@ class AdmittanceGains:
     v_max: float = 0.05
     w_max: float = 0.6
 
+    def robot_gains(self) -> RobotAdmittanceGains:
+        return RobotAdmittanceGains(mass=self.mass, inertia=np.asarray(self.inertia, dtype=float),
+                                    stiffness=np.asarray(self.k_lin, dtype=float),
+                                    damping=np.asarray(self.d_lin, dtype=float),
+                                    rotational_stiffness=np.asarray(self.k_rot, dtype=float),
+                                    rotational_damping=np.asarray(self.d_rot, dtype=float),
+                                    max_speed=self.v_max, max_angular_speed=self.w_max)
+
 
 class CartesianAdmittance:
-    """First-order Cartesian admittance about the TCP.
+    """The freedrive admittance about the TCP, driven by a hand.
 
     Parameters
     ----------
@@ -52,11 +65,24 @@ class CartesianAdmittance:
     """
 
     def __init__(self, pos: np.ndarray, rot: np.ndarray, gains: AdmittanceGains | None = None):
-        self.pos = np.asarray(pos, dtype=float).copy()
-        self.rot = np.asarray(rot, dtype=float).copy()
         self.gains = gains or AdmittanceGains()
-        self.vel = np.zeros(3)
-        self.omega = np.zeros(3)
+        self._law = RobotAdmittance(pos, rot, self.gains.robot_gains())
+
+    @property
+    def pos(self) -> np.ndarray:
+        return self._law.position
+
+    @property
+    def rot(self) -> np.ndarray:
+        return self._law.rotation
+
+    @property
+    def vel(self) -> np.ndarray:
+        return self._law.velocity
+
+    @property
+    def omega(self) -> np.ndarray:
+        return self._law.angular_velocity
 
     def update(
         self,
@@ -75,45 +101,12 @@ class CartesianAdmittance:
     ) -> tuple[np.ndarray, np.ndarray]:
         """Advance by ``dt`` and return the new commanded (pos (3,), rot (3, 3)).
 
-        ``k_lin``, ``k_rot``, ``d_rot``, ``v_max`` (m/s) and ``w_max`` (rad/s) override the
-        gains for this step (the hand changes its grip from phase to phase).
+        The hand is a spring ``k_lin``/``k_rot`` toward (``hand_pos``, ``hand_rot``) plus a push
+        (``hand_force``, ``hand_moment``: what the peg is pushed to exert on the environment).
+        ``k_lin``, ``k_rot``, ``d_rot``, ``v_max`` (m/s) and ``w_max`` (rad/s) override the gains
+        for this step (the hand changes its grip from phase to phase).
         """
-        g = self.gains
-        k_lin = g.k_lin if k_lin is None else k_lin
-        k_rot = g.k_rot if k_rot is None else k_rot
-        d_rot = g.d_rot if d_rot is None else d_rot
-        f = k_lin * (hand_pos - self.pos) + hand_force + contact_force
-        # Semi-implicit: the damping term uses the new velocity (stable for any D).
-        v = (g.mass * self.vel + dt * f) / (g.mass + dt * g.d_lin)
-        v_max = g.v_max if v_max is None else v_max
-        speed = np.linalg.norm(v)
-        if speed > v_max:
-            v *= v_max / speed
-        e_rot = rotvec_from_rot(hand_rot @ self.rot.T)
-        m = k_rot * e_rot + hand_moment + contact_moment
-        w = (g.inertia * self.omega + dt * m) / (g.inertia + dt * d_rot)
-        w_max = g.w_max if w_max is None else w_max
-        rate = np.linalg.norm(w)
-        if rate > w_max:
-            w *= w_max / rate
-        self.vel, self.omega = v, w
-        self.pos = self.pos + v * dt
-        self.rot = rot_from_rotvec(w * dt) @ self.rot
-        return self.pos.copy(), self.rot.copy()
-
-
-def contact_wrench_at_tcp(reading: np.ndarray, sensor_rot: np.ndarray, sensor_pos: np.ndarray,
-                          tcp_pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Wrench the environment exerts on the tool, in the world frame, about the TCP.
-
-    Parameters
-    ----------
-    reading : ndarray, shape (6,)
-        FT reading (force the flange exerts on the tool, sensor frame, payload-compensated).
-    sensor_rot : ndarray, shape (3, 3)
-    sensor_pos, tcp_pos : ndarray, shape (3,)
-    """
-    force = -(sensor_rot @ reading[:3])
-    moment_at_sensor = -(sensor_rot @ reading[3:])
-    moment_at_tcp = moment_at_sensor + cross3(sensor_pos - tcp_pos, force)
-    return force, moment_at_tcp
+        pos, rot = self._law.update(dt, hand_pos, hand_rot, contact_force, contact_moment, hand_force, hand_moment,
+                                    stiffness=k_lin, rotational_stiffness=k_rot, rotational_damping=d_rot,
+                                    max_speed=v_max, max_angular_speed=w_max)
+        return pos.copy(), rot.copy()
