@@ -22,7 +22,7 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            
+            'classifier = peghole_classifier.node:main'
         ],
     },
 )
