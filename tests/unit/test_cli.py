@@ -16,7 +16,8 @@ def run(*args: str, timeout: float = 300.0) -> subprocess.CompletedProcess:
 
 
 @pytest.mark.parametrize("args", [["--help"], ["sim", "--help"], ["sim", "teach", "--help"], ["bench", "--help"],
-                                  ["bench", "sim", "--help"], ["bench", "bridge", "--help"], ["demo", "--help"]])
+                                  ["bench", "sim", "--help"], ["bench", "bridge", "--help"], ["demo", "--help"],
+                                  ["graph", "up", "--help"], ["bench", "classifier", "--help"], ["demos", "--help"]])
 def test_every_command_has_help(args):
     out = run(*args)
     assert out.returncode == 0, out.stderr

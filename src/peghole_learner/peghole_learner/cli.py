@@ -113,6 +113,20 @@ def build_parser() -> argparse.ArgumentParser:
     # peghole demos ...
     _add_demos(sub)
 
+    # peghole graph up
+    graph = sub.add_parser("graph", help="the live ROS 2 node graph")
+    graphsub = graph.add_subparsers(dest="action", metavar="ACTION", required=True)
+    up = graphsub.add_parser(
+        "up", help="start the nodes with their parameter files, show their logs, stop them on Ctrl-C",
+        description="Start the node graph (profile sim: sim bridge + classifier; real: classifier against "
+        "ur_robot_driver's topics), print every node's log with its name, and stop all of them cleanly on "
+        "Ctrl-C or when one dies.")
+    up.add_argument("--profile", choices=["sim", "real"], default="sim")
+    up.add_argument("--library", default=None, help="skill or HMM library for the classifier node")
+    up.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: run until Ctrl-C)")
+    _add_json(up)
+    up.set_defaults(func=commands.graph_up)
+
     # peghole demo
     demo = sub.add_parser("demo", help="the guided tour on the simulated cell (what `make demo` runs)")
     demo.add_argument("--trials", type=int, default=2, help="teaching episodes per shape (real time, ~15 s each)")

@@ -144,6 +144,14 @@ def bench_classifier(args: argparse.Namespace) -> dict:
     return out
 
 
+def graph_up(args: argparse.Namespace) -> dict:
+    from peghole_learner.bringup import graph_up as run
+
+    if args.duration is not None and not args.duration > 0:
+        raise ValueError(f"--duration must be positive, got {args.duration}")
+    return run(args.profile, args.library, args.duration, out=sys.stderr if args.json else sys.stdout)
+
+
 def demo(args: argparse.Namespace) -> dict:
     from peghole_learner.demo import run_demo
 

@@ -210,7 +210,8 @@ class NodeProcess:
 
 def start_node(name: str, executable: str, domain_id: int, log_dir: Path,
                params_file: str | Path | None = None, parameters: dict[str, Any] | None = None,
-               extra_env: dict[str, str] | None = None, ros_args: Iterable[str] = ()) -> NodeProcess:
+               extra_env: dict[str, str] | None = None, ros_args: Iterable[str] = (),
+               max_lifetime_s: float = 900.0) -> NodeProcess:
     """Start a console script of the venv as a node process.
 
     Parameters
@@ -244,7 +245,8 @@ def start_node(name: str, executable: str, domain_id: int, log_dir: Path,
         argv += ["-p", f"{key}:={value}"]
     argv += list(ros_args)
     log_dir = Path(log_dir)
-    return NodeProcess(name, argv, ros_environment(domain_id, log_dir / "ros", extra_env), log_dir / f"{name}.log")
+    return NodeProcess(name, argv, ros_environment(domain_id, log_dir / "ros", extra_env), log_dir / f"{name}.log",
+                       max_lifetime_s=max_lifetime_s)
 
 
 # ---------------------------------------------------------------------------- shared memory

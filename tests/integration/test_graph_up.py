@@ -1,0 +1,37 @@
+"""`peghole graph up`: starts the profile's nodes, prefixes their logs, stops all cleanly, and
+stops everything when one node dies."""
+from __future__ import annotations
+
+import io
+
+import numpy as np
+
+from peghole_classifier.library_io import save_hmm_library
+from peghole_classifier.synthetic import random_skill_hmm
+from peghole_learner.bringup import graph_up
+
+
+def _library(path):
+    rng = np.random.default_rng(0)
+    save_hmm_library([random_skill_hmm(rng, f"skill_{k}", n_states=3) for k in range(2)], path)
+    return path
+
+
+def test_sim_profile_runs_both_nodes_and_stops_them_cleanly(tmp_path):
+    out = io.StringIO()
+    summary = graph_up("sim", str(_library(tmp_path / "lib")), duration=6.0, out=out)
+    text = out.getvalue()
+    assert summary["ok"] and summary["nodes"] == ["sim_bridge", "classifier"]
+    assert summary["exit_codes"] == {"classifier": 0, "sim_bridge": 0}
+    assert "[sim_bridge  ]" in text and "[classifier  ]" in text
+    assert "classifying 2 skills" in text
+
+
+def test_a_dying_node_stops_the_graph_and_is_named(tmp_path):
+    lib = _library(tmp_path / "lib")
+    (lib / "hmm_library.json").write_text("{ corrupt")
+    out = io.StringIO()
+    summary = graph_up("sim", str(lib), duration=30.0, out=out)
+    assert not summary["ok"] and summary["died"] == "classifier"
+    assert summary["exit_codes"]["sim_bridge"] == 0  # stopped cleanly by the supervisor
+    assert "corrupt JSON" in out.getvalue() or "classifier:" in out.getvalue()
