@@ -119,3 +119,28 @@ def test_collector_keeps_finding_new_messages_after_old_ones_are_trimmed():
     collector.clear()
     collector._on_message(10)
     assert collector.wait_for(timeout=0.1) == 10
+
+
+def test_unmapped_port_segments_are_removed_and_mapped_ones_kept(tmp_path, monkeypatch):
+    """Port files nobody maps (left by killed participants) go; a mapped one stays."""
+    import mmap
+
+    from peghole_sim_bridge import ros_processes as rp
+
+    monkeypatch.setattr(rp, "SHM_DIR", tmp_path)
+    stale = tmp_path / "fastrtps_port11111"
+    stale.write_bytes(b"\0" * 4096)
+    (tmp_path / "sem.fastrtps_port11111_mutex").write_bytes(b"\0")
+    orphan_sem = tmp_path / "sem.fastrtps_port22222_mutex"
+    orphan_sem.write_bytes(b"\0")
+    live = tmp_path / "fastrtps_port33333"
+    live.write_bytes(b"\0" * 4096)
+    lock = tmp_path / "fastrtps_port44444_el"
+    lock.write_bytes(b"\0")
+    with open(live, "r+b") as f, mmap.mmap(f.fileno(), 4096) as m:
+        # /proc/self/maps names the mapped file by its real path, which is not under /dev/shm here:
+        monkeypatch.setattr(rp, "_mapped_shm_files", lambda: {live.name})
+        removed = rp.remove_unmapped_port_segments()
+        assert m[0] == 0
+    assert set(removed) == {"fastrtps_port11111", "sem.fastrtps_port11111_mutex", "sem.fastrtps_port22222_mutex"}
+    assert live.exists() and lock.exists() and not stale.exists() and not orphan_sem.exists()

@@ -281,14 +281,60 @@ def zombie_shm_files(names: Iterable[str]) -> list[str]:
     return zombies
 
 
+def _mapped_shm_files() -> set[str]:
+    """Names of the /dev/shm files some live process maps (any process, not only ours)."""
+    names: set[str] = set()
+    for maps in Path("/proc").glob("[0-9]*/maps"):
+        try:
+            text = maps.read_text(errors="replace")
+        except OSError:  # the process ended, or is not ours to read
+            continue
+        names.update(m.group(1) for m in re.finditer(r"/dev/shm/(\S+)", text))
+    return names
+
+
+def remove_unmapped_port_segments() -> list[str]:
+    """Remove Fast DDS port segments (and their ``sem.*_mutex``) that no live process maps.
+
+    ``fastdds shm clean`` only judges segments by their ``_el``/``_sl`` lock files; the port
+    files of killed or crashed participants have none, so they accumulate. A port file that no
+    process has mapped is not in use by anyone (a participant maps its port for its lifetime).
+    """
+    mapped = _mapped_shm_files()
+    removed = []
+    for path in SHM_DIR.glob("fastrtps_port*"):
+        if path.name.endswith(("_el", "_sl")) or path.name in mapped:
+            continue
+        for victim in (path, SHM_DIR / f"sem.{path.name}_mutex"):
+            try:
+                victim.unlink()
+                removed.append(victim.name)
+            except FileNotFoundError:
+                pass
+    for sem in SHM_DIR.glob("sem.fastrtps_port*_mutex"):  # mutexes whose port file is already gone
+        port = sem.name[len("sem."):-len("_mutex")]
+        if not (SHM_DIR / port).exists() and port not in mapped:
+            sem.unlink(missing_ok=True)
+            removed.append(sem.name)
+    return removed
+
+
 def clean_fastdds_shm(timeout_s: float = 20.0) -> str:
-    """Run ``fastdds shm clean`` (removes segments of dead processes only); return its output."""
+    """Remove the shared memory of dead Fast DDS participants; return what was done.
+
+    Runs ``fastdds shm clean`` (segments whose lock files say their owner is gone), then removes
+    the port segments no live process maps (see :func:`remove_unmapped_port_segments`).
+    """
     tool = VENV_BIN.parent / "tools" / "fastdds" / "fastdds.py"
-    if not tool.exists():
-        return f"fastdds tool not found at {tool}"
-    done = subprocess.run(["timeout", "-k", "2", f"{timeout_s:g}", sys.executable, str(tool), "shm", "clean"],
-                          capture_output=True, text=True, env=ros_environment(0))
-    return done.stdout + done.stderr
+    report = ""
+    if tool.exists():
+        done = subprocess.run(["timeout", "-k", "2", f"{timeout_s:g}", sys.executable, str(tool), "shm", "clean"],
+                              capture_output=True, text=True, env=ros_environment(0))
+        report = done.stdout + done.stderr
+    else:
+        report = f"fastdds tool not found at {tool}\n"
+    removed = remove_unmapped_port_segments()
+    return report + (f"removed {len(removed)} unmapped port segment files\n" if removed else "")
 
 
 def apply_realtime_priority(priority: int) -> str:
