@@ -9,7 +9,6 @@ import argparse
 import os
 import platform
 import sys
-import time
 
 import numpy as np
 

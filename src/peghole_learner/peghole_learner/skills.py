@@ -19,10 +19,9 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from peghole_dmp.dmp import DMP
 from peghole_dmp.execution import ExecutionConfig, SkillExecutor, measured_dmp_state, run_skill_in_process
 from peghole_dmp.kinematics import flange_transform
-from peghole_learner.imitation import DIRECTIONS_DEG, cluster_initial_reactions, fit_skill_dmp
+from peghole_learner.imitation import cluster_initial_reactions, fit_skill_dmp
 from peghole_learner.library import MotorSkill, SkillLibrary
 
 SKILL_OF_PHASE = {"press": "hole_search", "tilt": "hole_search", "slide": "hole_search",

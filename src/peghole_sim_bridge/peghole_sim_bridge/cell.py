@@ -23,7 +23,7 @@ from peghole_dmp.kinematics import (
 from peghole_sim_bridge.ft_sensor import FTSensorModel, FTNoise
 from peghole_sim_bridge.model import SERVO_KP, ContactSettings, build_mjcf, tcp_offset
 from peghole_sim_bridge.shapes import DEFAULT_SHAPES_YAML, ShapeCatalogue, ShapeSpec
-from peghole_sim_bridge.transforms import Pose, quat_from_rot, rot_from_quat, rotz
+from peghole_sim_bridge.transforms import Pose, quat_from_rot, rotz
 from peghole_sim_bridge.vision import VisionError, estimate_hole_pose
 
 DEFAULT_CELL_YAML = Path(__file__).resolve().parents[3] / "config" / "cell.yaml"
