@@ -21,7 +21,7 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            
+            "skill_executor = peghole_dmp.node:main",
         ],
     },
 )

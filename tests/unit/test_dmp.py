@@ -78,6 +78,22 @@ def test_fit_reproduces_average_of_demonstrations_within_one_percent():
     assert report["max_relative_rmse"] < 0.005, report
 
 
+def test_trajectory_fit_removes_the_start_transient_of_a_moving_demonstration():
+    # A force trace that is already changing when the skill starts: the rollout starts at rest,
+    # so the textbook forcing fit leaves a transient; the trajectory fit solves for the rollout.
+    t = np.linspace(0.0, 1.0, 200)
+    demo = np.stack([-1.0 + 3.0 * t - 2.5 * np.sin(3 * np.pi * t) * (1 - t), 0.5 * np.sin(2 * np.pi * t)], axis=1)
+    forcing = DMP(2, 30).fit(demo, method="forcing").reproduction_error(demo)["max_relative_rmse"]
+    trajectory = DMP(2, 30).fit(demo).reproduction_error(demo)["max_relative_rmse"]
+    assert trajectory < 0.01
+    assert trajectory < 0.5 * forcing, (trajectory, forcing)
+
+
+def test_fit_method_is_validated():
+    with pytest.raises(ValueError, match="method"):
+        DMP(3, 10).fit(tilt_demo(), method="magic")
+
+
 def test_fit_of_single_demo_is_near_exact(fitted):
     rollout = fitted.rollout()
     assert np.all(relative_rmse(rollout.positions, tilt_demo()) < 1e-3)

@@ -49,3 +49,17 @@ def test_dmp_states_start_vertical_and_end_tilted(demos):
     # ... and turned about its axis by the walls: the 2-3 degree vision yaw error, corrected.
     assert abs(insertion[-1, 5]) < np.radians(3.5)
     assert insertion[:, 2].min() < -5.0  # pushing down (force the peg exerts, world frame)
+
+
+def test_a_demonstration_with_a_retry_is_recognised():
+    phase = np.array(["approach", "press", "tilt", "two_point", "push", "approach", "press", "tilt", "push"])
+    demo = Demonstration(np.arange(9) * 0.02, np.zeros((9, 6)), np.zeros((9, 6)), phase)
+    assert demo.retried
+    clean = Demonstration(np.arange(5) * 0.02, np.zeros((5, 6)), np.zeros((5, 6)), phase[:5])
+    assert not clean.retried
+
+
+def test_the_clustering_feature_leaves_out_the_press_force():
+    from peghole_learner.skills import CLUSTER_AXES
+
+    assert 2 not in CLUSTER_AXES and len(CLUSTER_AXES) == 5

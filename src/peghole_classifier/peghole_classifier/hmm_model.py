@@ -711,12 +711,19 @@ def _fit_once(data, lengths, n_states, config: TrainingConfig, rng: np.random.Ge
         transmat[bad_rows] = np.eye(n_states)[bad_rows]
         ll = -math.inf  # a degenerate fit never wins
     finite = all(np.isfinite(getattr(model, a)).all() for a in ("startprob_", "weights_", "means_", "covars_"))
+    covars = np.array(model.covars_)
     if not finite:
         ll = -math.inf
+        # A diverged fit (NaN covariances) never wins; keep its record well-formed.
+        covars = np.where(np.isfinite(covars), covars, 0.0)
+        if config.covariance_type == "full":
+            covars = covars + np.eye(covars.shape[-1])
+        else:
+            covars = covars + 1.0
     return dict(
         startprob=np.array(model.startprob_), transmat=transmat, weights=np.array(model.weights_),
         means=np.array(model.means_),
-        covars=floor_covariances(np.array(model.covars_), config.covariance_type, config.covar_floor),
+        covars=floor_covariances(covars, config.covariance_type, config.covar_floor),
         log_likelihood=ll, n_iter=int(model.monitor_.iter), converged=bool(model.monitor_.converged),
         restart=restart,
     )

@@ -382,8 +382,20 @@ class DMP:
         return max(self.n_substeps, int(math.ceil(self.dt / max_substep - 1e-9)))
 
     # ---------------------------------------------------------------------- fit
-    def fit(self, demonstrations, n_samples: int | None = None) -> "DMP":
+    def fit(self, demonstrations, n_samples: int | None = None, method: str = "trajectory") -> "DMP":
         """Fit the weights to the time-aligned average of demonstrations (eq. 5).
+
+        ``method="forcing"`` is the textbook fit: least squares of the forcing term to the
+        target computed from the demonstration's velocity and acceleration. The rollout,
+        however, starts at rest, and a demonstration that does not (a force that is already
+        changing when the skill starts) then leaves a transient the forcing fit never sees:
+        measured on a peg-insertion force trace, 8-30 % relative RMSE in the first third of the
+        motion, whatever the number of weights. ``method="trajectory"`` (default) starts from
+        that fit and then solves the least squares the reproduction is judged by: the rollout
+        from rest is affine in the weights (the transformation system is linear and each axis
+        independent), so its L + 1 basis rollouts give the exact linear map, and a ridge
+        regression of the rollout on the demonstration gives the weights with the smallest
+        reproduction error. Same DMP, same equations 1-5; only the fitting criterion differs.
 
         Parameters
         ----------
@@ -394,11 +406,14 @@ class DMP:
             (:func:`peghole_dmp.alignment.align_demonstrations`).
         n_samples : int, optional
             Common length of the aligned demonstrations; default their rounded mean length.
+        method : {"trajectory", "forcing"}, default "trajectory"
 
         Returns
         -------
         self : DMP
         """
+        if method not in ("trajectory", "forcing"):
+            raise ValueError(f"method must be 'trajectory' or 'forcing', got {method!r}")
         if isinstance(demonstrations, np.ndarray) and demonstrations.ndim == 2:
             demos = [demonstrations]
         else:
@@ -445,7 +460,30 @@ class DMP:
         self.range_ = demo_range
         self.scale_with_goal_ = scale_with_goal
         self.amplitude_ = amplitude
+        if method == "trajectory":
+            self.weights_ = self._trajectory_weights(trajectory)
         return self
+
+    def _trajectory_weights(self, trajectory: np.ndarray) -> np.ndarray:
+        """Ridge regression of the rollout from rest on ``trajectory`` (T, n_dims); (n_dims, L)."""
+        n_steps = trajectory.shape[0]
+        L = self.n_weights
+        base = self.with_weights(np.zeros_like(self.weights_)).rollout(n_steps).positions
+        # Basis j on every axis at once: the axes do not interact.
+        columns = np.empty((n_steps, self.n_dims, L))
+        for j in range(L):
+            unit = np.zeros_like(self.weights_)
+            unit[:, j] = 1.0
+            columns[:, :, j] = self.with_weights(unit).rollout(n_steps).positions - base
+        weights = np.empty_like(self.weights_)
+        for d in range(self.n_dims):
+            A = columns[:, d, :]
+            # Scale the ridge to the problem so it regularises as lightly as the forcing fit.
+            lam = self.regularization * max(float(np.mean(A * A)), 1e-300) * n_steps
+            system = np.vstack([A, math.sqrt(lam) * np.eye(L)])
+            target = np.concatenate([trajectory[:, d] - base[:, d], np.zeros(L)])
+            weights[d], *_ = np.linalg.lstsq(system, target, rcond=None)
+        return weights
 
     def _scaling_decision(self, start, goal, demo_range) -> np.ndarray:
         modes = (self.scaling,) * self.n_dims if isinstance(self.scaling, str) else self.scaling

@@ -82,6 +82,7 @@ __all__ = [
     "ExecutionLog",
     "ExecutionResult",
     "SkillExecutor",
+    "force_frame",
     "measured_dmp_state",
     "run_skill_in_process",
 ]
@@ -152,6 +153,54 @@ class ExecutionConfig:
         chatter on its edge: press-force std 2.2 N against 1.4 N).
     phase_coupling : float
         alpha_e of the DMP's phase stopping (0 = off), fed with the measured DMP state.
+    insertion_lateral_damping : float
+        Peg insertion: damping (N s/m) of the force-controlled x and y axes (the slide over
+        the rim runs at the DMP's lateral force over this).
+    insertion_overrun_steps : int
+        Peg insertion: samples the executor may run past the horizon T, once the peg is in the
+        hole (see ``surface_height``), holding the DMP's goal, for a stop condition (the
+        bottom) to end it (0 = stop at T). They count as execution time steps.
+    insertion_max_speed : float
+        Peg insertion: TCP speed cap (m/s) on the rim, as a person slides a tilted peg slowly
+        (the teaching stand-in's 2.5 mm/s): the corner meets the far wall without an impact.
+    insertion_max_angular_speed : float
+        Peg insertion: angular speed cap (rad/s). The yaw is nearly free (the walls align it),
+        so a contact spike would otherwise spin it at the admittance's 0.6 rad/s cap and jam
+        the peg (measured: 4.5 N m about the peg's axis at 11 mm depth); 0.1 as the teacher.
+    deep_insertion_depth : float
+    deep_stiffness_xy : float
+    deep_push_force : float
+        In the hole the peg is pushed down with at least this force (N): a demonstration ends
+        when the peg reaches the bottom and the person lets go, so the DMP's last samples (its
+        goal) push with almost nothing, and a peg the walls hold by friction stops halfway.
+    deep_max_speed : float
+        Speed cap (m/s) in the hole: with 0.1 mm per side a peg that slides in freely under
+        the push force (14 mm/s at 11 N) wedges on the first wall it meets (measured: 3.3 N m
+        trips); the teaching stand-in's hand slows to 8 mm/s there for the same reason.
+    deep_rotational_stiffness : ndarray, shape (3,)
+        Peg insertion with ``surface_height`` given: once the TCP is ``deep_insertion_depth``
+        (m) below the surface the peg is in the hole; the DMP's lateral force is dropped, x and
+        y are held with ``deep_stiffness_xy`` (N/m) where the peg went in, and the rotational
+        stiffness becomes ``deep_rotational_stiffness`` (see :class:`SkillExecutor`).
+    friction_compensation : float
+        Peg insertion: friction feed-forward mu (0 = off). A demonstration that slides the peg
+        over the rim records, as the force it exerts sideways, just the sliding friction
+        mu |F_z|; tracking exactly that force leaves the admittance nothing to move the peg with
+        (it sticks, or creeps in whatever direction the noise gives). The lateral reference is
+        therefore lengthened by mu times the measured normal force, along its own direction:
+        the classic friction compensation of force control. 0.2 on the cell (its friction);
+        calibrate on a real cell by sliding the peg on the plate.
+    contact_gate_speed : float
+        Peg insertion: phase stopping at the two-point contact (0 = off). While the DMP asks
+        for a lateral force of at least ``contact_gate_min_force`` (N) and the peg still slides
+        sideways faster than this (m/s, TCP over the last 50 Hz sample), it has not reached the
+        far wall yet: the DMP sample is held (its set-point kept) instead of advancing, for at
+        most ``contact_gate_max_steps`` samples in all. This is Ijspeert's phase stopping with
+        an infinite gain on the slide: a start farther from the hole than the demonstrations'
+        slides longer before the DMP turns the peg upright. Held samples count as execution
+        time steps (the paper's measure).
+    contact_gate_min_force : float
+    contact_gate_max_steps : int
     sensor_in_flange : ndarray, shape (4, 4)
         FT sensor frame in the flange frame (identity: the FT300 frame as tool0_controller).
     safety : SafetyLimits
@@ -174,6 +223,19 @@ class ExecutionConfig:
     approach_timeout: float = 5.0
     wrench_filter: float = 0.5
     phase_coupling: float = 0.0
+    insertion_lateral_damping: float = 800.0
+    insertion_max_speed: float = 0.0025
+    insertion_overrun_steps: int = 0
+    insertion_max_angular_speed: float = 0.1
+    deep_insertion_depth: float = 0.002
+    deep_stiffness_xy: float = 800.0
+    deep_max_speed: float = 0.006
+    deep_push_force: float = 0.0
+    deep_rotational_stiffness: np.ndarray = field(default_factory=lambda: np.array([1.5, 1.5, 0.05]))
+    friction_compensation: float = 0.0
+    contact_gate_speed: float = 0.0
+    contact_gate_min_force: float = 0.3
+    contact_gate_max_steps: int = 250
     sensor_in_flange: np.ndarray = field(default_factory=lambda: np.eye(4))
     safety: SafetyLimits = field(default_factory=SafetyLimits)
     joint_limits: JointLimits = field(default_factory=lambda: UR3_LIMITS)
@@ -181,6 +243,12 @@ class ExecutionConfig:
 
     def __post_init__(self):
         for name, may_be_zero in (("command_period", False), ("press_force", True), ("force_damping", False),
+                                  ("insertion_lateral_damping", False), ("insertion_max_speed", False),
+                                  ("insertion_max_angular_speed", False),
+                                  ("deep_insertion_depth", False),
+                                  ("deep_stiffness_xy", True), ("deep_max_speed", False), ("deep_push_force", True),
+                                  ("friction_compensation", True), ("contact_gate_speed", True),
+                                  ("contact_gate_min_force", True),
                                   ("search_stiffness_xy", True), ("contact_force", False),
                                   ("approach_speed", False), ("approach_timeout", False)):
             value = float(getattr(self, name))
@@ -193,6 +261,8 @@ class ExecutionConfig:
         object.__setattr__(self, "insertion_rotational_stiffness",
                            _triple(self.insertion_rotational_stiffness,
                                    "ExecutionConfig.insertion_rotational_stiffness"))
+        object.__setattr__(self, "deep_rotational_stiffness",
+                           _triple(self.deep_rotational_stiffness, "ExecutionConfig.deep_rotational_stiffness"))
         alpha = float(self.wrench_filter)
         if not 0.0 < alpha <= 1.0:
             raise ValueError(f"ExecutionConfig.wrench_filter must be in (0, 1], got {self.wrench_filter!r}")
@@ -224,6 +294,9 @@ class ExecutionLog:
         The DMP's X(t_k).
     dmp_measured : ndarray, shape (n, n_dims)
         The measured counterpart (:func:`measured_dmp_state`).
+    dmp_index : ndarray of int, shape (n,)
+        The DMP sample each row executed (rows held by the contact gate repeat an index;
+        without holds it is 0, 1, ..., n-1). PoWER maps rows to basis activations with it.
     """
 
     skill_type: str
@@ -234,6 +307,11 @@ class ExecutionLog:
     tcp_quaternion: np.ndarray
     dmp_setpoint: np.ndarray
     dmp_measured: np.ndarray
+    dmp_index: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.dmp_index is None:
+            object.__setattr__(self, "dmp_index", np.arange(self.time.shape[0]))
 
     @property
     def n_samples(self) -> int:
@@ -259,7 +337,7 @@ class ExecutionLog:
         return {
             "time": self.time, "q": self.q, "wrench": self.wrench, "tcp_position": self.tcp_position,
             "tcp_quaternion": self.tcp_quaternion, "dmp_setpoint": self.dmp_setpoint,
-            "dmp_measured": self.dmp_measured, "rl_state": self.rl_state,
+            "dmp_measured": self.dmp_measured, "dmp_index": self.dmp_index, "rl_state": self.rl_state,
         }
 
 
@@ -327,15 +405,42 @@ def measured_dmp_state(skill_type: str, rotation, wrench, sensor_rotation, refer
     -------
     state : ndarray, shape (3,) or (6,)
         Hole search: rotation vector of R_ref^T R (tool frame). Insertion: the force the peg
-        exerts on the environment (world, R_sensor @ F_reading) followed by that rotation.
+        exerts on the environment (R_sensor @ F_reading, in :func:`force_frame`: world turned
+        by the reference's yaw) followed by that rotation.
     """
     if skill_type not in SKILL_TYPES:
         raise ValueError(f"skill_type must be one of {SKILL_TYPES}, got {skill_type!r}")
     relative = rotvec_from_rotation_matrix(reference_rotation.T @ rotation)
     if skill_type == "hole_search":
         return relative
-    force = sensor_rotation @ np.asarray(wrench, dtype=float)[:3]
+    force = force_frame(reference_rotation).T @ (sensor_rotation @ np.asarray(wrench, dtype=float)[:3])
     return np.concatenate([force, relative])
+
+
+def _rot_z(angle: float) -> np.ndarray:
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def force_frame(reference_rotation) -> np.ndarray:
+    """The frame of the insertion force state: world z, x and y turned by the reference's yaw.
+
+    The peg starts aligned with the hole as vision sees it, so this is the estimated hole frame
+    (to the 2-3 degree vision error): a skill learned with the hole at one yaw pushes the same
+    way relative to a hole at another (the cell places holes within +-15 degrees), while
+    "pressing down" stays fz < 0.
+
+    Parameters
+    ----------
+    reference_rotation : ndarray, shape (3, 3)
+
+    Returns
+    -------
+    R : ndarray, shape (3, 3)
+        Rotation about world z; force_world = R @ force_state.
+    """
+    R = np.asarray(reference_rotation, dtype=float)
+    return _rot_z(math.atan2(R[1, 0], R[0, 0]))
 
 
 class SkillExecutor:
@@ -363,6 +468,11 @@ class SkillExecutor:
     config : ExecutionConfig, optional
     initial_command : array-like, shape (6,), optional
         The joint setpoint in force before the skill (default: the first measured joints).
+    surface_height : float, optional
+        Peg insertion: TCP height (world z, m) where the hole search met the plate. Once the
+        TCP is ``deep_insertion_depth`` below it the peg is in the hole and the tilt stiffness
+        drops to ``deep_rotational_stiffness`` (the hole's walls then align the peg, and a
+        stiff tilt would wedge it).
 
     Attributes
     ----------
@@ -385,6 +495,7 @@ class SkillExecutor:
         rotation_reference=None,
         config: ExecutionConfig | None = None,
         initial_command=None,
+        surface_height=None,
     ):
         if skill_type not in SKILL_TYPES:
             raise ValueError(f"skill_type must be one of {SKILL_TYPES}, got {skill_type!r}")
@@ -421,6 +532,9 @@ class SkillExecutor:
                 raise ValueError(f"rotation_reference must be a finite (3, 3) matrix, got {rotation_reference.shape}")
         self._rotation_reference = rotation_reference
         self._initial_command = None if initial_command is None else np.asarray(initial_command, dtype=float)
+        if surface_height is not None and not math.isfinite(float(surface_height)):
+            raise ValueError(f"surface_height must be finite, got {surface_height!r}")
+        self._surface_height = None if surface_height is None else float(surface_height)
 
         self.safety = SafetyMonitor(cfg.safety)
         self.admittance: CartesianAdmittance | None = None
@@ -435,7 +549,7 @@ class SkillExecutor:
         self._rest_time: float | None = None
         self._approach_start = 0.0
         self._log: dict[str, list] = {k: [] for k in ("time", "q", "wrench", "tcp_position", "tcp_rotation",
-                                                          "dmp_setpoint", "dmp_measured")}
+                                                          "dmp_setpoint", "dmp_measured", "dmp_index")}
         self._filtered_wrench: np.ndarray | None = None
         self._previous_command: np.ndarray | None = None
         self._ik_reference: np.ndarray | None = None
@@ -451,7 +565,7 @@ class SkillExecutor:
             self._damping[2] = cfg.force_damping
         else:
             self._stiffness = np.zeros(3)
-            self._damping = np.full(3, cfg.force_damping)
+            self._damping = np.array([cfg.insertion_lateral_damping, cfg.insertion_lateral_damping, cfg.force_damping])
             self._rotational_stiffness = cfg.insertion_rotational_stiffness
             self._press = None
         self._hermite = np.zeros((4, n))
@@ -541,14 +655,16 @@ class SkillExecutor:
             tcp_quaternion=quaternion_from_matrix(rotations) if n else np.zeros((0, 4)),
             dmp_setpoint=np.array(log["dmp_setpoint"]).reshape(n, n_dims),
             dmp_measured=np.array(log["dmp_measured"]).reshape(n, n_dims),
+            dmp_index=np.array(log["dmp_index"], dtype=int).reshape(n),
         )
         rollout = None
         if self.runner is not None:
             rollout = self.runner.result(stopped_early=not self.runner.done)
-            if rollout.n_steps > n:
+            executed = len(set(log["dmp_index"]))
+            if rollout.n_steps > executed:
                 # The runner is one sample ahead (the target of the interpolation in progress):
-                # keep the samples actually executed, aligned with the log rows.
-                rollout = replace(rollout, **{name: getattr(rollout, name)[:n] for name in (
+                # keep the samples actually executed (log rows map to them by dmp_index).
+                rollout = replace(rollout, **{name: getattr(rollout, name)[:executed] for name in (
                     "times", "positions", "velocities", "accelerations", "phase", "activations",
                     "features", "exploration")})
         status = self._status or ("" if self.done else self.state)
@@ -559,9 +675,13 @@ class SkillExecutor:
     # ------------------------------------------------------------------ internals
     def _begin(self, t: float, q: np.ndarray) -> None:
         """First tick: initialise the admittance, the smoother and (maybe) the DMP."""
-        T = flange_transform(q) @ self.tcp
-        self.admittance = CartesianAdmittance(T[:3, 3], T[:3, :3], self.config.gains)
         command = q if self._initial_command is None else self._initial_command
+        # The admittance starts at the commanded pose, not the measured one: in contact the
+        # stiff servo lags its setpoint by the contact force over its stiffness, and starting
+        # at the measured pose would lift the peg off by that lag (a skill that follows another
+        # bounced on the plate, 20 N spikes, until this).
+        T = flange_transform(command) @ self.tcp
+        self.admittance = CartesianAdmittance(T[:3, 3], T[:3, :3], self.config.gains)
         self.smoother = JointSmoother(command, self.config.joint_limits, self.config.command_period)
         self._previous_command = self.smoother.position.copy()
         self._ik_reference = np.array(command, dtype=float)
@@ -582,6 +702,7 @@ class SkillExecutor:
         self._hold_rotation = adm.rotation.copy()
         self._reference = (self._hold_rotation if self._rotation_reference is None
                            else self._rotation_reference)
+        self._force_frame = force_frame(self._reference)
         if self._start_override is not None:
             start = self._start_override
         else:
@@ -596,6 +717,10 @@ class SkillExecutor:
         self._sample_position = self.runner.position.copy()
         self._sample_velocity = self.runner.velocity.copy()
         self._run_tick = 0
+        self._held_steps = 0
+        self._overrun_steps = 0
+        self._deep = False
+        self._deep_upright = None
         self.state = _RUNNING
 
     def _begin_stop(self, t: float, status: str, reason: str) -> None:
@@ -625,8 +750,26 @@ class SkillExecutor:
         log["tcp_rotation"].append(T_tcp[:3, :3].copy())
         log["dmp_setpoint"].append(runner.position.copy())
         log["dmp_measured"].append(measured)
+        log["dmp_index"].append(runner.step_index)
+        cfg = self.config
         if runner.done:
+            if self.skill_type == "peg_insertion" and self._deep and self._overrun_steps < cfg.insertion_overrun_steps:
+                # Past T the transformation system settles on the goal (a constant set-point):
+                # keep pushing with the goal force until the caller's stop condition (the
+                # bottom of the hole) or the overrun budget ends it.
+                self._overrun_steps += 1
+                self._hermite[:] = 0.0
+                self._hermite[0] = runner.position
+                return True
             return False
+        if self.skill_type == "peg_insertion" and cfg.contact_gate_speed > 0.0 \
+                and self._held_steps < cfg.contact_gate_max_steps and len(log["tcp_position"]) > 1:
+            speed = float(np.linalg.norm(log["tcp_position"][-1][:2] - log["tcp_position"][-2][:2])) / self.dmp.dt
+            if np.linalg.norm(runner.position[:2]) >= cfg.contact_gate_min_force and speed > cfg.contact_gate_speed:
+                self._held_steps += 1
+                self._hermite[:] = 0.0
+                self._hermite[0] = runner.position
+                return True
         x0, v0 = runner.position.copy(), runner.velocity.copy()
         runner.step(measured if runner.phase_coupling > 0.0 else None)
         x1, v1 = runner.position, runner.velocity
@@ -691,6 +834,7 @@ class SkillExecutor:
                                                               T_tcp[:3, 3])
         adm = self.admittance
         max_speed = None
+        max_angular_speed = None
         if self.state == _APPROACH:
             # The plate pushes back up (world +z) with the force the peg presses with.
             if contact_force[2] >= cfg.contact_force:
@@ -717,11 +861,36 @@ class SkillExecutor:
                 exerted = self._press
             else:
                 reference_rotation = self._reference @ rotation_matrix_from_rotvec(x[3:])
-                exerted = x[:3]
+                exerted = self._force_frame @ x[:3]
+                if not self._deep and self._surface_height is not None and \
+                        T_tcp[2, 3] < self._surface_height - cfg.deep_insertion_depth:
+                    # In the hole: the walls guide the peg. Soft tilt, no more sideways push
+                    # (it would only wedge the peg), x and y held gently where the peg went in.
+                    self._deep = True
+                    self._rotational_stiffness = cfg.deep_rotational_stiffness
+                    self._hold_position = adm.position.copy()
+                    self._stiffness = np.array([cfg.deep_stiffness_xy, cfg.deep_stiffness_xy, 0.0])
+                lateral = float(math.hypot(exerted[0], exerted[1]))
+                max_speed = cfg.insertion_max_speed
+                max_angular_speed = cfg.insertion_max_angular_speed
+                if self._deep:
+                    exerted = np.array([0.0, 0.0, min(exerted[2], -cfg.deep_push_force)])
+                    max_speed = cfg.deep_max_speed
+                    # Upright about the yaw the walls have given the peg: a DMP rotation a
+                    # degree off vertical tilts the peg enough to jam it in a 0.1 mm gap
+                    # (measured: 1.6 degrees jams at 6 mm depth).
+                    if self._deep_upright is None:
+                        R = adm.rotation
+                        turn = math.atan2(R[1, 0], R[0, 0]) - math.atan2(self._reference[1, 0], self._reference[0, 0])
+                        self._deep_upright = _rot_z(turn) @ self._reference
+                    reference_rotation = self._deep_upright
+                elif cfg.friction_compensation > 0.0 and lateral > 1e-3:
+                    exerted = exerted.copy()
+                    exerted[:2] *= 1.0 + cfg.friction_compensation * max(contact_force[2], 0.0) / lateral
 
         adm.update(cfg.command_period, self._hold_position, reference_rotation, contact_force, contact_moment,
                    exerted, None, stiffness=self._stiffness, rotational_stiffness=self._rotational_stiffness,
-                   damping=self._damping, max_speed=max_speed)
+                   damping=self._damping, max_speed=max_speed, max_angular_speed=max_angular_speed)
         try:
             q_target = inverse_kinematics(adm.pose_matrix(), self._ik_reference, self.tcp, guard=cfg.ik_guard)
         except IKError as error:

@@ -3,9 +3,11 @@
 Profiles (parameter files from config/):
 
 * ``sim``: the sim bridge (stands in for ur_robot_driver, the FT300 and the camera) and, when a
-  library is given, the classifier, on a leased ROS_DOMAIN_ID, discovery on loopback only;
-* ``real``: no bridge; the classifier listens to the topics ur_robot_driver publishes (start the
-  driver yourself, see the README), on the ROS_DOMAIN_ID of your environment.
+  library is given, the classifier and (for a skill library, with library.json) the skill
+  executor, on a leased ROS_DOMAIN_ID, discovery on loopback only;
+* ``real``: no bridge; the classifier and the skill executor use the topics ur_robot_driver
+  publishes (start the driver yourself and switch it to forward_position_controller, see the
+  README), on the ROS_DOMAIN_ID of your environment.
 
 Every node's output is printed with its name as prefix. Ctrl-C (or SIGTERM) stops every node by
 PID (SIGINT, then SIGTERM, then SIGKILL); if one node dies the others are stopped too and the
@@ -13,6 +15,7 @@ command exits non-zero naming it. The equivalent on a full ROS 2 install::
 
     ros2 run peghole_sim_bridge sim_bridge --ros-args --params-file config/sim_bridge.yaml
     ros2 run peghole_classifier classifier --ros-args --params-file config/classifier.yaml -p library:=LIB
+    ros2 run peghole_dmp skill_executor --ros-args --params-file config/skill_executor.yaml -p library:=LIB
 """
 from __future__ import annotations
 
@@ -24,8 +27,10 @@ import time
 from pathlib import Path
 
 PROFILES = {
-    "sim": [("sim_bridge", "sim_bridge", "sim_bridge.yaml"), ("classifier", "classifier", "classifier.yaml")],
-    "real": [("classifier", "classifier", "classifier.yaml")],
+    "sim": [("sim_bridge", "sim_bridge", "sim_bridge.yaml"), ("classifier", "classifier", "classifier.yaml"),
+            ("skill_executor", "skill_executor", "skill_executor.yaml")],
+    "real": [("classifier", "classifier", "classifier.yaml"),
+             ("skill_executor", "skill_executor", "skill_executor.yaml")],
 }
 
 
@@ -75,7 +80,10 @@ def graph_up(profile: str, library: str | None = None, duration: float | None = 
             if exe == "classifier" and library is None:
                 out.write(f"[{name:<12}] not started: give --library LIB to classify\n")
                 continue
-            extra = {"library": str(Path(library).resolve())} if exe == "classifier" else None
+            if exe == "skill_executor" and (library is None or not (Path(library) / "library.json").exists()):
+                out.write(f"[{name:<12}] not started: give --library LIB (a skill library) to execute skills\n")
+                continue
+            extra = {"library": str(Path(library).resolve())} if exe in ("classifier", "skill_executor") else None
             node = start_node(name, exe, domain, log_dir, params_file=params, parameters=extra,
                               max_lifetime_s=7 * 24 * 3600.0)
             nodes.append(node)

@@ -110,8 +110,31 @@ def build_parser() -> argparse.ArgumentParser:
     _add_json(bclf)
     bclf.set_defaults(func=commands.bench_classifier)
 
+    bgraph = benchsub.add_parser(
+        "graph", help="the live graph (bridge + classifier + execution node): latencies, rates, jitter, CPU, RSS",
+        description="Start the sim profile of the node graph with LIBRARY, send execute-skill goals for DURATION "
+        "seconds and measure wrench-to-classification latency, classification and setpoint rates, setpoint jitter, "
+        "dropped messages, and CPU %% and RSS per node (loopback only, a leased ROS_DOMAIN_ID).")
+    bgraph.add_argument("--library", required=True, help="skill library (peghole skills learn)")
+    bgraph.add_argument("--duration", type=float, default=30.0)
+    bgraph.add_argument("--skill", default="auto", help='goal skill id, "pair:<tag>" or "auto"')
+    bgraph.add_argument("--realtime-priority", type=int, default=10, help="SCHED_FIFO priority (0: normal)")
+    bgraph.add_argument("--domain-id", type=int, default=None)
+    _add_json(bgraph)
+    bgraph.set_defaults(func=commands.bench_graph)
+
     # peghole demos ...
     _add_demos(sub)
+
+    # peghole skills ...
+    from peghole_learner import skills_cli
+
+    skills_cli.add_parser(sub)
+
+    # peghole classify eval
+    from peghole_learner import classify_eval
+
+    classify_eval.add_parser(sub)
 
     # peghole graph up
     graph = sub.add_parser("graph", help="the live ROS 2 node graph")

@@ -120,6 +120,17 @@ def bench_sim(args: argparse.Namespace) -> dict:
     }
 
 
+def bench_graph(args: argparse.Namespace) -> dict:
+    from peghole_learner.bench_graph import bench_graph as run
+
+    result = run(args.library, duration=args.duration, skill_id=args.skill,
+                 realtime_priority=args.realtime_priority, domain_id=args.domain_id)
+    if not args.json:
+        for key, value in result.items():
+            print(f"{key}: {value}")
+    return result
+
+
 def bench_bridge(args: argparse.Namespace) -> dict:
     from peghole_sim_bridge.bench_bridge import bench_bridge as run
 

@@ -82,19 +82,56 @@ def cluster_initial_reactions(reactions: np.ndarray, n_clusters: int = 4, seed: 
     return Clustering(labels, names, purity, km.cluster_centers_ * scale + mean)
 
 
-def fit_skill_dmp(trajectories: list[np.ndarray], n_weights: int = 30, dt: float = 0.02) -> tuple[DMP, np.ndarray, dict]:
+#: Cut-off (Hz) of the zero-phase low-pass applied to a cluster's average before the DMP fit.
+#: The DMP is the skill's intent; the force trace also carries contact chatter (stick-slip on
+#: the rim, the 0.15 N sensor noise) far above what 30 basis functions over a few seconds
+#: resolve (about 2.5 Hz). Rotations are unaffected (they are smooth already).
+SMOOTHING_HZ = 2.0
+
+
+def smooth_trajectory(trajectory: np.ndarray, cutoff_hz: float = SMOOTHING_HZ, dt: float = 0.02) -> np.ndarray:
+    """Zero-phase 2nd-order Butterworth low-pass of a (T, n_dims) trajectory (no lag)."""
+    from scipy.signal import butter, filtfilt
+
+    trajectory = np.asarray(trajectory, dtype=float)
+    if trajectory.ndim != 2:
+        raise ValueError(f"trajectory must have shape (T, n_dims), got {trajectory.shape}")
+    nyquist = 0.5 / dt
+    if not 0.0 < cutoff_hz < nyquist:
+        raise ValueError(f"cutoff_hz must be in (0, {nyquist}), got {cutoff_hz}")
+    b, a = butter(2, cutoff_hz / nyquist)
+    pad = min(3 * max(len(a), len(b)), trajectory.shape[0] - 1)
+    return filtfilt(b, a, trajectory, axis=0, padlen=pad)
+
+
+def fit_skill_dmp(trajectories: list[np.ndarray], n_weights: int = 30, dt: float = 0.02,
+                  smoothing_hz: float | None = SMOOTHING_HZ) -> tuple[DMP, np.ndarray, dict]:
     """Fit a DMP to the time-aligned average of a cluster's trajectories.
+
+    Parameters
+    ----------
+    trajectories : list of ndarray, each shape (T_i, n_dims)
+    n_weights : int
+    dt : float
+    smoothing_hz : float or None
+        Low-pass of the average before fitting (:data:`SMOOTHING_HZ`); None fits it raw.
 
     Returns
     -------
     dmp : DMP
     average : ndarray, shape (T, n_dims)
-        The averaged demonstration.
+        The averaged demonstration (smoothed when ``smoothing_hz`` is set).
     error : dict
-        :meth:`DMP.reproduction_error` of the average (relative RMSE per axis, max).
+        :meth:`DMP.reproduction_error` against ``average`` (relative RMSE per axis, max) and
+        ``raw_relative_rmse`` / ``raw_max_relative_rmse`` against the unsmoothed average.
     """
     if not trajectories:
         raise ValueError("no trajectories to fit")
-    average = average_demonstrations(trajectories)
+    raw = average_demonstrations(trajectories)
+    average = raw if smoothing_hz is None else smooth_trajectory(raw, smoothing_hz, dt)
     dmp = DMP(n_dims=average.shape[1], n_weights=n_weights, dt=dt).fit(average)
-    return dmp, average, dmp.reproduction_error(average)
+    error = dmp.reproduction_error(average)
+    raw_error = dmp.reproduction_error(raw)
+    error["raw_relative_rmse"] = raw_error["relative_rmse"]
+    error["raw_max_relative_rmse"] = raw_error["max_relative_rmse"]
+    return dmp, average, error

@@ -21,13 +21,18 @@ import numpy as np
 
 from peghole_dmp.execution import ExecutionConfig, SkillExecutor, measured_dmp_state, run_skill_in_process
 from peghole_dmp.kinematics import flange_transform
-from peghole_learner.imitation import cluster_initial_reactions, fit_skill_dmp
+from peghole_learner.imitation import SMOOTHING_HZ, cluster_initial_reactions, fit_skill_dmp
 from peghole_learner.library import MotorSkill, SkillLibrary
 
 SKILL_OF_PHASE = {"press": "hole_search", "tilt": "hole_search", "slide": "hole_search",
                   "two_point": "peg_insertion", "align": "peg_insertion", "upright": "peg_insertion",
                   "push": "peg_insertion"}
 RATE_HZ = 50.0
+#: Wrench components the clustering uses: all but fz. How hard the peg is pressed down is the
+#: demonstrator's choice (8.5-11.5 N here, a person's variability), not the geometry; once
+#: standardised it is as heavy as any other axis and carries no direction (measured purity
+#: 0.87-0.90 with it, 1.0 without, on two sets of 15-16 demonstrations).
+CLUSTER_AXES = (0, 1, 3, 4, 5)
 
 
 @dataclass
@@ -56,6 +61,20 @@ class Demonstration:
     seed: int = 0
     success: bool = True
     meta: dict = field(default_factory=dict)
+
+    @property
+    def retried(self) -> bool:
+        """True when the demonstrator started over (an approach after contact phases): the
+        retry starts wherever the failed attempt left the peg, often nearly centred, so its
+        motion is not a demonstration from the staged direction. Learning leaves these out, as
+        a person reviewing the recordings would."""
+        seen_contact = False
+        for p in self.phase:
+            if p in SKILL_OF_PHASE:
+                seen_contact = True
+            elif p == "approach" and seen_contact:
+                return True
+        return False
 
     def segment(self, skill: str) -> slice:
         """The samples of the skill's last contiguous run of phases (after a retry, the earlier
@@ -111,11 +130,23 @@ def tilted_contact_reaction(demo: Demonstration, window_s: float = 0.1) -> np.nd
 
 
 def execution_config() -> ExecutionConfig:
-    """Executor settings of the skills: nearly free yaw in insertion (the hole's walls align the
-    peg under the 2-3 degree vision error; a stiff yaw jams it)."""
+    """Executor settings of the skills (each measured on the cell, see ExecutionConfig):
+
+    nearly free yaw in insertion (the hole's walls align the peg under the 2-3 degree vision
+    error; a stiff yaw jams it); friction compensation 0.2 (the cell's friction) and a light
+    lateral damping, so the force the demonstrations recorded while sliding (just friction)
+    slides the robot's peg too; in the hole, a gentle upright, an 8 N push floor and the
+    overrun that lets it reach the bottom after the DMP's horizon. The moment limit is 6 N m:
+    the FT300 sits 0.22 m above the peg tip, so the default 3 N m stops the arm at 14 N of side
+    force at the tip, far below the 40 N force limit (two-point contact presses the corner
+    into the wall with that much); 6 N m is 27 N at the tip.
+    """
     cfg = ExecutionConfig()
     gains = replace(cfg.gains, rotational_damping=np.array([1.5, 1.5, 0.3]))
-    return replace(cfg, gains=gains, insertion_rotational_stiffness=np.array([8.0, 8.0, 0.05]))
+    return replace(cfg, gains=gains, insertion_rotational_stiffness=np.array([8.0, 8.0, 0.05]),
+                   friction_compensation=0.2, insertion_lateral_damping=300.0,
+                   deep_rotational_stiffness=np.array([6.0, 6.0, 0.05]), deep_push_force=8.0,
+                   insertion_overrun_steps=250, safety=replace(cfg.safety, max_moment=6.0))
 
 
 @dataclass
@@ -149,7 +180,8 @@ def run_skill_pair(cell, search: MotorSkill, insertion: MotorSkill, config: Exec
 
     vertical = matrix_from_quaternion(np.asarray(r1.log.tcp_quaternion)[0])
     pi = SkillExecutor("peg_insertion", insertion.dmp, tcp, n_steps=insertion.length, goal=insertion.target,
-                       config=config, initial_command=cell.last_command, rotation_reference=vertical)
+                       config=config, initial_command=cell.last_command, rotation_reference=vertical,
+                       surface_height=float(r1.log.tcp_position[0][2]))
     r2 = run_skill_in_process(cell, pi, max_time, stop_condition=reached_bottom)
     ok = r2.success and cell.peg_in_hole()
     reason = "" if ok else (f"insertion: {r2.status} {r2.reason}" if not r2.success else
@@ -164,62 +196,113 @@ def _max_force(result) -> float:
     return float(np.linalg.norm(np.asarray(w)[:, :3], axis=1).max())
 
 
+#: Initial insertion skills replay the demonstrations' average 1.5 times slower: the robot's
+#: slide over the rim is force-driven and speed-capped, and a start farther from the hole than
+#: the average demonstration needs the extra time to reach two-point contact before the DMP
+#: turns the peg upright (measured on 16 random 5-10 mm starts: 9 successes at 1.0, 12 at
+#: 1.5, 9 at 2.0). iPoWER then shortens T (the paper's Table 2 starts from 75 steps).
+INSERTION_SLOWDOWN = 1.5
+
+
+def random_start(cell, shape: str, direction_deg: float, rng: np.random.Generator,
+                 offset_mm: tuple[float, float] = (5.0, 10.0), seed: int = 0) -> dict:
+    """Reset ``cell`` with the peg 5-10 mm from the hole toward ``direction_deg`` (+-8 deg), the
+    paper's vision error included (the robot starts above where vision puts the hole)."""
+    azimuth = float(direction_deg + rng.uniform(-8.0, 8.0))
+    radius = float(rng.uniform(*offset_mm)) * 1e-3
+    cell.reset_offset_from_hole(shape, seed, math.radians(azimuth), radius, start_height_m=0.004)
+    return {"azimuth_deg": azimuth, "offset_mm": radius * 1e3, "seed": seed}
+
+
 def learn_initial_skills(demos: list[Demonstration], out_dir, seed: int = 0, n_weights: int = 30,
-                         self_reproductions: int = 4, cell=None, progress=None) -> dict:
-    """Cluster, fit, self-reproduce and write the library. Returns the report (JSON-ready)."""
+                         self_reproductions: int = 5, cell=None, progress=None, hmm_config=None,
+                         insertion_slowdown: float = INSERTION_SLOWDOWN) -> dict:
+    """Cluster, fit, self-reproduce, train the HMMs and write the library (the 8 initial skills).
+
+    Self-reproduction (Section 3.2): each cluster's skill pair is executed by the robot itself
+    ``self_reproductions`` times from random 5-10 mm starts toward the cluster's direction,
+    with the vision error; the HMMs are trained on the reactions of the successful runs (the
+    robot's own, without the human's hand forces), and their logs are kept as the training
+    data. The DMPs stay fitted to the demonstrations: measured on this cell, DMPs refitted to
+    the robot's own runs inherit the controller's in-hole push and succeed less often.
+
+    Returns
+    -------
+    dict
+        JSON-ready report: cluster purity, per skill its reproduction error, length and
+        self-reproduction successes, the HMM's chosen states and BIC curve.
+    """
+    from peghole_classifier.hmm_model import TrainingConfig, fit_skill_hmm
     from peghole_sim_bridge.cell import Cell
 
-    usable = [d for d in demos if d.success]
+    usable = [d for d in demos if d.success and not d.retried]
     if len(usable) < 4:
-        raise ValueError(f"need at least 4 successful demonstrations, got {len(usable)} of {len(demos)}")
+        raise ValueError(f"need at least 4 successful demonstrations without a retry, got {len(usable)} of {len(demos)}")
+    shape = usable[0].shape
     cell = cell or Cell()
-    cell.reset(shape=usable[0].shape, seed=seed)
+    cell.reset(shape=shape, seed=seed)
     tcp = cell.tcp_transform
-    reactions = np.array([tilted_contact_reaction(d) for d in usable])
+    reactions = np.array([tilted_contact_reaction(d)[list(CLUSTER_AXES)] for d in usable])
     truth = np.array([d.direction_deg for d in usable]) if all(d.direction_deg is not None for d in usable) else None
     clustering = cluster_initial_reactions(reactions, n_clusters=4, seed=seed, true_directions=truth)
     library = SkillLibrary(out_dir)
-    report = {"demonstrations": len(demos), "used": len(usable), "cluster_purity": clustering.purity,
-              "clustering_feature": "wrench over the last 0.1 s of the hole search (tilted contact)",
-              "skills": {}}
+    report = {"demonstrations": len(demos), "used": len(usable),
+              "left_out": {"failed": sum(not d.success for d in demos),
+                           "retried": sum(d.success and d.retried for d in demos)},
+              "cluster_purity": clustering.purity,
+              "clustering_feature": "fx, fy, mx, my, mz over the last 0.1 s of the hole search (tilted contact)",
+              "dmp_fit": f"trajectory least squares to the time-aligned average, low-passed at {SMOOTHING_HZ} Hz",
+              "insertion_slowdown": insertion_slowdown, "skills": {}}
+    hmm_config = hmm_config or TrainingConfig(seed=seed)
+    config = execution_config()
     for k in range(4):
         members = [d for d, label in zip(usable, clustering.labels_) if label == k]
         direction = clustering.cluster_direction_.get(k)
+        if direction is not None and list(clustering.cluster_direction_.values()).count(direction) > 1:
+            direction = None  # two clusters share a majority: neither is that direction's skill
         tag = f"d{int(direction):03d}" if direction is not None else f"c{k}"
+        fitted = {}
         for skill_type in ("hole_search", "peg_insertion"):
             trajectories = [dmp_states(d, tcp, skill_type) for d in members]
-            dmp, average, err = fit_skill_dmp(trajectories, n_weights=n_weights)
-            skill = MotorSkill(f"{skill_type}_{tag}", skill_type, dmp, dmp.goal_, dmp.n_steps_,
-                               direction_deg=direction,
-                               meta={"cluster": k, "demonstrations": [d.seed for d in members],
-                                     "fit_to": "demonstrations", "reproduction_error": err})
-            library.put(skill, f"fitted to {len(members)} demonstrations of cluster {k}")
-            report["skills"][skill.skill_id] = {"direction_deg": direction, "demonstrations": len(members),
-                                                "length": skill.length,
-                                                "dmp_reproduction_rmse_percent_of_range":
-                                                    [round(100 * v, 4) for v in err["relative_rmse"]],
-                                                "dmp_reproduction_max_percent": round(100 * err["max_relative_rmse"], 4)}
+            dmp, _average, err = fit_skill_dmp(trajectories, n_weights=n_weights)
+            length = dmp.n_steps_ if skill_type == "hole_search" else int(round(insertion_slowdown * dmp.n_steps_))
+            fitted[skill_type] = MotorSkill(f"{skill_type}_{tag}", skill_type, dmp, dmp.goal_, length,
+                                            direction_deg=direction,
+                                            meta={"cluster": k, "demonstrations": [d.seed for d in members],
+                                                  "fit_to": "demonstrations", "reproduction_error": err})
+            report["skills"][f"{skill_type}_{tag}"] = {
+                "direction_deg": direction, "demonstrations": len(members), "length": length,
+                "dmp_reproduction_rmse_percent_of_range": [round(100 * v, 3) for v in err["relative_rmse"]],
+                "dmp_reproduction_max_percent": round(100 * err["max_relative_rmse"], 3),
+                "dmp_reproduction_max_percent_unsmoothed": round(100 * err["raw_max_relative_rmse"], 3)}
         # Self-reproduction: the robot executes the cluster's skills itself.
-        if self_reproductions and direction is not None:
-            runs = []
-            for r in range(self_reproductions):
-                cell.reset_offset_from_hole(members[0].shape, seed * 1000 + 100 * k + r,
-                                            math.radians(direction), 0.0075, start_height_m=0.004)
-                runs.append(run_skill_pair(cell, library[f"hole_search_{tag}"], library[f"peg_insertion_{tag}"]))
-                if progress:
-                    progress()
-            ok = [x for x in runs if x.success]
-            report["skills"][f"hole_search_{tag}"]["self_reproduction_successes"] = f"{len(ok)}/{len(runs)}"
+        runs = []
+        rng = np.random.default_rng([seed, 7301, k])
+        for r in range(self_reproductions if direction is not None else 0):
+            start = random_start(cell, shape, direction, rng, seed=seed * 1000 + 100 * k + r)
+            run = run_skill_pair(cell, fitted["hole_search"], fitted["peg_insertion"], config=config)
+            runs.append(run)
+            if progress:
+                progress()
+        ok = [x for x in runs if x.success]
+        for skill_type in ("hole_search", "peg_insertion"):
+            entry = report["skills"][f"{skill_type}_{tag}"]
+            entry["self_reproduction_successes"] = f"{len(ok)}/{len(runs)}"
             if ok:
-                for skill_type in ("hole_search", "peg_insertion"):
-                    own = [np.asarray(x.logs[skill_type].log.dmp_measured) for x in ok]
-                    dmp, average, err = fit_skill_dmp(own, n_weights=n_weights)
-                    old = library[f"{skill_type}_{tag}"]
-                    reactions_own = [np.asarray(x.logs[skill_type].log.wrench) for x in ok]
-                    library.put(replace(old, dmp=dmp, target=dmp.goal_, length=dmp.n_steps_,
-                                        meta={**old.meta, "fit_to": "self-reproduction", "self_reproductions": len(ok),
-                                              "reproduction_error": err}), "refitted to the robot's own executions")
-                    _save_reactions(out_dir, f"{skill_type}_{tag}", reactions_own)
+                sequences = [np.asarray(x.logs[skill_type].log.wrench) for x in ok]
+                source = "self-reproduction"
+            else:  # nothing of its own to learn from: the demonstrations' reactions
+                sequences = [d.wrench[d.segment(skill_type)] for d in members]
+                source = "demonstrations"
+            hmm = fit_skill_hmm(sequences, f"{skill_type}_{tag}", hmm_config)
+            entry["hmm_states"] = int(hmm.startprob_.shape[0])
+            entry["hmm_bic_curve"] = [{"n_states": c["n_states"], "bic": round(float(c["bic"]), 1)} for c in hmm.bic_curve_]
+            entry["hmm_trained_on"] = f"{source} ({len(sequences)} sequences)"
+            skill = fitted[skill_type]
+            library.put(replace(skill, hmm=hmm, meta={**skill.meta, "hmm_trained_on": source,
+                                                      "self_reproductions": f"{len(ok)}/{len(runs)}"}),
+                        f"initial skill: DMP from {len(members)} demonstrations, HMM from {source}")
+            _save_reactions(out_dir, f"{skill_type}_{tag}", sequences)
     library.save()
     report["library"] = str(library.root)
     report["library_version"] = library.version
@@ -227,7 +310,7 @@ def learn_initial_skills(demos: list[Demonstration], out_dir, seed: int = 0, n_w
 
 
 def _save_reactions(out_dir, skill_id: str, reactions: list[np.ndarray]) -> None:
-    """The robot's own reactions during self-reproduction (HMM training data), npz, no pickle."""
+    """The reactions an HMM was trained on (npz, no pickle): the data behind the model."""
     from pathlib import Path
 
     d = Path(out_dir) / "training" / skill_id

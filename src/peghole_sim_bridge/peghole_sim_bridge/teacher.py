@@ -29,7 +29,7 @@ from peghole_dmp.kinematics import cross3
 
 from peghole_dmp.kinematics import IKError, flange_transform, inverse_kinematics
 from peghole_sim_bridge.freedrive import AdmittanceGains, CartesianAdmittance, contact_wrench_at_tcp
-from peghole_sim_bridge.shapes import ShapeSpec
+from peghole_sim_bridge.shapes import ShapeSpec, signed_distance
 from peghole_sim_bridge.transforms import rot_from_rotvec, rotz
 
 #: Skill of each phase ("hole search" = tilt search, "peg insertion" = two-point contact).
@@ -76,6 +76,11 @@ class TeachingPlan:
     corner_depth_m : float
         How deep (m, scaled by tan of the corner's half angle) the leading corner goes in before
         the tilt stops growing.
+    keep_offset : bool
+        Start the tilt search where the peg is when its leading corner already hangs at least
+        ``corner_inside_m`` inside the hole (staged demonstrations: the robot will start 5-10 mm
+        off too, so the demonstration must show the whole slide into two-point contact, not a
+        slide from the few millimetres a re-aimed start leaves).
     """
 
     hole_xy_seen: tuple[float, float]
@@ -94,6 +99,7 @@ class TeachingPlan:
     insert_press_ratio: float = 0.4
     two_point_speed: float = 0.0025
     corner_depth_m: float = 0.002
+    keep_offset: bool = False
 
     @classmethod
     def sample(cls, rng: np.random.Generator, hole_xy: np.ndarray, yaw: float) -> "TeachingPlan":
@@ -199,8 +205,14 @@ class ScriptedTeacher:
         self.lead_corner = k
         self.corner_half_angle = float(half_angle)
         self.c = np.array([dirs[k, 0], dirs[k, 1], 0.0])
-        self.shift = shift
         self.aim_xy = self.hole_seen - dirs[k] * shift
+        if self.plan.keep_offset and self.retries == 0:
+            # The hole as seen: the peg's outline at the hole (the 0.1 mm gap does not matter here).
+            inside = float(signed_distance(peg + self.hole_seen, (peg_xy + peg[k])[None, :])[0])
+            if inside >= self.plan.corner_inside_m and dist > 1e-4:
+                self.aim_xy = np.asarray(peg_xy, dtype=float).copy()
+                shift = dist
+        self.shift = shift
         self.u = np.array([*(self.hole_seen - self.aim_xy) / shift, 0.0])
         # Tilting by +angle about z x c lowers the peg's side toward c (the leading corner).
         self.tilt_axis = cross3(np.array([0.0, 0.0, 1.0]), self.c)
@@ -344,7 +356,8 @@ class ScriptedTeacher:
             hand_rot = rot_from_rotvec(self.tilt_axis * self._tilt) @ self.R_vertical
             # Yaw stays stiff while sliding: rim friction would otherwise twist the peg.
             k_rot = np.array([12.0, 12.0, 2.0])
-            if (tp > 0.6 and np.linalg.norm(adm.vel[:2]) < 0.002) or tp > 2.5:
+            # 5 s: a staged start 10 mm off slides about 8 mm at 2.5 mm/s before the corner meets the wall.
+            if (tp > 0.6 and np.linalg.norm(adm.vel[:2]) < 0.002) or tp > 5.0:
                 self._enter("align", obs.t)
         elif self.phase == "align":
             # The corner sits in the hole's corner; pushed into it with the yaw free, the walls

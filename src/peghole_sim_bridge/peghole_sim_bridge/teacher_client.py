@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable
 
 import numpy as np
@@ -170,6 +170,8 @@ class TeacherClient(Node):
         hole = res.hole_pose.position
         plan = TeachingPlan.sample(rng, hole_xy=np.array([hole.x, hole.y]), yaw=_yaw(res.hole_pose_estimate.orientation))
         staged = direction_deg is not None
+        if staged:
+            plan = replace(plan, keep_offset=True)  # demonstrate the slide from the staged offset
         tcp = np.eye(4)
         tcp[2, 3] = tcp_offset(spec)
         # Where the peg really starts, seen from the true hole in the hole's frame: the label

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -59,6 +59,8 @@ def run_teaching_episode(cell: Cell, shape: str, seed: int, record: bool = False
         azimuth = np.radians(direction_deg + rng.uniform(-8, 8))
         cell.reset_offset_from_hole(shape, seed, azimuth, rng.uniform(lo, hi) * 1e-3)
     plan = TeachingPlan.sample(rng, hole_xy=cell.hole_pose.pos[:2], yaw=cell.hole_yaw_estimate)
+    if direction_deg is not None:
+        plan = replace(plan, keep_offset=True)  # demonstrate the slide from the staged offset
     teacher = ScriptedTeacher(cell.spec, plan, cell.tcp_transform, plate_top_z=cell.hole_pose.pos[2], rng=rng)
     steps_per_tick = int(round(CONTROL_DT / cell.dt))
     trace = {"t": [], "phase": [], "q": [], "wrench": [], "tcp": []} if record else None

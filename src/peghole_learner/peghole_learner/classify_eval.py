@@ -1,0 +1,172 @@
+"""``peghole classify eval``: the skill library's HMMs and threshold model on held-out reactions.
+
+Each demonstration's reaction is streamed sample by sample (50 Hz) through the online scorer
+exactly as the classifier node does (sliding window W, the same ScorerConfig as
+config/classifier.yaml), from W samples before the first contact to the end of the hole
+search, against the library's hole-search HMMs and their threshold model.
+
+Definitions (stated in the output):
+
+* first contact: the first sample of the demonstration's hole-search segment (the plate
+  pushes back with 3 N);
+* decision: the first sample at least ``min_contact_samples`` after first contact at which the
+  best skill has stayed the same for ``stable_samples`` consecutive samples; the skill and the
+  familiar / unfamiliar flag (margin over the TM with hysteresis) at that sample are the
+  decision, its distance from first contact is the latency. A demonstration whose best skill
+  never settles is decided at the end of its hole search.
+* direction_accuracy: decisions on rectangle data naming the skill of the demonstration's
+  staged direction; familiar_rate: rectangle decisions that are familiar; unfamiliar_rate:
+  decisions on the other pegs' data that are unfamiliar.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    window: int = 50
+    min_contact_samples: int = 10
+    stable_samples: int = 10
+    delta: float = 0.0
+    hysteresis: float = 2.0
+    tm_variant: str = "uniform"
+
+
+def _scorer(library, config: EvalConfig):
+    from peghole_classifier.online_scorer import OnlineScorer, ScorerConfig
+
+    skills = sorted(library.of_type("hole_search"), key=lambda s: s.skill_id)
+    hmms = [s.hmm for s in skills if s.hmm is not None]
+    if len(hmms) < 2:
+        raise ValueError(f"the library has {len(hmms)} hole-search HMMs; classification needs at least 2")
+    directions = {s.hmm.skill_id: s.direction_deg for s in skills if s.hmm is not None}
+    cfg = ScorerConfig(window=config.window, delta=config.delta, hysteresis=config.hysteresis,
+                       tm_variant=config.tm_variant, min_decision_samples=min(config.window, config.min_contact_samples))
+    return OnlineScorer(hmms, config=cfg), directions
+
+
+def decide(scorer, demo, config: EvalConfig) -> dict:
+    """Stream one demonstration's reaction and return its decision (see the module docstring)."""
+    seg = demo.segment("hole_search")
+    first = max(0, seg.start - config.window)
+    scorer.reset()
+    best_run, last_best, decision = 0, None, None
+    result = None
+    for i in range(first, seg.stop):
+        result = scorer.update(demo.wrench[i])
+        if not result.accepted:
+            continue
+        since = i - seg.start
+        best_run = best_run + 1 if result.best_skill == last_best else 1
+        last_best = result.best_skill
+        if since >= config.min_contact_samples and best_run >= config.stable_samples:
+            decision = (i, result)
+            break
+    if decision is None:
+        decision = (seg.stop - 1, result)
+    i, result = decision
+    return {"skill": result.best_skill, "familiar": result.decision == "familiar", "margin": float(result.margin),
+            "latency_samples": int(i - seg.start), "settled": i < seg.stop - 1}
+
+
+def evaluate(library, familiar_demos: list, unfamiliar_demos: list, config: EvalConfig | None = None) -> dict:
+    """Figures of issue 4 on demonstrations (see the module docstring)."""
+    config = config or EvalConfig()
+    scorer, directions = _scorer(library, config)
+
+    def true_skill(demo):
+        return min(directions, key=lambda sid: abs((directions[sid] - demo.direction_deg + 180.0) % 360.0 - 180.0))
+
+    rows = []
+    for demo in familiar_demos:
+        d = decide(scorer, demo, config)
+        rows.append({"shape": demo.shape, "seed": demo.seed, "direction_deg": demo.direction_deg,
+                     "true_skill": true_skill(demo), **d, "correct": d["skill"] == true_skill(demo)})
+    other = []
+    for demo in unfamiliar_demos:
+        d = decide(scorer, demo, config)
+        other.append({"shape": demo.shape, "seed": demo.seed, "direction_deg": demo.direction_deg, **d})
+    per_shape = {}
+    for r in other:
+        e = per_shape.setdefault(r["shape"], [0, 0])
+        e[0] += not r["familiar"]
+        e[1] += 1
+    latencies = [r["latency_samples"] for r in rows + other]
+    return {
+        "familiar_demonstrations": len(rows), "unfamiliar_demonstrations": len(other),
+        "direction_accuracy": round(sum(r["correct"] for r in rows) / len(rows), 4) if rows else None,
+        "familiar_rate": round(sum(r["familiar"] for r in rows) / len(rows), 4) if rows else None,
+        "unfamiliar_rate": round(sum(not r["familiar"] for r in other) / len(other), 4) if other else None,
+        "unfamiliar_rate_per_shape": {k: round(v[0] / v[1], 4) for k, v in per_shape.items()},
+        "decision_latency_samples_median": float(np.median(latencies)) if latencies else None,
+        "decision_latency_samples_max": int(max(latencies)) if latencies else None,
+        "settled_fraction": round(float(np.mean([r["settled"] for r in rows + other])), 4) if latencies else None,
+        "config": config.__dict__,
+        "definitions": {k: v for k, v in (
+            ("first_contact", "first sample of the hole-search segment (3 N push-back)"),
+            ("decision", f"first sample >= {config.min_contact_samples} after first contact with the same best skill "
+                         f"for {config.stable_samples} samples (else the end of the hole search)"),
+            ("familiar", "best skill log-likelihood > TM + delta, with hysteresis"))},
+        "rows": rows, "unfamiliar_rows": other,
+    }
+
+
+def _load(paths: list[str], teach: int | None, shapes: list[str], seed: int, quiet: bool) -> list:
+    from peghole_learner.skills_cli import demonstrations_from_bags, teach_demonstrations
+
+    demos = []
+    for p in paths or []:
+        demos += demonstrations_from_bags(p)
+    if teach:
+        for shape in shapes:
+            demos += teach_demonstrations(shape, teach, seed, quiet)
+    return [d for d in demos if d.success and not d.retried]
+
+
+def cmd_eval(args: argparse.Namespace) -> dict:
+    from peghole_learner.library import SkillLibrary
+
+    library = SkillLibrary.load(args.library)
+    familiar = _load(args.demos, args.teach, ["rect"], args.seed, args.quiet)
+    unfamiliar = _load(args.unfamiliar_demos, args.teach, args.unfamiliar_shapes.split(","), args.seed, args.quiet)
+    familiar, extra = [d for d in familiar if d.shape == "rect"], [d for d in familiar if d.shape != "rect"]
+    unfamiliar += extra
+    if not familiar:
+        raise ValueError("no rectangle demonstrations to evaluate (give --demos DIR or --teach N)")
+    config = EvalConfig(window=args.window)
+    result = evaluate(library, familiar, unfamiliar, config)
+    result["library"] = str(args.library)
+    if not args.verbose_rows:
+        result.pop("rows")
+        result.pop("unfamiliar_rows")
+    if not args.json:
+        print(f"direction accuracy {result['direction_accuracy']} on {result['familiar_demonstrations']} rectangle "
+              f"demonstrations, familiar rate {result['familiar_rate']}, unfamiliar rate {result['unfamiliar_rate']} "
+              f"on {result['unfamiliar_demonstrations']} others {result['unfamiliar_rate_per_shape']}, decision "
+              f"latency median {result['decision_latency_samples_median']} samples")
+    return result
+
+
+def add_parser(sub) -> None:
+    group = sub.add_parser("classify", help="reaction classification: evaluate a library's HMMs and threshold model")
+    csub = group.add_subparsers(dest="action", metavar="ACTION", required=True)
+    ev = csub.add_parser("eval", help="direction accuracy, familiar / unfamiliar rates, decision latency",
+                         description=__doc__.split("\n\n")[1])
+    ev.add_argument("--library", required=True)
+    ev.add_argument("--demos", nargs="*", default=[], help="held-out rectangle demonstrations (bag directories)")
+    ev.add_argument("--unfamiliar-demos", nargs="*", default=[], help="demonstrations with other pegs (bag directories)")
+    ev.add_argument("--teach", type=int, default=None, metavar="N",
+                    help="also teach N demonstrations per direction in process: rect + --unfamiliar-shapes")
+    ev.add_argument("--unfamiliar-shapes", default="triangle,star", help="shapes taught with --teach (default triangle,star)")
+    ev.add_argument("--seed", type=int, default=21, help="seed of taught demonstrations (use another than the library's)")
+    ev.add_argument("--window", type=int, default=50)
+    ev.add_argument("--verbose-rows", action="store_true", help="include every demonstration's decision")
+    ev.add_argument("--quiet", action="store_true")
+    ev.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    ev.set_defaults(func=cmd_eval)

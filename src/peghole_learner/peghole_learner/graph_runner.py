@@ -1,0 +1,135 @@
+"""``peghole skills run --runner graph``: the same trials as in process, through the node graph.
+
+The sim bridge and the skill-execution node run as their own processes (parameter files from
+config/, a leased ROS_DOMAIN_ID, discovery on loopback only, SCHED_FIFO 10 as on a real-time
+robot PC); this process is the client: per trial it resets the episode through the bridge's
+reset service (the start 5-10 mm from the hole toward the trial's direction, the vision error
+on), sends an ExecuteSkill goal ``pair:<tag>`` of the true direction and waits for its result,
+in real time. Trial i uses the same direction, azimuth and offset draws as the in-process
+runner (``peghole_learner.skills_cli.run_trials``); the bridge draws the vision error from the
+trial's seed.
+"""
+from __future__ import annotations
+
+import math
+import os
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from peghole_learner.imitation import DIRECTIONS_DEG
+
+
+def run_trials_on_graph(library: str | Path, shape: str, trials: int, seed: int, quiet: bool = False,
+                        realtime_priority: int = 10, goal_timeout_s: float = 90.0) -> dict:
+    from peghole_learner.library import SkillLibrary
+    from peghole_learner.skills_cli import pair_for_direction
+    from peghole_sim_bridge.ros_processes import CONFIG_DIR, clean_fastdds_shm, lease_domain_id, start_node
+
+    if trials < 1:
+        raise ValueError(f"--trials must be at least 1, got {trials}")
+    library = Path(library).resolve()
+    lib = SkillLibrary.load(library)
+    lease = lease_domain_id()
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    os.environ["ROS_DOMAIN_ID"] = str(lease.domain_id)
+    log_dir = Path(tempfile.mkdtemp(prefix="peghole-skills-graph-"))
+    procs = []
+    rows = []
+    started = time.monotonic()
+    try:
+        procs.append(start_node("sim_bridge", "sim_bridge", lease.domain_id, log_dir, CONFIG_DIR / "sim_bridge.yaml",
+                                parameters={"realtime_priority": realtime_priority},
+                                max_lifetime_s=trials * goal_timeout_s + 300))
+        procs.append(start_node("skill_executor", "skill_executor", lease.domain_id, log_dir,
+                                CONFIG_DIR / "skill_executor.yaml",
+                                parameters={"library": str(library), "realtime_priority": realtime_priority},
+                                max_lifetime_s=trials * goal_timeout_s + 300))
+        rows = _client(lib, shape, trials, seed, quiet, goal_timeout_s, pair_for_direction)
+    finally:
+        for proc in reversed(procs):
+            proc.stop()
+        lease.release()
+        clean_fastdds_shm()
+    ok = [r for r in rows if r["success"]]
+    return {
+        "shape": shape, "trials": trials, "seed": seed, "runner": "graph",
+        "successes": len(ok),
+        "per_direction": {f"{int(d)}": f"{sum(r['success'] for r in rows if r['direction_deg'] == d)}/"
+                                       f"{sum(r['direction_deg'] == d for r in rows)}" for d in DIRECTIONS_DEG},
+        "mean_steps": round(float(np.mean([r["steps"] for r in ok])), 1) if ok else None,
+        "max_force_n": None,  # the node reports steps and reasons; forces are in its stop log
+        "wall_time_s": round(time.monotonic() - started, 1),
+        "steps_definition": "execution time steps at 50 Hz reported by the execution node (approach excluded)",
+        "failures": [r for r in rows if not r["success"]],
+        "logs": str(log_dir),
+    }
+
+
+def _client(lib, shape, trials, seed, quiet, goal_timeout_s, pair_for_direction) -> list:
+    import rclpy
+    from rclpy.action import ActionClient
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    from peghole_interfaces.action import ExecuteSkill
+    from peghole_interfaces.srv import ResetEpisode
+
+    rclpy.init()
+    node = rclpy.create_node("peghole_skills_run")
+    reset = node.create_client(ResetEpisode, "/peghole/reset_episode")
+    action = ActionClient(node, ExecuteSkill, "/peghole/execute_skill")
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+
+    def spin():
+        try:
+            executor.spin()
+        except ExternalShutdownException:
+            pass
+
+    spinner = threading.Thread(target=spin, daemon=True)
+    spinner.start()
+
+    def wait(future, timeout):
+        done = threading.Event()
+        future.add_done_callback(lambda _f: done.set())
+        if not done.wait(timeout):
+            raise TimeoutError("no answer within %.0f s" % timeout)
+        return future.result()
+
+    rows = []
+    try:
+        if not reset.wait_for_service(timeout_sec=30.0) or not action.wait_for_server(timeout_sec=30.0):
+            raise TimeoutError("the bridge's reset service or the execute_skill action did not appear in 30 s")
+        for i in range(trials):
+            direction = DIRECTIONS_DEG[i % 4]
+            rng = np.random.default_rng([seed, i])
+            azimuth = float(direction + rng.uniform(-8.0, 8.0))
+            radius = float(rng.uniform(5.0, 10.0))
+            response = wait(reset.call_async(ResetEpisode.Request(
+                shape=shape, seed=seed * 1000 + i, use_start_offset=True,
+                start_azimuth=math.radians(azimuth), start_radius=radius * 1e-3)), 20.0)
+            if not response.success:
+                raise RuntimeError(f"reset refused: {response.message}")
+            search, _insertion = pair_for_direction(lib, direction)
+            tag = search.skill_id.split("_")[-1]
+            handle = wait(action.send_goal_async(ExecuteSkill.Goal(skill_id=f"pair:{tag}")), 20.0)
+            if not handle.accepted:
+                raise RuntimeError(f"goal pair:{tag} rejected")
+            outcome = wait(handle.get_result_async(), goal_timeout_s).result
+            rows.append({"trial": i, "direction_deg": direction, "azimuth_deg": round(azimuth, 2),
+                         "offset_mm": round(radius, 2), "skills": f"pair:{tag}", "success": bool(outcome.success),
+                         "steps": int(outcome.steps), "reason": outcome.reason})
+            if not quiet:
+                print(f"trial {i}: {direction:.0f} deg {radius:.1f} mm -> {outcome.reason} ({outcome.steps} steps)",
+                      file=sys.stderr)
+    finally:
+        rclpy.try_shutdown()
+        spinner.join(5.0)
+        executor.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+    return rows

@@ -1,0 +1,421 @@
+r"""In-process episodes on the MuJoCo cell for iPoWER/gPoWER: the :data:`RolloutFn` of the
+self-learning library (:mod:`peghole_learner.self_learning`), and a process pool to run them.
+
+One episode (``CellRollout(context)(request)``), all randomness from ``request.seed``:
+
+1. **Start.** ``random_start`` toward the context's direction (default the learned skill's):
+   the peg 5-10 mm from the true hole (azimuth +-8 deg), above where vision puts it, with the
+   vision error, cell seeded from the request. ``stage_attempts`` derived starts are tried in
+   turn when the fixed stage before the learned skill fails (below), so the learned skill is
+   always judged from a contact it can act on (as a person or fixture would reset a real cell).
+2. **Insertion rollout** (the learned skill is a ``peg_insertion``): the library's fixed hole
+   search of the partner (default the same direction tag) runs first, as in
+   :func:`peghole_learner.skills.run_skill_pair`; then the insertion with the request's
+   weights + exploration, length T and target X^g. The stop signal is the executor's stop
+   condition "peg at full depth" (hole depth - 0.5 mm): with ``request.stop_at_target`` it
+   fires as soon as the peg is at depth (iPoWER's T~ < T); without it (gPoWER, fixed-T PoWER) it
+   fires only once the DMP's horizon T is over (the executor keeps pushing past T when the peg
+   is in the hole, ``insertion_overrun_steps``). ``reached_target`` = the peg at full depth
+   with no safety stop.
+3. **Hole-search rollout** (the learned skill is a ``hole_search``): the search with the
+   request's parameters, stopped (with ``stop_at_target``) when the DMP set-point is within
+   ``request.stop_tolerance`` of X^g on every axis. The measured tilt cannot be the test: in
+   contact the peg's corner lags the commanded tilt by ~0.015 rad, far above the paper's 0.001.
+   Then the partner insertion from the library verifies that the hole was found (the paper's
+   step (ii), "verification at the hole"): ``reached_target`` = the insertion reached full depth.
+   A rollout that fails verification keeps its rewards multiplied by ``verification_penalty``
+   (the paper sets them to zero; a tiny positive factor keeps PoWER's importance weights
+   defined and gPoWER's argmax meaningful when every rollout of an iteration fails). The
+   paper's step (i), rollouts at a blocked (hole-free) location, is not staged: this cell has
+   one hole per plate, and the verification run is made from the same start anyway.
+
+Rewards per 50 Hz log row from the log's ``rl_state`` (Table 1) with the eq. 8 / eq. 9 rewards
+(:mod:`peghole_learner.rewards`, weights from config/learning.yaml), references chosen here:
+
+- hole search (eq. 8): F^g, M^g = the mean FT reading over the last 0.1 s of the skill's
+  self-reproduction runs (``LIB/training/<skill>/reactions.npz``: the reaction of a found hole,
+  the press force included), 0 if the library has none; R^s = 0 (the rotation is measured from
+  the orientation at the start of the search, so R(0) = 0).
+- insertion (eq. 9): F^g = M^g = 0 (the paper; F_z is not weighted), P^g = the hole bottom:
+  the TCP height where the search met the plate minus the hole depth.
+
+Rows map to DMP samples through ``log.dmp_index``; the reward of sample k is the mean over the
+rows that executed it (the insertion's overrun rows all belong to the last sample, so the
+outcome never has more than T samples: Algorithm 2 line 7, T~ = T_k when the target is reached
+at or after T_k). ``activations`` and ``states`` are the DMP rollout's (the set-point X(t_k);
+gPoWER's new target is a set-point). ``info`` carries the diagnostics the reports use:
+``steps`` (50 Hz execution rows of the learned skill, overrun included, the paper's "execution
+time steps"), ``dmp_samples``, ``success`` (the whole pair inserted), ``status``, ``reason``.
+
+A context is a small frozen dataclass (paths and names, no arrays), so the callable pickles in
+a few hundred bytes; each worker process builds one :class:`~peghole_sim_bridge.cell.Cell` and
+loads each library once, lazily, and reuses them. :class:`RolloutPool` maps requests over N
+worker processes; results do not depend on N (every episode is a pure function of the context
+and the request).
+"""
+from __future__ import annotations
+
+import math
+import multiprocessing
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from peghole_learner.self_learning import RolloutOutcome, RolloutRequest, load_learning_config
+
+__all__ = [
+    "RolloutContext",
+    "CellRollout",
+    "run_rollout",
+    "RolloutPool",
+    "reference_reaction",
+    "DIRECTION_TAGS",
+]
+
+#: Skill id suffix of each direction (``hole_search_d030`` ...).
+DIRECTION_TAGS = {30.0: "d030", 120.0: "d120", 210.0: "d210", 300.0: "d300"}
+
+#: Wrench rows of the self-reproductions averaged for the hole-search references (0.1 s at 50 Hz).
+REFERENCE_WINDOW = 5
+
+
+@dataclass(frozen=True)
+class RolloutContext:
+    """What an episode needs besides the request (picklable: paths and names only).
+
+    Attributes
+    ----------
+    library : str
+        Skill-library directory (read only).
+    skill_id : str
+        The skill being learned: its type decides the episode, its DMP gives the basis functions
+        (the request's weights replace the DMP's weights).
+    shape : str
+        Peg and hole shape of the cell.
+    direction_deg : float or None
+        Start direction (hole frame); default the skill's ``direction_deg``.
+    partner_id : str or None
+        The fixed skill of the other type (the hole search before an insertion, the verifying
+        insertion after a search); default the one with the same direction tag.
+    learning_yaml : str or None
+        Reward weights (config/learning.yaml by default).
+    max_time : float
+        Simulated seconds per skill before a timeout stop.
+    offset_mm : (float, float)
+        Start offset range from the hole (the paper's 5-10 mm vision error).
+    verification_penalty : float
+        Factor on the rewards of a hole search that fails verification.
+    stage_attempts : int
+        Starts tried (derived from the seed) until the fixed hole search before an insertion
+        rollout succeeds.
+    reward_overrides : tuple of (str, value)
+        Replace reward settings of the learned skill's type (e.g. (("gamma", 30.0),)).
+    """
+
+    library: str
+    skill_id: str
+    shape: str = "rect"
+    direction_deg: float | None = None
+    partner_id: str | None = None
+    learning_yaml: str | None = None
+    max_time: float = 12.0
+    offset_mm: tuple = (5.0, 10.0)
+    verification_penalty: float = 1e-3
+    stage_attempts: int = 3
+    reward_overrides: tuple = ()
+
+    def __post_init__(self):
+        object.__setattr__(self, "library", str(self.library))
+        if not 0.0 < float(self.verification_penalty) <= 1.0:
+            raise ValueError(f"verification_penalty must be in (0, 1], got {self.verification_penalty!r}")
+        if int(self.stage_attempts) < 1:
+            raise ValueError(f"stage_attempts must be >= 1, got {self.stage_attempts!r}")
+
+
+# ============================================================================ per-process state
+_CELL = None
+_LIBRARIES: dict = {}
+_REWARDS: dict = {}
+
+
+def _cell():
+    """The one Cell of this process (created on first use, then reused)."""
+    global _CELL
+    if _CELL is None:
+        from peghole_sim_bridge.cell import Cell
+
+        _CELL = Cell()
+    return _CELL
+
+
+def _library(path: str):
+    key = str(Path(path).resolve())
+    if key not in _LIBRARIES:
+        from peghole_learner.library import SkillLibrary
+
+        _LIBRARIES[key] = SkillLibrary.load(key)
+    return _LIBRARIES[key]
+
+
+def reference_reaction(library_root, skill_id: str) -> np.ndarray | None:
+    """Mean FT reading (6,) over the last 0.1 s of a skill's self-reproduction runs, or None."""
+    path = Path(library_root) / "training" / skill_id / "reactions.npz"
+    if not path.exists():
+        return None
+    with np.load(path, allow_pickle=False) as npz:
+        ends = [npz[k][-REFERENCE_WINDOW:].mean(axis=0) for k in npz.files if len(npz[k])]
+    return np.mean(ends, axis=0) if ends else None
+
+
+def _reward_fn(context: RolloutContext, skill_type: str):
+    """The eq. 8 / eq. 9 reward of the context (cached per process)."""
+    key = (context.library, context.skill_id, context.learning_yaml, context.reward_overrides, skill_type)
+    if key not in _REWARDS:
+        from peghole_learner.rewards import HoleSearchReward, InsertionReward
+
+        doc = load_learning_config(context.learning_yaml)
+        section = dict(doc["rewards"][skill_type])
+        section.update(dict(context.reward_overrides))
+        if skill_type == "hole_search":
+            ref = reference_reaction(context.library, context.skill_id)
+            ref = np.zeros(6) if ref is None else ref
+            _REWARDS[key] = HoleSearchReward.from_config(section, force_target=ref[:3], moment_target=ref[3:],
+                                                         rotation_start=0.0)
+        else:
+            _REWARDS[key] = InsertionReward.from_config(section)  # F^g = M^g = 0; P^g per episode
+    return _REWARDS[key]
+
+
+# ============================================================================ one episode
+def _partner(library, skill):
+    other = "peg_insertion" if skill.skill_type == "hole_search" else "hole_search"
+    tag = skill.skill_id.split("_")[-1]
+    candidate = f"{other}_{tag}"
+    if candidate in library.skills:
+        return library[candidate]
+    if skill.direction_deg is not None:  # nearest direction of the other type
+        pool = [s for s in library.of_type(other) if s.direction_deg is not None]
+        if pool:
+            return min(pool, key=lambda s: abs((s.direction_deg - skill.direction_deg + 180.0) % 360.0 - 180.0))
+    raise ValueError(f"no {other} skill to pair with {skill.skill_id} in {library.root}")
+
+
+def _per_sample(values: np.ndarray, index: np.ndarray, n_samples: int) -> np.ndarray:
+    """Mean of per-row values over the rows of each DMP sample 0 .. n_samples-1 (a sample
+    without rows, which the executor never produces, takes the previous sample's value)."""
+    index = np.clip(np.asarray(index, dtype=int), 0, n_samples - 1)
+    sums = np.bincount(index, weights=values, minlength=n_samples)[:n_samples]
+    counts = np.bincount(index, minlength=n_samples)[:n_samples]
+    out = np.divide(sums, counts, out=np.zeros(n_samples), where=counts > 0)
+    for k in range(1, n_samples):
+        if counts[k] == 0:
+            out[k] = out[k - 1]
+    if counts[0] == 0 and n_samples > 1:
+        out[0] = out[np.flatnonzero(counts)[0]] if counts.any() else 0.0
+    return out
+
+
+def _empty_outcome(dmp, request: RolloutRequest, floor: float, info: dict) -> RolloutOutcome:
+    """Two samples at the start with the floor reward: the skill never ran (no contact...)."""
+    phase = np.array([1.0, 1.0])
+    start = np.asarray(request.target, dtype=float) * 0.0
+    return RolloutOutcome(rewards=np.full(2, floor), activations=dmp.basis_activations(phase),
+                          states=np.stack([start, start]), reached_target=False, reactions=None, info=info)
+
+
+def _skill_outcome(result, rewards_rows: np.ndarray, request: RolloutRequest, reached: bool,
+                   factor: float, info: dict) -> RolloutOutcome:
+    rollout = result.rollout
+    n = min(rollout.n_steps, request.length)
+    rewards = _per_sample(rewards_rows, result.log.dmp_index, n) * factor
+    # Reactions per DMP sample (the HMM's input), the last row of each sample.
+    index = np.clip(result.log.dmp_index, 0, n - 1)
+    last_row = np.zeros(n, dtype=int)
+    last_row[index] = np.arange(len(index))
+    reactions = np.asarray(result.log.wrench)[last_row]
+    return RolloutOutcome(rewards=rewards, activations=np.asarray(rollout.activations[:n]),
+                          states=np.asarray(rollout.positions[:n]), reached_target=bool(reached),
+                          reactions=reactions, info=info)
+
+
+def run_rollout(context: RolloutContext, request: RolloutRequest, cell=None) -> RolloutOutcome:
+    """One episode of ``context`` for ``request`` (see the module docstring)."""
+    from peghole_dmp.execution import SkillExecutor, run_skill_in_process
+    from peghole_dmp.rotations import matrix_from_quaternion
+    from peghole_learner.skills import execution_config, random_start
+
+    cell = cell if cell is not None else _cell()
+    library = _library(context.library)
+    skill = library[context.skill_id]
+    partner = library[context.partner_id] if context.partner_id else _partner(library, skill)
+    direction = context.direction_deg if context.direction_deg is not None else skill.direction_deg
+    if direction is None:
+        raise ValueError(f"skill {skill.skill_id} has no direction; give RolloutContext.direction_deg")
+    dmp = skill.dmp.with_weights(np.asarray(request.weights, dtype=float))
+    reward = _reward_fn(context, skill.skill_type)
+    floor = math.exp(-reward.max_exponent)
+    config = execution_config()
+    tcp = cell.tcp_transform
+    length = int(request.length)
+    target = np.asarray(request.target, dtype=float)
+    tol = float(request.stop_tolerance)
+    info = {"seed": int(request.seed), "skill": skill.skill_id, "partner": partner.skill_id,
+            "shape": context.shape, "direction_deg": float(direction)}
+
+    def depth_goal_reached(c, executor, early: bool) -> bool:
+        if c.insertion_depth_m() < c.spec.depth - 0.0005:
+            return False
+        return early or executor.runner.done
+
+    def new_start(attempt: int) -> None:
+        seed = int(request.seed) if attempt == 0 else int(
+            np.random.SeedSequence([int(request.seed), attempt]).generate_state(1, np.uint32)[0])
+        rng = np.random.default_rng(seed)
+        start = random_start(cell, context.shape, direction, rng, offset_mm=tuple(context.offset_mm), seed=seed)
+        info.update({"start_seed": seed, "azimuth_deg": round(start["azimuth_deg"], 3),
+                     "offset_mm": round(start["offset_mm"], 3), "attempt": attempt})
+
+    if skill.skill_type == "peg_insertion":
+        search = partner
+        for attempt in range(int(context.stage_attempts)):
+            new_start(attempt)
+            hs = SkillExecutor("hole_search", search.dmp, tcp, n_steps=search.length, goal=search.target,
+                               config=config)
+            r1 = run_skill_in_process(cell, hs, context.max_time)
+            if r1.success:
+                break
+        if not r1.success:
+            info.update(status="stage_failed", reason=f"fixed hole search: {r1.status} {r1.reason}",
+                        success=False, steps=0, dmp_samples=0)
+            return _empty_outcome(dmp, request, floor, info)
+        surface = float(r1.log.tcp_position[0][2])
+        vertical = matrix_from_quaternion(np.asarray(r1.log.tcp_quaternion)[0])
+        pi = SkillExecutor("peg_insertion", dmp, tcp, n_steps=length, goal=target, config=config,
+                           exploration=request.exploration, initial_command=cell.last_command,
+                           rotation_reference=vertical, surface_height=surface)
+        early = bool(request.stop_at_target)
+        r2 = run_skill_in_process(cell, pi, context.max_time,
+                                  stop_condition=lambda c, e: depth_goal_reached(c, e, early))
+        reached = bool(r2.success and cell.peg_in_hole())
+        info.update(status=r2.status, reason=r2.reason, success=reached, steps=int(r2.n_steps),
+                    search_steps=int(r1.n_steps), depth_mm=round(cell.insertion_depth_m() * 1e3, 3),
+                    dmp_samples=int(r2.rollout.n_steps) if r2.rollout is not None else 0)
+        if r2.rollout is None or r2.rollout.n_steps < 2 or r2.log.n_samples < 1:
+            return _empty_outcome(dmp, request, floor, info)
+        rl = r2.log.rl_state
+        reward = replace(reward, z_target=surface - cell.spec.depth)
+        rows = reward(rl[:, :3], rl[:, 3:6], rl[:, 6])
+        return _skill_outcome(r2, rows, request, reached, 1.0, info)
+
+    # hole search + verification by the partner insertion
+    new_start(0)
+    early = bool(request.stop_at_target)
+
+    def setpoint_at_target(_c, executor) -> bool:
+        return early and float(np.max(np.abs(executor.runner.position - target))) <= tol
+
+    hs = SkillExecutor("hole_search", dmp, tcp, n_steps=length, goal=target, config=config,
+                       exploration=request.exploration)
+    r1 = run_skill_in_process(cell, hs, context.max_time, stop_condition=setpoint_at_target)
+    info.update(status=r1.status, reason=r1.reason, steps=int(r1.n_steps),
+                dmp_samples=int(r1.rollout.n_steps) if r1.rollout is not None else 0)
+    if not r1.success or r1.rollout is None or r1.rollout.n_steps < 2:
+        info.update(success=False, verified=False)
+        if r1.rollout is None or r1.rollout.n_steps < 2:
+            return _empty_outcome(dmp, request, floor, info)
+        rl = r1.log.rl_state
+        rows = reward(rl[:, :3], rl[:, 3:6], rl[:, 6:9])
+        return _skill_outcome(r1, rows, request, False, context.verification_penalty, info)
+    rl = r1.log.rl_state
+    rows = reward(rl[:, :3], rl[:, 3:6], rl[:, 6:9])
+    vertical = matrix_from_quaternion(np.asarray(r1.log.tcp_quaternion)[0])
+    pi = SkillExecutor("peg_insertion", partner.dmp, tcp, n_steps=partner.length, goal=partner.target,
+                       config=config, initial_command=cell.last_command, rotation_reference=vertical,
+                       surface_height=float(r1.log.tcp_position[0][2]))
+    r2 = run_skill_in_process(cell, pi, context.max_time, stop_condition=lambda c, e: depth_goal_reached(c, e, True))
+    verified = bool(r2.success and cell.peg_in_hole())
+    info.update(success=verified, verified=verified, insertion_steps=int(r2.n_steps),
+                insertion_status=r2.status, depth_mm=round(cell.insertion_depth_m() * 1e3, 3))
+    return _skill_outcome(r1, rows, request, verified, 1.0 if verified else context.verification_penalty, info)
+
+
+@dataclass(frozen=True)
+class CellRollout:
+    """The picklable :data:`~peghole_learner.self_learning.RolloutFn` of a context:
+    ``CellRollout(context)(request) -> RolloutOutcome`` (one Cell per process, reused)."""
+
+    context: RolloutContext
+
+    def __call__(self, request: RolloutRequest) -> RolloutOutcome:
+        return run_rollout(self.context, request)
+
+
+# ============================================================================ process pool
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")
+
+
+def _call(args):
+    fn, item = args
+    return fn(item)
+
+
+def _worker_init():
+    os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+class RolloutPool:
+    """A map over worker processes: ``pool.map(fn, items) -> list`` in the order of ``items``.
+
+    With ``workers <= 1`` it maps in this process (no pool). Workers start once (``spawn`` by
+    default: no state of the parent is inherited) with one BLAS thread each, and keep their
+    Cell and libraries between calls. Use as a context manager or call :meth:`close`.
+    """
+
+    def __init__(self, workers: int = 1, start_method: str = "spawn"):
+        self.workers = max(1, int(workers))
+        self._pool = None
+        if self.workers > 1:
+            saved = {k: os.environ.get(k) for k in _THREAD_VARS}
+            os.environ.update({k: "1" for k in _THREAD_VARS})
+            try:
+                ctx = multiprocessing.get_context(start_method)
+                self._pool = ctx.Pool(self.workers, initializer=_worker_init)
+            finally:
+                for k, v in saved.items():
+                    if v is None:
+                        os.environ.pop(k, None)
+                    else:
+                        os.environ[k] = v
+
+    def map(self, fn: Callable, items: Sequence) -> list:
+        items = list(items)
+        if self._pool is None:
+            return [fn(item) for item in items]
+        # chunksize 1: episodes differ in cost (failures stop early), so hand them out one by one.
+        return self._pool.map(_call, [(fn, item) for item in items], chunksize=1)
+
+    __call__ = map
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.close()
+            self._pool.join()
+            self._pool = None
+
+    def terminate(self) -> None:
+        if self._pool is not None:
+            self._pool.terminate()
+            self._pool.join()
+            self._pool = None
+
+    def __enter__(self) -> "RolloutPool":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.terminate()

@@ -1,0 +1,82 @@
+"""The initial motor skills end to end in process: teach, cluster, fit, self-reproduce, train the
+HMMs, write the library; run it; classify held-out reactions. One small module fixture (about a
+minute on one core): 3 demonstrations per direction, 1 self-reproduction per cluster."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from peghole_learner.classify_eval import EvalConfig, evaluate
+from peghole_learner.library import SkillLibrary
+from peghole_learner.skills import learn_initial_skills
+from peghole_learner.skills_cli import pair_for_direction, run_trials, teach_demonstrations
+
+
+@pytest.fixture(scope="module")
+def learned(tmp_path_factory):
+    demos = teach_demonstrations("rect", 3, seed=4, quiet=True)
+    out = tmp_path_factory.mktemp("lib")
+    report = learn_initial_skills(demos, out, seed=0, self_reproductions=1)
+    return demos, out, report
+
+
+def test_the_library_holds_the_eight_skills_with_dmp_hmm_target_length(learned):
+    _demos, out, report = learned
+    library = SkillLibrary.load(out)
+    assert len(library) == 8
+    for skill_type, dims in (("hole_search", 3), ("peg_insertion", 6)):
+        skills = library.of_type(skill_type)
+        assert len(skills) == 4
+        for skill in skills:
+            assert skill.hmm is not None and skill.hmm.n_features == 6
+            assert skill.dmp.n_dims == dims and skill.target.shape == (dims,)
+            assert skill.length >= skill.dmp.n_steps_
+    assert sorted(s.direction_deg for s in library.of_type("hole_search")) == [30.0, 120.0, 210.0, 300.0]
+    assert (out / "training" / "hole_search_d030" / "reactions.npz").exists()
+
+
+def test_report_figures_are_in_range(learned):
+    _demos, _out, report = learned
+    assert 0.25 <= report["cluster_purity"] <= 1.0
+    for entry in report["skills"].values():
+        assert 0.0 <= entry["dmp_reproduction_max_percent"] <= entry["dmp_reproduction_max_percent_unsmoothed"] + 1e-9
+        assert entry["hmm_states"] == min(entry["hmm_bic_curve"], key=lambda c: (c["bic"], c["n_states"]))["n_states"]
+        ok, total = map(int, entry["self_reproduction_successes"].split("/"))
+        assert 0 <= ok <= total == 1
+    json.dumps(report)
+
+
+def test_search_dmps_reproduce_their_average_within_one_percent(learned):
+    _demos, _out, report = learned
+    for sid, entry in report["skills"].items():
+        if sid.startswith("hole_search"):
+            assert entry["dmp_reproduction_max_percent"] < 1.0, (sid, entry)
+
+
+def test_run_trials_reports_every_trial_and_stays_within_the_gap(learned):
+    _demos, out, _report = learned
+    library = SkillLibrary.load(out)
+    result = run_trials(library, "rect", 4, seed=11, quiet=True)
+    assert result["trials"] == 4 and 0 <= result["successes"] <= 4
+    assert len(result["failures"]) == 4 - result["successes"]
+    assert all(f["reason"] for f in result["failures"])
+    assert result["max_penetration_mm"] <= 0.1
+    assert set(result["per_direction"]) == {"30", "120", "210", "300"}
+
+
+def test_pair_for_direction_takes_the_nearest_direction(learned):
+    library = SkillLibrary.load(learned[1])
+    search, insertion = pair_for_direction(library, 295.0)
+    assert search.skill_id == "hole_search_d300" and insertion.skill_id == "peg_insertion_d300"
+
+
+def test_classify_eval_figures_are_fractions(learned):
+    demos, out, _report = learned
+    library = SkillLibrary.load(out)
+    clean = [d for d in demos if d.success and not d.retried]
+    result = evaluate(library, clean[:4], [], EvalConfig())
+    assert 0.0 <= result["direction_accuracy"] <= 1.0 and 0.0 <= result["familiar_rate"] <= 1.0
+    assert result["unfamiliar_rate"] is None
+    assert all(r["latency_samples"] >= 0 for r in result["rows"])

@@ -1,0 +1,323 @@
+"""iPoWER / gPoWER / Algorithm 1 (peghole_learner.self_learning) on toy episodes."""
+from __future__ import annotations
+
+import json
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+import pytest
+
+from peghole_dmp.dmp import DMP
+from peghole_learner.power import PoWERConfig
+from peghole_learner.self_learning import (
+    GPoWER,
+    IPoWER,
+    LearnerConfig,
+    RolloutOutcome,
+    RolloutRequest,
+    algorithm1,
+    decide,
+    load_learning_config,
+)
+
+DT = 0.02
+T0 = 30
+_t = np.linspace(0.0, 1.0, T0)
+MIN_JERK = 10 * _t**3 - 15 * _t**4 + 6 * _t**5
+DMP2 = DMP(2, 8).fit(np.stack([MIN_JERK, 0.5 * np.sin(np.pi * _t)], axis=1))
+_rng = np.random.default_rng(1)
+W_STAR = DMP2.weights_ + 0.3 * _rng.normal(size=DMP2.weights_.shape) * np.sqrt(
+    np.mean(DMP2.weights_**2, axis=1, keepdims=True))
+X_STAR = DMP2.with_weights(W_STAR).rollout(T0).positions  # the known optimal path
+
+
+def tracking_fn(request: RolloutRequest) -> RolloutOutcome:
+    """2-D DMP; reward exp(-|X(t) - X*(t)|^2 / 0.05): the optimum is W_STAR (return 1)."""
+    run = DMP2.with_weights(request.weights).rollout(request.length, goal=request.target,
+                                                      exploration=request.exploration)
+    rewards = np.exp(-np.sum((run.positions - X_STAR[: run.n_steps]) ** 2, axis=1) / 0.05)
+    wrench = np.zeros((run.n_steps, 6))
+    return RolloutOutcome(rewards=rewards, activations=run.activations, states=run.positions,
+                          reached_target=True, reactions=wrench)
+
+
+# Speed toy for iPoWER's stop signal: x' = clip(phi(s) . w, 0, 2); stops at x >= 1 - 0.02.
+_BASIS = DMP(1, 6)
+
+
+def speed_fn(request: RolloutRequest) -> RolloutOutcome:
+    T = request.length
+    phi = _BASIS.basis_activations(_BASIS.phase(np.arange(T) * DT, (T - 1) * DT))
+    eps = np.zeros((T, 1, 6)) if request.exploration is None else np.broadcast_to(request.exploration, (T, 1, 6))
+    x = [0.0]
+    reached = False
+    for k in range(T - 1):
+        x.append(x[-1] + DT * float(np.clip(phi[k] @ (request.weights[0] + eps[k, 0]), 0.0, 2.0)))
+        if x[-1] >= request.target[0] - 0.02:
+            reached = True
+            if request.stop_at_target:
+                break
+    x = np.array(x)
+    return RolloutOutcome(rewards=np.exp(-3.0 * np.abs(request.target[0] - x)), activations=phi[: len(x)],
+                          states=x[:, None], reached_target=reached)
+
+
+# gPoWER toy: a 1-D reach whose reward peaks at H = 1.5, beyond the demonstrated target 1.0.
+DMP1 = DMP(1, 8).fit(MIN_JERK[:, None])
+H = 1.5
+
+
+def overshoot_fn(request: RolloutRequest) -> RolloutOutcome:
+    run = DMP1.with_weights(request.weights).rollout(request.length, goal=request.target,
+                                                      exploration=request.exploration)
+    return RolloutOutcome(rewards=np.exp(-(run.positions[:, 0] - H) ** 2 / 0.05), activations=run.activations,
+                          states=run.positions, reached_target=True)
+
+
+def reversed_map(fn, items):
+    """Runs the requests last-first (a stand-in for an unordered pool)."""
+    return [fn(x) for x in reversed(items)][::-1]
+
+
+def thread_map(fn, items):
+    with ThreadPoolExecutor(max_workers=4) as pool:
+        return list(pool.map(fn, items))
+
+
+def tracking_learner(mode="per_rollout", seed=3, **kw):
+    config = LearnerConfig(sigma0=0.1, patience=1000, power=PoWERConfig(exploration=mode))
+    return IPoWER(tracking_fn, DMP2.weights_, DMP2.goal_, T0, seed=seed, config=config, **kw)
+
+
+def speed_learner(seed=0, **kw):
+    config = LearnerConfig(sigma0=0.3, sigma0_scale="absolute", rollouts_per_iteration=8)
+    return IPoWER(speed_fn, np.full((1, 6), 0.9), [1.0], 60, seed=seed, config=config, **kw)
+
+
+def overshoot_learner(seed=0, **kw):
+    config = LearnerConfig(sigma0=0.3, rollouts_per_iteration=8)
+    return GPoWER(overshoot_fn, DMP1.weights_, DMP1.goal_, T0, seed=seed, config=config, **kw)
+
+
+# ---------------------------------------------------------------------------- learning works
+@pytest.mark.parametrize("mode, threshold", [("per_rollout", 0.92), ("per_step", 0.9)])
+def test_ipower_gets_close_to_the_known_optimum(mode, threshold):
+    learner = tracking_learner(mode)
+    history = learner.run(25)
+    assert history[0].expected_return < 0.6
+    assert history[-1].expected_return > threshold  # optimum 1 at W_STAR
+    assert learner.evaluate().rewards[1:].mean() > history[0].expected_return
+    assert learner.length_ == T0  # reached only at the end: T stays
+    assert history[0].iteration == 0 and history[0].length == T0 and history[0].steps == T0
+
+
+def test_ipower_shortens_the_length_when_the_target_is_reached_early():
+    learner = speed_learner()
+    history = learner.run(20)
+    lengths = [m.length for m in history]
+    assert all(b <= a for a, b in zip(lengths, lengths[1:]))  # iPoWER never lengthens
+    assert learner.length_ <= 45 < 60
+    final = learner.evaluate()
+    assert final.reached_target and final.n_steps <= learner.length_
+    assert history[-1].steps < history[0].steps
+    assert history[-1].expected_return > history[0].expected_return
+
+
+def test_ipower_discards_rollouts_that_miss_the_target():
+    config = LearnerConfig(sigma0=0.01, sigma0_scale="absolute")
+    learner = IPoWER(speed_fn, np.full((1, 6), 0.1), [1.0], 20, seed=0, config=config)  # far too slow
+    metrics = learner.iteration()
+    assert metrics.n_collected == 0 and not metrics.reached_target
+    np.testing.assert_array_equal(learner.weights_, np.full((1, 6), 0.1))
+    kept = IPoWER(speed_fn, np.full((1, 6), 0.1), [1.0], 20, seed=0,
+                  config=LearnerConfig(sigma0=0.01, sigma0_scale="absolute", failure_policy="keep"))
+    assert kept.iteration().n_collected == 10
+
+
+class Recorder:
+    def __init__(self, fn):
+        self.fn, self.seen = fn, {}
+
+    def __call__(self, request):
+        outcome = self.fn(request)
+        self.seen[(request.iteration, request.index)] = (request, outcome)
+        return outcome
+
+
+def test_gpower_moves_the_target_to_the_best_state():
+    recorder = Recorder(overshoot_fn)
+    learner = overshoot_learner()
+    learner.rollout_fn = recorder
+    learner.iteration()
+    r_max0 = recorder.seen[(0, 0)][1].rewards[-1]  # r(T_0) of the noise-free initial skill
+    best = None
+    for j in range(1, 9):
+        request, outcome = recorder.seen[(0, j)]
+        assert T0 + 1 <= request.length <= T0 + T0 // 4  # eps_T in [1, T/4]
+        assert not request.stop_at_target
+        t = 1 + int(np.argmax(outcome.rewards[1:]))
+        if outcome.rewards[t] >= r_max0 and (best is None or outcome.rewards[t] > best[0]):
+            best = (outcome.rewards[t], t, outcome.states[t])
+    assert best is not None
+    assert learner.r_max_ == best[0] > r_max0
+    assert learner.length_ == best[1] + 1
+    np.testing.assert_array_equal(learner.target_, best[2])
+    # Over iterations the target walks to the reward's peak, and r_max never decreases.
+    history = learner.run(25)
+    assert abs(learner.target_[0] - H) < 0.05 < abs(DMP1.goal_[0] - H)
+    r_max = [m.r_max for m in history]
+    assert all(b >= a for a, b in zip(r_max, r_max[1:]))
+    assert learner.length_ <= learner.max_length
+
+
+# ---------------------------------------------------------------------------- reproducibility
+def _snapshot(learner):
+    return (learner.weights_.copy(), learner.power_.variance_.copy(), learner.target_.copy(), learner.length_,
+            [m.to_dict() for m in learner.history_], [e.index for e in learner.power_.pool_], learner.r_max_)
+
+
+def _assert_same(a, b):
+    for x, y in zip(a, b):
+        if isinstance(x, np.ndarray):
+            assert np.array_equal(x, y)
+        else:
+            assert x == y
+
+
+@pytest.mark.parametrize("make", [speed_learner, overshoot_learner, lambda **kw: tracking_learner("per_step", **kw)])
+def test_same_seed_same_result_whatever_the_map(make):
+    serial = make()
+    serial.run(4)
+    for map_fn in (None, reversed_map, thread_map):
+        other = make(map_fn=map_fn)
+        other.run(4)
+        _assert_same(_snapshot(serial), _snapshot(other))
+    different = make(seed=99)
+    different.run(4)
+    assert not np.array_equal(different.weights_, serial.weights_)
+
+
+@pytest.mark.parametrize("make", [speed_learner, overshoot_learner, lambda **kw: tracking_learner("per_step", **kw)])
+def test_checkpoint_and_resume_equals_an_uninterrupted_run(make, tmp_path):
+    straight = make()
+    straight.run(6)
+
+    first = make()
+    first.run(3)
+    first.checkpoint(tmp_path / "ckpt")
+    resumed = make(seed=12345)  # the checkpoint's seed wins
+    resumed.restore(tmp_path / "ckpt")
+    assert resumed.iteration_ == 3
+    resumed.run(6)
+    _assert_same(_snapshot(straight), _snapshot(resumed))
+    state = json.loads((tmp_path / "ckpt" / "state.json").read_text())  # plain JSON
+    assert state["iteration"] == 3 and len(list((tmp_path / "ckpt").glob("arrays-*.npz"))) == 1
+
+
+def test_checkpoint_errors(tmp_path):
+    learner = speed_learner()
+    learner.iteration()
+    learner.checkpoint(tmp_path)
+    with pytest.raises(ValueError, match="gpower.*ipower|ipower.*gpower"):
+        overshoot_learner().restore(tmp_path)
+    npz = next(tmp_path.glob("arrays-*.npz"))
+    npz.write_bytes(npz.read_bytes()[:-10])
+    with pytest.raises(ValueError, match="checksum"):
+        speed_learner().restore(tmp_path)
+    with pytest.raises(FileNotFoundError):
+        speed_learner().restore(tmp_path / "nothing")
+
+
+# ---------------------------------------------------------------------------- interface checks
+@pytest.mark.parametrize(
+    "change, match",
+    [
+        (dict(rewards=np.ones((5, 1))), r"rewards must have shape \(n,\)"),
+        (dict(activations=np.ones((5, 3))), r"activations must have shape \(5, 6\), got \(5, 3\)"),
+        (dict(states=np.ones((5, 2))), r"states must have shape \(5, 1\), got \(5, 2\)"),
+        (dict(reactions=np.ones((5, 3))), r"reactions must have shape \(n, 6\) = \(5, 6\), got \(5, 3\)"),
+        (dict(rewards=np.full(5, -1.0)), "finite and >= 0"),
+        (dict(rewards=np.ones(99)), "n <= length"),
+    ],
+)
+def test_bad_outcomes_raise_value_errors(change, match):
+    good = dict(rewards=np.ones(5), activations=np.full((5, 6), 1 / 6), states=np.zeros((5, 1)),
+                reached_target=True, reactions=None)
+    good.update(change)
+    config = LearnerConfig(rollouts_per_iteration=1)
+    learner = IPoWER(lambda request: RolloutOutcome(**good), np.ones((1, 6)), [1.0], 20, seed=0, config=config)
+    with pytest.raises(ValueError, match=match):
+        learner.iteration()
+
+
+def test_constructor_and_config_validation():
+    with pytest.raises(ValueError, match=r"target must be finite with shape \(n_dims,\) = \(2,\), got \(3,\)"):
+        IPoWER(tracking_fn, DMP2.weights_, np.zeros(3), T0, seed=0)
+    with pytest.raises(ValueError, match="seed"):
+        IPoWER(tracking_fn, DMP2.weights_, DMP2.goal_, T0, seed=-1)
+    with pytest.raises(ValueError, match="unknown self-learning settings"):
+        LearnerConfig.from_mapping({"rollouts": 3})
+    doc = load_learning_config()
+    config = LearnerConfig.from_mapping(doc["self_learning"], doc["power"])
+    assert config.power.n_best == 10 and config.power.variance_clamp == (0.1, 10.0)
+    assert LearnerConfig.from_mapping({k: v for k, v in config.to_dict().items() if k != "power"},
+                                      config.to_dict()["power"]) == config
+
+
+def test_finish_retrains_the_hmm_from_reactions_of_the_final_policy():
+    calls = []
+    learner = tracking_learner(retrain_hmm=lambda reactions: calls.append(reactions) or "hmm")
+    learner.run(1)
+    assert learner.finish() == "hmm" == learner.hmm_
+    assert len(calls[0]) == 11 and all(r.shape == (T0, 6) for r in calls[0])
+
+
+# ---------------------------------------------------------------------------- Algorithm 1
+def test_decide_improves_familiar_and_generalises_unfamiliar():
+    assert decide({"b": -10.0, "a": -12.0}, -11.0) == decide({"b": -10.0, "a": -12.0}, -11.0)
+    d = decide({"b": -10.0, "a": -12.0}, -11.0)
+    assert (d.process, d.skill_id) == ("improve", "b")
+    assert decide({"b": -10.0}, -10.0).process == "improve"  # the paper: L_TM <= L_HMMs
+    d = decide({"b": -10.0, "a": -12.0}, -9.0)
+    assert (d.process, d.skill_id) == ("generalise", "b")
+    assert decide({"b": -10.0, "a": -10.0}, -20.0).skill_id == "a"  # ties: smallest id
+    assert decide({"b": -10.0}, -10.5, delta=1.0).process == "generalise"
+    with pytest.raises(ValueError, match="empty"):
+        decide({}, 0.0)
+
+
+def _search_fn(request):
+    """3-D hole-search toy: reward peaks at a tilt of 0.05 rad on rx."""
+    dmp = DMP3.with_weights(request.weights)
+    run = dmp.rollout(request.length, goal=request.target, exploration=request.exploration)
+    err = np.sum((run.positions - np.array([0.05, 0.0, 0.0])) ** 2, axis=1)
+    return RolloutOutcome(rewards=np.exp(-err / 1e-3), activations=run.activations, states=run.positions,
+                          reached_target=True, reactions=np.zeros((run.n_steps, 6)))
+
+
+_s = np.linspace(0.0, 1.0, 20)
+DMP3 = DMP(3, 6).fit(np.stack([0.04 * _s, 0.01 * np.sin(np.pi * _s), 0.0 * _s], axis=1))
+
+
+def test_algorithm1_improves_or_adds_a_skill(tmp_path):
+    from peghole_learner.library import MotorSkill, SkillLibrary
+
+    library = SkillLibrary(tmp_path / "lib")
+    library.put(MotorSkill("hs30", "hole_search", DMP3, DMP3.goal_, 20, direction_deg=30.0), "test")
+    config = LearnerConfig(max_iterations=3, rollouts_per_iteration=4, sigma0=0.2)
+
+    result = algorithm1(library, {"hs30": -5.0}, -6.0, _search_fn, seed=1, config=config)
+    assert result.decision.process == "improve" and result.skill.skill_id == "hs30"
+    assert library["hs30"] is result.skill and len(library) == 1
+    assert result.skill.meta["self_learning"]["iterations"] == 3
+    np.testing.assert_array_equal(result.skill.dmp.weights_, result.learner.weights_)
+
+    result = algorithm1(library, {"hs30": -7.0}, -6.0, _search_fn, seed=1, config=config,
+                        checkpoint_dir=tmp_path / "ckpt")
+    assert result.decision.process == "generalise" and result.skill.skill_id == "hs30_g1"
+    assert len(library) == 2 and result.skill.hmm is None
+    assert result.skill.meta["self_learning"]["parent"] == "hs30"
+    np.testing.assert_array_equal(result.skill.target, result.learner.target_)
+    assert (tmp_path / "ckpt" / "state.json").exists()
+    library.save()
+    assert sorted(SkillLibrary.load(tmp_path / "lib").skills) == ["hs30", "hs30_g1"]

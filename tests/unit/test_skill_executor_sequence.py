@@ -1,0 +1,281 @@
+"""The skill-execution node's goal logic without ROS: library reading, goal plans, and
+SkillSequence chaining executors against the simulated cell in process (pair, auto with a fake
+classifier, cancel, force limit, stale inputs)."""
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from peghole_dmp.dmp import DMP
+from peghole_dmp.executor_params import settings_from_parameters
+from peghole_dmp.kinematics import flange_transform
+from peghole_dmp.skill_library import LibraryReadError, load_skill_library
+from peghole_dmp.skill_sequence import (
+    Classification,
+    GoalError,
+    SequenceSettings,
+    SkillSequence,
+    plan_goal,
+    reason_code,
+)
+
+cell_module = pytest.importorskip("peghole_sim_bridge.cell")
+
+TAGS = ("d030", "d120")
+
+
+def _search_profile(direction_deg: float, n: int = 50) -> np.ndarray:
+    """A 5 degree tilt toward ``direction_deg`` and back (rotation vector, tool frame)."""
+    s = np.sin(np.pi * np.linspace(0.0, 1.0, n)) ** 2
+    axis = np.array([np.sin(np.radians(direction_deg)), -np.cos(np.radians(direction_deg)), 0.0])
+    return np.radians(5.0) * s[:, None] * axis
+
+
+def _insertion_profile(n: int = 60) -> np.ndarray:
+    x = np.zeros((n, 6))
+    x[:, 2] = -8.0  # press down (the force the peg exerts, world frame)
+    return x
+
+
+def write_library(root, tags=TAGS) -> None:
+    """A library in the learner's format (library.json, skill.json, dmp.json), no HMMs."""
+    ids = []
+    for tag in tags:
+        direction = float(int(tag[1:]))
+        for skill_type, profile in (("hole_search", _search_profile(direction)),
+                                    ("peg_insertion", _insertion_profile())):
+            skill_id = f"{skill_type}_{tag}"
+            d = root / "skills" / skill_id
+            d.mkdir(parents=True)
+            dmp = DMP(profile.shape[1], 10).fit(profile)
+            dmp.save(d / "dmp.json")
+            (d / "skill.json").write_text(json.dumps({
+                "skill_id": skill_id, "skill_type": skill_type, "target": dmp.goal_.tolist(),
+                "length": int(dmp.n_steps_), "direction_deg": direction, "has_hmm": False, "meta": {}}))
+            ids.append(skill_id)
+    (root / "library.json").write_text(json.dumps({"format": "peghole-skill-library", "version": 3,
+                                                   "skills": sorted(ids)}))
+
+
+@pytest.fixture(scope="module")
+def library(tmp_path_factory):
+    root = tmp_path_factory.mktemp("lib")
+    write_library(root)
+    return load_skill_library(root)
+
+
+@pytest.fixture(scope="module")
+def cell():
+    return cell_module.Cell(cell_module.CellConfig(start_height_m=0.004))
+
+
+def _settings(cell, **safety) -> SequenceSettings:
+    settings = settings_from_parameters({"tcp_xyz_m": cell.tcp_transform[:3, 3].tolist()})
+    if safety:
+        cfg = settings.config
+        settings = replace(settings, config=replace(cfg, safety=replace(cfg.safety, **safety)))
+    return settings
+
+
+def _reset(cell, seed=5):
+    cell.reset_offset_from_hole("rect", seed, np.radians(30.0), 0.0075, start_height_m=0.004)
+
+
+def run(cell, sequence, before_tick=None, wrench_stamp=None, max_ticks=20000):
+    """Tick ``sequence`` against the cell; returns the (position, velocity) commands."""
+    commands = []
+    while not sequence.done and len(commands) < max_ticks:
+        if before_tick is not None:
+            before_tick(cell, sequence, len(commands))
+        t = cell.time
+        stamp = wrench_stamp(t) if wrench_stamp is not None else t
+        out = sequence.tick(t, cell.joint_positions(), cell.wrench(), t, stamp, stamp)
+        if out is None:
+            break
+        commands.append((np.array(out[0]), np.array(out[1]), t))
+        cell.command_joint_positions(*out)
+        cell.step(2)
+    return commands
+
+
+# ----------------------------------------------------------------------------- library, goals
+def test_library_view_reads_the_learner_format_and_pairs_by_tag(library):
+    assert library.version == 3
+    assert library.ids_of_type("hole_search") == ["hole_search_d030", "hole_search_d120"]
+    assert library.partner("hole_search_d030") == "peg_insertion_d030"
+    assert library.partner("peg_insertion_d120") == "hole_search_d120"
+    skill = library["peg_insertion_d030"]
+    assert skill.skill_type == "peg_insertion" and skill.dmp.n_dims == 6 and skill.target.shape == (6,)
+    assert skill.tag == "d030" and skill.direction_deg == 30.0
+
+
+def test_library_errors_name_the_file(tmp_path):
+    with pytest.raises(LibraryReadError, match="not found"):
+        load_skill_library(tmp_path / "missing")
+    write_library(tmp_path, tags=("d030",))
+    (tmp_path / "skills" / "hole_search_d030" / "dmp.json").write_text("{ corrupt")
+    with pytest.raises(LibraryReadError, match="hole_search_d030"):
+        load_skill_library(tmp_path)
+    (tmp_path / "library.json").write_text("{ corrupt")
+    with pytest.raises(LibraryReadError, match="corrupt JSON"):
+        load_skill_library(tmp_path)
+
+
+def test_goal_plans(library):
+    assert plan_goal("auto", library).skill_ids == ("hole_search_d030", "hole_search_d120")
+    assert plan_goal("pair:d120", library).skill_ids == ("hole_search_d120", "peg_insertion_d120")
+    single = plan_goal("hole_search_d030", library, length=40)
+    assert single.mode == "skill" and single.length == 40
+    for bad in ("nope", "pair:d999", "pair:", ""):
+        with pytest.raises(GoalError):
+            plan_goal(bad, library)
+    with pytest.raises(GoalError, match="length"):
+        plan_goal("hole_search_d030", library, length=1)
+
+
+def test_reason_codes():
+    assert reason_code("force limit: |F| = 6.0 N > 5.0 N") == "force_limit"
+    assert reason_code("stale wrench: 60.0 ms old (limit 50.0 ms)") == "stale_wrench"
+    assert reason_code("stale joint state: 60.0 ms old (limit 50.0 ms)") == "stale_joint_states"
+    assert reason_code("IK: unreachable") == "ik_failure"
+    assert reason_code("something else") == "safety"
+
+
+# ----------------------------------------------------------------------------- sequences
+def test_pair_runs_search_then_insertion_from_its_last_command(cell, library):
+    _reset(cell)
+    seq = SkillSequence(plan_goal("pair:d030", library), library, _settings(cell))
+    phases = []
+    commands = run(cell, seq, before_tick=lambda c, s, k: phases.append(s.phase))
+    r = seq.result()
+    assert [name for name, _ in r.stages] == ["hole_search", "peg_insertion"]
+    search, insertion = r.stages[0][1], r.stages[1][1]
+    assert search.status == "completed" and search.n_steps == library["hole_search_d030"].length
+    assert r.steps == search.n_steps + insertion.n_steps
+    assert {"approach", "search", "insert", "stopping"} <= set(phases)
+    # No jump between the stages: the insertion starts from the search's last setpoint.
+    steps = np.abs(np.diff([c[0] for c in commands], axis=0)).max(axis=1)
+    assert steps.max() < 0.01
+    # The run ends at rest and the sequence then sends nothing.
+    assert np.allclose(commands[-1][1], 0.0)
+    assert seq.tick(cell.time, cell.joint_positions(), cell.wrench()) is None
+    # The insertion ran its DMP (this synthetic skill does not insert the peg).
+    assert r.reason in ("done", "not_inserted") and r.final_tcp_z is not None
+
+
+def test_auto_takes_the_classifier_choice_after_contact_and_dwell(cell, library):
+    _reset(cell)
+    seen = {}
+
+    def latest():
+        # A decision for d120 (better than d030 among the hole searches); an insertion skill
+        # scores best overall and must be ignored.
+        return Classification(cell.time - 0.002, "peg_insertion_d030",
+                              ("hole_search_d030", "hole_search_d120", "peg_insertion_d030"), (-50.0, -20.0, -1.0))
+
+    def watch(c, s, k):
+        if s._contact is not None and "contact" not in seen:
+            seen["contact"] = s._contact[1]
+        if s.chosen_skill and "chosen_at" not in seen:
+            seen["chosen_at"] = c.time
+
+    seq = SkillSequence(plan_goal("auto", library), library, _settings(cell), latest)
+    run(cell, seq, before_tick=watch)
+    r = seq.result()
+    assert r.chosen_skill == "hole_search_d120"
+    assert [name for name, _ in r.stages] == ["auto_approach", "hole_search", "peg_insertion"]
+    assert seen["chosen_at"] - seen["contact"] >= seq.settings.dwell_s  # not before the dwell
+    assert r.steps == r.stages[1][1].n_steps + r.stages[2][1].n_steps  # the approach is not counted
+
+
+def test_auto_without_classification_stops_the_arm(cell, library):
+    _reset(cell)
+    settings = replace(_settings(cell), classification_timeout_s=0.3)
+    old = Classification(-1.0, "hole_search_d030", ("hole_search_d030",), (0.0,))  # before the contact
+    seq = SkillSequence(plan_goal("auto", library), library, settings, lambda: old)
+    commands = run(cell, seq)
+    r = seq.result()
+    assert not r.success and r.reason == "no_classification"
+    assert r.stop.code == "no_classification" and np.allclose(commands[-1][1], 0.0)
+
+
+def test_cancel_starts_the_ruckig_stop_on_the_next_tick(cell, library):
+    _reset(cell)
+    seq = SkillSequence(plan_goal("pair:d030", library), library, _settings(cell))
+    cancel_at = 600  # ticks (1.2 s: in the hole search)
+
+    def cancel(c, s, k):
+        if k == cancel_at:
+            s.request_stop("canceled", "test")
+
+    commands = run(cell, seq, before_tick=cancel)
+    r = seq.result()
+    assert not r.success and r.reason == "canceled" and len(r.stages) == 1
+    assert r.stop.code == "canceled" and r.stop.tick == cancel_at + 1
+    assert np.allclose(commands[-1][1], 0.0)
+    assert len(commands) - cancel_at < 500  # at rest within a second
+
+
+def test_force_limit_stops_on_the_tick_of_the_offending_sample(cell, library):
+    _reset(cell)
+    limit = 5.0
+    seq = SkillSequence(plan_goal("pair:d030", library), library, _settings(cell, max_force=limit))
+    first_over = {}
+
+    def watch(c, s, k):
+        if "tick" not in first_over and np.linalg.norm(c.wrench()[:3]) > limit:
+            first_over["tick"] = s.ticks + 1  # the tick about to run sees this sample
+
+    run(cell, seq, before_tick=watch)
+    r = seq.result()
+    assert r.reason == "force_limit" and r.stop.code == "force_limit"
+    assert r.stop.tick == first_over["tick"]
+    assert np.linalg.norm(r.stop.wrench[:3]) > limit
+
+
+def test_stale_wrench_stops_the_arm(cell, library):
+    _reset(cell)
+    seq = SkillSequence(plan_goal("hole_search_d030", library), library, _settings(cell))
+    frozen = {}
+
+    def stamp(t):  # the wrench stream "dies" 0.5 s into the run
+        if t - cell_start < 0.5:
+            return t
+        return frozen.setdefault("stamp", t)
+
+    cell_start = cell.time
+    commands = run(cell, seq, wrench_stamp=stamp)
+    r = seq.result()
+    assert r.reason == "stale_wrench" and r.stop.code == "stale_wrench"
+    assert r.stop.t - frozen["stamp"] <= seq.settings.config.safety.wrench_timeout + 0.0025
+    assert np.allclose(commands[-1][1], 0.0)
+
+
+def test_unusable_first_input_sends_nothing(cell, library):
+    _reset(cell)
+    seq = SkillSequence(plan_goal("pair:d030", library), library, _settings(cell))
+    assert seq.tick(1.0, np.full(6, np.nan), np.zeros(6)) is None
+    assert seq.done and seq.result().reason == "invalid_input"
+    seq = SkillSequence(plan_goal("pair:d030", library), library, _settings(cell))
+    assert seq.tick(1.0, cell.joint_positions(), np.zeros(6), q_stamp=1.0, wrench_stamp=0.5) is None
+    assert seq.result().reason == "stale_wrench" and seq.published == 0
+    seq = SkillSequence(plan_goal("pair:d030", library), library, _settings(cell))
+    seq.request_stop()
+    assert seq.tick(1.0, cell.joint_positions(), np.zeros(6)) is None
+    assert seq.result().reason == "canceled"
+
+
+def test_insertion_goal_height_ends_the_goal_with_success(cell, library):
+    """With the goal height above the start, the insertion stops at once with success."""
+    _reset(cell)
+    q = cell.joint_positions()
+    z0 = float((flange_transform(q) @ cell.tcp_transform)[2, 3])
+    settings = replace(_settings(cell), insertion_goal_z=z0 + 0.01)
+    seq = SkillSequence(plan_goal("peg_insertion_d030", library), library, settings)
+    commands = run(cell, seq)
+    r = seq.result()
+    assert r.success and r.reason == "done" and r.stop.code == "inserted"
+    assert np.allclose(commands[-1][1], 0.0)

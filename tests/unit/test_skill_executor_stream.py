@@ -1,0 +1,202 @@
+"""The skill-execution node's command thread (absolute deadlines, urgent ticks, idle) and its
+parameters (config/skill_executor.yaml = the node's PARAMETERS = the skills' execution settings)."""
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import fields
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from peghole_dmp.command_stream import CommandStream
+from peghole_dmp.execution import ExecutionConfig
+from peghole_dmp.executor_params import EXECUTION_PREFIX, PARAMETERS, execution_overrides, settings_from_parameters
+
+YAML = Path(__file__).resolve().parents[2] / "config" / "skill_executor.yaml"
+
+
+# ----------------------------------------------------------------------------- parameters
+def _yaml_parameters() -> dict:
+    """The node's parameters from the YAML, nested maps flattened to dotted names (as rcl does)."""
+    out = {}
+
+    def flatten(prefix, mapping):
+        for key, value in mapping.items():
+            if isinstance(value, dict):
+                flatten(f"{prefix}{key}.", value)
+            else:
+                out[f"{prefix}{key}"] = value
+
+    flatten("", yaml.safe_load(YAML.read_text())["skill_executor"]["ros__parameters"])
+    return out
+
+
+def test_yaml_sets_every_parameter_with_the_node_defaults():
+    params = {k: v for k, v in _yaml_parameters().items() if not k.startswith(EXECUTION_PREFIX)}
+    assert set(params) == set(PARAMETERS)
+    for name, value in params.items():
+        default = PARAMETERS[name][0]
+        assert type(value) is type(default), f"{name}: YAML {value!r} vs node default {default!r}"
+        assert value == default, f"{name}: the YAML and the node's default disagree"
+    assert execution_overrides(_yaml_parameters())  # every execution.<field> is a real field
+
+
+def test_every_parameter_is_commented_in_the_yaml():
+    lines = YAML.read_text().splitlines()
+    names = list(PARAMETERS) + [k[len(EXECUTION_PREFIX):] for k in _yaml_parameters() if k.startswith(EXECUTION_PREFIX)]
+    for name in names:
+        index = next(i for i, line in enumerate(lines) if line.strip().startswith(f"{name}:"))
+        assert "#" in lines[index] or lines[index - 1].strip().startswith("#"), f"{name} is not documented"
+
+
+def test_settings_are_the_skills_execution_settings_except_the_approach():
+    """config/skill_executor.yaml runs the skills with peghole_learner.skills.execution_config()."""
+    skills = pytest.importorskip("peghole_learner.skills")
+    cell_module = pytest.importorskip("peghole_sim_bridge.cell")
+    settings = settings_from_parameters(_yaml_parameters())
+    ours, theirs = settings.config, skills.execution_config()
+    differ = {"approach_speed", "approach_timeout", "safety"}
+    for f in fields(ExecutionConfig):
+        if f.name in differ:
+            continue
+        a, b = getattr(ours, f.name), getattr(theirs, f.name)
+        if isinstance(a, np.ndarray):
+            assert np.array_equal(a, b), f.name
+        elif f.name == "gains":
+            for g in fields(a):
+                assert np.array_equal(np.asarray(getattr(a, g.name)), np.asarray(getattr(b, g.name))), f"gains.{g.name}"
+        elif f.name == "joint_limits":
+            for g in fields(a):
+                assert np.array_equal(np.asarray(getattr(a, g.name)), np.asarray(getattr(b, g.name))), g.name
+        else:
+            assert a == b, f"{f.name}: {a!r} (skill_executor.yaml) vs {b!r} (execution_config)"
+    for f in fields(type(ours.safety)):
+        if f.name not in ("wrench_timeout", "joint_state_timeout"):  # receive-time watchdog: 50 ms
+            assert getattr(ours.safety, f.name) == getattr(theirs.safety, f.name), f"safety.{f.name}"
+    assert ours.approach_speed > theirs.approach_speed and ours.approach_timeout > theirs.approach_timeout
+    assert ours.safety.wrench_timeout == 0.05 and ours.safety.joint_state_timeout == 0.05
+    assert np.allclose(settings.tcp, cell_module.Cell().tcp_transform)
+
+
+def test_bad_parameters_are_named():
+    with pytest.raises(ValueError, match="command_rate_hz"):
+        settings_from_parameters({"command_rate_hz": 333.0})  # 0.02 s is not a multiple of 1/333
+    with pytest.raises(ValueError, match="tcp_xyz_m"):
+        settings_from_parameters({"tcp_xyz_m": [0.0, 0.1]})
+    with pytest.raises(ValueError, match="no settable field"):
+        settings_from_parameters({"execution.no_such_field": 1.0})
+    with pytest.raises(ValueError, match="no settable field"):
+        settings_from_parameters({"execution.safety": 1.0})
+
+
+# ----------------------------------------------------------------------------- the stream
+class _Recorder:
+    def __init__(self, n_ticks: int | None = None):
+        self.times: list[int] = []
+        self.n_ticks = n_ticks
+        self.done = threading.Event()
+
+    def __call__(self, now_ns: int) -> bool:
+        self.times.append(now_ns)
+        if self.n_ticks is not None and len(self.times) >= self.n_ticks:
+            self.done.set()
+            return False
+        return True
+
+
+def test_ticks_at_the_rate_on_absolute_deadlines_and_idles_after_the_run():
+    rec = _Recorder(n_ticks=250)  # 0.5 s at 500 Hz
+    stream = CommandStream(0.002, rec)
+    stream.start()
+    try:
+        time.sleep(0.05)
+        assert rec.times == []  # idle: no ticks before activation
+        stream.activate()
+        assert rec.done.wait(5.0)
+        time.sleep(0.05)
+        assert not stream.active and len(rec.times) == 250  # nothing after the run ended
+        t = np.array(rec.times) * 1e-9
+        span = t[-1] - t[0]
+        # Absolute deadlines: the run lasts 249 periods, plus the last tick's lateness (generous:
+        # a loaded CI machine may be late; jitter figures belong to `peghole bench graph`).
+        assert 249 * 0.002 - 1e-4 <= span < 249 * 0.002 + 0.1
+        stats = stream.stats()
+        assert stats["ticks"] == 250 and abs(stats["rate_hz"] - 500.0) < 100.0
+    finally:
+        assert stream.shutdown(2.0)
+
+
+def test_wake_runs_an_urgent_tick_at_once_and_rephases():
+    rec = _Recorder()
+    stream = CommandStream(0.010, rec)  # 10 ms period: an urgent tick is easy to tell apart
+    stream.start()
+    try:
+        stream.activate()
+        time.sleep(0.055)
+        before = len(rec.times)
+        woke = time.monotonic_ns()
+        stream.wake()
+        deadline = time.monotonic() + 1.0
+        while len(rec.times) == before and time.monotonic() < deadline:
+            time.sleep(0.0002)
+        assert (rec.times[before] - woke) * 1e-6 < 8.0  # before the next 10 ms deadline
+        time.sleep(0.05)
+        gaps = np.diff(np.array(rec.times[before:]) * 1e-6)
+        assert gaps.min() > 9.0  # never two setpoints closer than a period after the urgent one
+        assert stream.stats()["urgent_ticks"] == 1
+    finally:
+        assert stream.shutdown(2.0)
+
+
+def test_a_failing_tick_stops_the_stream_and_is_reported():
+    errors = []
+
+    def tick(now_ns):
+        raise RuntimeError("boom")
+
+    stream = CommandStream(0.002, tick, on_error=errors.append)
+    stream.start()
+    try:
+        stream.activate()
+        deadline = time.monotonic() + 2.0
+        while not errors and time.monotonic() < deadline:
+            time.sleep(0.005)
+        time.sleep(0.02)
+        assert errors and "boom" in errors[0] and not stream.active and stream.ticks == 1
+    finally:
+        assert stream.shutdown(2.0)
+
+
+def test_custom_wait_and_idle_hooks():
+    """The node's input wait: an early return without urgency waits again; True ticks now."""
+    calls = {"wait": 0, "idle": 0}
+    urgent_at = {"n": None}
+    rec = _Recorder()
+
+    def wait(timeout_s):
+        calls["wait"] += 1
+        time.sleep(min(timeout_s, 0.0005))  # "an input arrived" every 0.5 ms
+        if urgent_at["n"] is not None and calls["wait"] == urgent_at["n"]:
+            return True
+        return False
+
+    def idle():
+        calls["idle"] += 1
+
+    stream = CommandStream(0.010, rec, wait=wait, on_idle=idle, idle_period_s=0.01)
+    stream.start()
+    try:
+        time.sleep(0.06)
+        assert calls["idle"] >= 3 and rec.times == []
+        stream.activate()
+        time.sleep(0.045)
+        n = len(rec.times)
+        assert 4 <= n <= 6  # the early input wake-ups did not tick
+        urgent_at["n"] = calls["wait"] + 2
+        time.sleep(0.004)
+        assert stream.stats()["urgent_ticks"] == 1
+    finally:
+        assert stream.shutdown(2.0)
