@@ -31,9 +31,12 @@ def test_resampled_to_50_hz(demos):
 
 
 def test_tilted_reactions_cluster_into_the_four_directions(demos):
-    ok = [d for d in demos[0] if d.success]
+    # As learn_initial_skills: a retried demonstration starts over from wherever the peg was left.
+    ok = [d for d in demos[0] if d.success and not d.retried]
     assert len(ok) >= 6
-    X = np.array([tilted_contact_reaction(d) for d in ok])
+    from peghole_learner.skills import CLUSTER_AXES
+
+    X = np.array([tilted_contact_reaction(d)[list(CLUSTER_AXES)] for d in ok])
     c = cluster_initial_reactions(X, seed=0, true_directions=np.array([d.direction_deg for d in ok]))
     assert c.purity == 1.0
 

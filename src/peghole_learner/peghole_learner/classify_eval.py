@@ -17,6 +17,15 @@ Definitions (stated in the output):
 * direction_accuracy: decisions on rectangle data naming the skill of the demonstration's
   staged direction; familiar_rate: rectangle decisions that are familiar; unfamiliar_rate:
   decisions on the other pegs' data that are unfamiliar.
+* familiar also needs the best skill's log-likelihood per sample above a floor calibrated on the
+  library's own training reactions only (``calibrate_loglik_floor``: their 0.1 % quantile minus
+  2 nats), unless ``--no-loglik-gate``: the TM compares patterns, and a reaction unlike any
+  state (another peg's) can still be explained best by one tolerant state of one skill.
+* ``at_search_end``: the same figures for the window that ends with the hole search (the peg
+  tilted, its corner in the hole), the latency then being the search's length. Measured on this
+  cell, the vertical peg pressed on the rim reacts alike from all four directions (the robot's
+  own first 10 samples: fx 0.3-0.7 N, my 0.08-0.19 N m whatever the direction), so only the
+  tilted contact tells them apart; both are reported.
 """
 from __future__ import annotations
 
@@ -36,10 +45,24 @@ class EvalConfig:
     delta: float = 0.0
     hysteresis: float = 2.0
     tm_variant: str = "uniform"
+    loglik_gate: bool = True
+
+
+def training_sequences(library, skill_type: str = "hole_search") -> list[np.ndarray]:
+    """The reactions the library's HMMs were trained on (LIB/training/<skill>/reactions.npz)."""
+    out = []
+    for skill in sorted(library.of_type(skill_type), key=lambda s: s.skill_id):
+        path = library.root / "training" / skill.skill_id / "reactions.npz"
+        if path.exists():
+            with np.load(path, allow_pickle=False) as z:
+                out += [np.asarray(z[k], dtype=float) for k in z.files]
+    return out
 
 
 def _scorer(library, config: EvalConfig):
-    from peghole_classifier.online_scorer import OnlineScorer, ScorerConfig
+    from dataclasses import replace
+
+    from peghole_classifier.online_scorer import OnlineScorer, ScorerConfig, calibrate_loglik_floor
 
     skills = sorted(library.of_type("hole_search"), key=lambda s: s.skill_id)
     hmms = [s.hmm for s in skills if s.hmm is not None]
@@ -48,7 +71,14 @@ def _scorer(library, config: EvalConfig):
     directions = {s.hmm.skill_id: s.direction_deg for s in skills if s.hmm is not None}
     cfg = ScorerConfig(window=config.window, delta=config.delta, hysteresis=config.hysteresis,
                        tm_variant=config.tm_variant, min_decision_samples=min(config.window, config.min_contact_samples))
-    return OnlineScorer(hmms, config=cfg), directions
+    scorer = OnlineScorer(hmms, config=cfg)
+    floor = None
+    if config.loglik_gate:
+        train = [seq for seq in training_sequences(library) if len(seq) >= config.window]
+        if train:
+            floor = calibrate_loglik_floor(scorer, train)
+            scorer = OnlineScorer(hmms, config=replace(cfg, min_loglik_per_sample=floor))
+    return scorer, directions, floor
 
 
 def decide(scorer, demo, config: EvalConfig) -> dict:
@@ -65,20 +95,21 @@ def decide(scorer, demo, config: EvalConfig) -> dict:
         since = i - seg.start
         best_run = best_run + 1 if result.best_skill == last_best else 1
         last_best = result.best_skill
-        if since >= config.min_contact_samples and best_run >= config.stable_samples:
-            decision = (i, result)
-            break
+        if decision is None and since >= config.min_contact_samples and best_run >= config.stable_samples:
+            decision = (i, result.best_skill, result.decision, float(result.margin))
+    end = (result.best_skill, result.decision == "familiar", float(result.margin))
     if decision is None:
-        decision = (seg.stop - 1, result)
-    i, result = decision
-    return {"skill": result.best_skill, "familiar": result.decision == "familiar", "margin": float(result.margin),
-            "latency_samples": int(i - seg.start), "settled": i < seg.stop - 1}
+        decision = (seg.stop - 1, result.best_skill, result.decision, float(result.margin))
+    i, skill, familiar, margin = decision
+    return {"skill": skill, "familiar": familiar == "familiar", "margin": margin,
+            "latency_samples": int(i - seg.start), "settled": i < seg.stop - 1,
+            "search_samples": int(seg.stop - seg.start), "skill_at_search_end": end[0], "familiar_at_search_end": end[1], "margin_at_search_end": end[2]}
 
 
 def evaluate(library, familiar_demos: list, unfamiliar_demos: list, config: EvalConfig | None = None) -> dict:
     """Figures of issue 4 on demonstrations (see the module docstring)."""
     config = config or EvalConfig()
-    scorer, directions = _scorer(library, config)
+    scorer, directions, floor = _scorer(library, config)
 
     def true_skill(demo):
         return min(directions, key=lambda sid: abs((directions[sid] - demo.direction_deg + 180.0) % 360.0 - 180.0))
@@ -87,7 +118,8 @@ def evaluate(library, familiar_demos: list, unfamiliar_demos: list, config: Eval
     for demo in familiar_demos:
         d = decide(scorer, demo, config)
         rows.append({"shape": demo.shape, "seed": demo.seed, "direction_deg": demo.direction_deg,
-                     "true_skill": true_skill(demo), **d, "correct": d["skill"] == true_skill(demo)})
+                     "true_skill": true_skill(demo), **d, "correct": d["skill"] == true_skill(demo),
+                     "correct_at_search_end": d["skill_at_search_end"] == true_skill(demo)})
     other = []
     for demo in unfamiliar_demos:
         d = decide(scorer, demo, config)
@@ -104,10 +136,16 @@ def evaluate(library, familiar_demos: list, unfamiliar_demos: list, config: Eval
         "familiar_rate": round(sum(r["familiar"] for r in rows) / len(rows), 4) if rows else None,
         "unfamiliar_rate": round(sum(not r["familiar"] for r in other) / len(other), 4) if other else None,
         "unfamiliar_rate_per_shape": {k: round(v[0] / v[1], 4) for k, v in per_shape.items()},
+        "at_search_end": {
+            "direction_accuracy": round(sum(r["correct_at_search_end"] for r in rows) / len(rows), 4) if rows else None,
+            "familiar_rate": round(sum(r["familiar_at_search_end"] for r in rows) / len(rows), 4) if rows else None,
+            "unfamiliar_rate": round(sum(not r["familiar_at_search_end"] for r in other) / len(other), 4) if other else None,
+            "latency_samples_median": float(np.median([r["search_samples"] for r in rows + other])) if latencies else None,
+        },
         "decision_latency_samples_median": float(np.median(latencies)) if latencies else None,
         "decision_latency_samples_max": int(max(latencies)) if latencies else None,
         "settled_fraction": round(float(np.mean([r["settled"] for r in rows + other])), 4) if latencies else None,
-        "config": config.__dict__,
+        "config": config.__dict__, "min_loglik_per_sample": floor,
         "definitions": {k: v for k, v in (
             ("first_contact", "first sample of the hole-search segment (3 N push-back)"),
             ("decision", f"first sample >= {config.min_contact_samples} after first contact with the same best skill "
@@ -139,7 +177,7 @@ def cmd_eval(args: argparse.Namespace) -> dict:
     unfamiliar += extra
     if not familiar:
         raise ValueError("no rectangle demonstrations to evaluate (give --demos DIR or --teach N)")
-    config = EvalConfig(window=args.window)
+    config = EvalConfig(window=args.window, loglik_gate=not args.no_loglik_gate)
     result = evaluate(library, familiar, unfamiliar, config)
     result["library"] = str(args.library)
     if not args.verbose_rows:
@@ -166,6 +204,7 @@ def add_parser(sub) -> None:
     ev.add_argument("--unfamiliar-shapes", default="triangle,star", help="shapes taught with --teach (default triangle,star)")
     ev.add_argument("--seed", type=int, default=21, help="seed of taught demonstrations (use another than the library's)")
     ev.add_argument("--window", type=int, default=50)
+    ev.add_argument("--no-loglik-gate", action="store_true", help="the paper's TM decision only (no likelihood floor)")
     ev.add_argument("--verbose-rows", action="store_true", help="include every demonstration's decision")
     ev.add_argument("--quiet", action="store_true")
     ev.add_argument("--json", action="store_true", help="print one JSON object on stdout")

@@ -114,5 +114,49 @@ def run_demo(args: argparse.Namespace) -> dict:
     lines += [f"![{e.shape}](camera_{e.shape}.png)" for e in firsts if e.camera_at_contact is not None]
     (out / "report.md").write_text("\n".join(lines) + "\n")
     total = sum(r["successes"] for r in per_shape.values())
-    print(f"\n  {total}/{len(episodes)} insertions. Report: {out / 'report.md'} (plot: {out / 'forces.png'})")
+    print(f"\n  {total}/{len(episodes)} insertions by the teaching stand-in.")
+    if args.skills:
+        summary["skills"] = _skills_part(args, out, lines)
+        (out / "summary.json").write_text(json.dumps(summary, indent=2))
+        (out / "report.md").write_text("\n".join(lines) + "\n")
+    print(f"\n  Report: {out / 'report.md'} (plot: {out / 'forces.png'})")
     return summary
+
+
+def _skills_part(args: argparse.Namespace, out: Path, lines: list) -> dict:
+    """Imitation learning in process, then the robot's own skills in process and on the graph."""
+    from peghole_learner.graph_runner import run_trials_on_graph
+    from peghole_learner.library import SkillLibrary
+    from peghole_learner.skills import learn_initial_skills
+    from peghole_learner.skills_cli import run_trials, teach_demonstrations
+
+    print(f"\n  Imitation learning: {args.skills} demonstrations per direction (30/120/210/300 deg) taught in")
+    print("  process, k-means of the tilted-contact reaction, DMPs fitted to each cluster's average,")
+    print("  self-reproduction by the robot, HMMs chosen by BIC ...")
+    demos = teach_demonstrations("rect", args.skills, args.seed, quiet=True)
+    lib_dir = out / "library"
+    report = learn_initial_skills(demos, lib_dir, seed=args.seed, self_reproductions=3)
+    print(f"  cluster purity {report['cluster_purity']:.2f} ({report['used']} of {report['demonstrations']} "
+          f"demonstrations used)")
+    print(f"  {'skill':22s} {'length':>6s} {'DMP err %':>9s} {'self-repr.':>10s} {'HMM states':>10s}")
+    for sid, e in report["skills"].items():
+        print(f"  {sid:22s} {e['length']:6d} {e['dmp_reproduction_max_percent']:9.2f} "
+              f"{e['self_reproduction_successes']:>10s} {e['hmm_states']:10d}")
+    library = SkillLibrary.load(lib_dir)
+    inproc = run_trials(library, "rect", 8, seed=args.seed + 10, quiet=True)
+    print(f"\n  The robot's own skills in process (random 5-10 mm starts, vision error): "
+          f"{inproc['successes']}/{inproc['trials']} inserted, per direction {inproc['per_direction']}, "
+          f"mean {inproc['mean_steps']} steps at 50 Hz")
+    print("  ... and on the node graph (sim bridge + skill-execution node, ExecuteSkill goals, real time):")
+    graph = run_trials_on_graph(lib_dir, "rect", 4, seed=args.seed + 20, quiet=False)
+    print(f"  {graph['successes']}/{graph['trials']} inserted on the graph, per direction {graph['per_direction']}")
+    lines += ["", "## The robot's own skills (imitation learning)", "",
+              f"Cluster purity {report['cluster_purity']:.2f}; library in `library/`.", "",
+              "| skill | length (50 Hz) | DMP error (% of range) | self-reproduction | HMM states |",
+              "|---|---|---|---|---|"]
+    for sid, e in report["skills"].items():
+        lines.append(f"| {sid} | {e['length']} | {e['dmp_reproduction_max_percent']:.2f} | "
+                     f"{e['self_reproduction_successes']} | {e['hmm_states']} |")
+    lines += ["", f"In process: {inproc['successes']}/{inproc['trials']} inserted ({inproc['per_direction']}); "
+              f"on the node graph: {graph['successes']}/{graph['trials']} ({graph['per_direction']}).", ""]
+    return {"learn": {k: v for k, v in report.items() if k != "skills"}, "inprocess": inproc, "graph": graph}

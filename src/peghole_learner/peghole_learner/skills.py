@@ -3,9 +3,11 @@
 ``learn_initial_skills``: cluster the demonstrations by their reaction in the tilted contact
 (k-means into four directions), fit one "hole search" DMP (rotation) and one "peg insertion"
 DMP (force + rotation) per cluster to the time-aligned average of its demonstrations, then
-*self-reproduce*: the robot executes each cluster's skills on its own, and the DMPs are
-refitted to what the robot itself did and felt, which removes the unintended forces of the
-human's hand (Section 3.2). The robot's own reactions are kept for the HMMs (next issue).
+*self-reproduce*: the robot executes each cluster's skills on its own, and the HMMs are trained
+on what the robot itself felt (Section 3.2), with the demonstrations' reactions by default (see
+``learn_initial_skills``). The DMPs stay fitted to the demonstrations: the robot's own runs
+include the executor's in-hole regime (see ``execution_config``), which is not the skill's
+motion.
 
 The clustering feature is the wrench averaged over the last 0.1 s of the hole-search segment
 (peg tilted, leading corner dropped into the hole), not the first vertical touch: measured on
@@ -199,8 +201,9 @@ def _max_force(result) -> float:
 #: Initial insertion skills replay the demonstrations' average 1.5 times slower: the robot's
 #: slide over the rim is force-driven and speed-capped, and a start farther from the hole than
 #: the average demonstration needs the extra time to reach two-point contact before the DMP
-#: turns the peg upright (measured on 16 random 5-10 mm starts: 9 successes at 1.0, 12 at
-#: 1.5, 9 at 2.0). iPoWER then shortens T (the paper's Table 2 starts from 75 steps).
+#: turns the peg upright (measured on 16 random 5-10 mm starts, 6 demonstrations per direction:
+#: 9 successes at 1.0, 12 at 1.5). iPoWER then shortens T (the paper's Table 2 starts from 75
+#: steps).
 INSERTION_SLOWDOWN = 1.5
 
 
@@ -216,15 +219,18 @@ def random_start(cell, shape: str, direction_deg: float, rng: np.random.Generato
 
 def learn_initial_skills(demos: list[Demonstration], out_dir, seed: int = 0, n_weights: int = 30,
                          self_reproductions: int = 5, cell=None, progress=None, hmm_config=None,
-                         insertion_slowdown: float = INSERTION_SLOWDOWN) -> dict:
+                         insertion_slowdown: float = INSERTION_SLOWDOWN, hmm_training: str = "both") -> dict:
     """Cluster, fit, self-reproduce, train the HMMs and write the library (the 8 initial skills).
 
     Self-reproduction (Section 3.2): each cluster's skill pair is executed by the robot itself
     ``self_reproductions`` times from random 5-10 mm starts toward the cluster's direction,
-    with the vision error; the HMMs are trained on the reactions of the successful runs (the
-    robot's own, without the human's hand forces), and their logs are kept as the training
-    data. The DMPs stay fitted to the demonstrations: measured on this cell, DMPs refitted to
-    the robot's own runs inherit the controller's in-hole push and succeed less often.
+    with the vision error. ``hmm_training`` chooses the HMMs' data: ``"self"`` the reactions of
+    the successful runs only (the paper: the robot's own, without the human's hand forces),
+    ``"both"`` (default) those and the cluster's demonstrations (the classifier must recognise a
+    skill's reaction both when the robot performs it and in held-out demonstrations, and five
+    runs per cluster are only a handful of sequences), or ``"demonstrations"``. The sequences
+    are kept under ``training/`` with the library. The DMPs stay fitted to the demonstrations
+    (the robot's runs include the executor's in-hole regime, which is not the skill's motion).
 
     Returns
     -------
@@ -234,6 +240,9 @@ def learn_initial_skills(demos: list[Demonstration], out_dir, seed: int = 0, n_w
     """
     from peghole_classifier.hmm_model import TrainingConfig, fit_skill_hmm
     from peghole_sim_bridge.cell import Cell
+
+    if hmm_training not in ("self", "both", "demonstrations"):
+        raise ValueError(f"hmm_training must be 'self', 'both' or 'demonstrations', got {hmm_training!r}")
 
     usable = [d for d in demos if d.success and not d.retried]
     if len(usable) < 4:
@@ -288,12 +297,14 @@ def learn_initial_skills(demos: list[Demonstration], out_dir, seed: int = 0, n_w
         for skill_type in ("hole_search", "peg_insertion"):
             entry = report["skills"][f"{skill_type}_{tag}"]
             entry["self_reproduction_successes"] = f"{len(ok)}/{len(runs)}"
-            if ok:
-                sequences = [np.asarray(x.logs[skill_type].log.wrench) for x in ok]
-                source = "self-reproduction"
-            else:  # nothing of its own to learn from: the demonstrations' reactions
-                sequences = [d.wrench[d.segment(skill_type)] for d in members]
-                source = "demonstrations"
+            own = [np.asarray(x.logs[skill_type].log.wrench) for x in ok]
+            shown = [d.wrench[d.segment(skill_type)] for d in members]
+            if hmm_training == "self" and own:
+                sequences, source = own, "self-reproduction"
+            elif hmm_training == "both" and own:
+                sequences, source = own + shown, "self-reproduction + demonstrations"
+            else:  # "demonstrations", or nothing of its own to learn from
+                sequences, source = shown, "demonstrations"
             hmm = fit_skill_hmm(sequences, f"{skill_type}_{tag}", hmm_config)
             entry["hmm_states"] = int(hmm.startprob_.shape[0])
             entry["hmm_bic_curve"] = [{"n_states": c["n_states"], "bic": round(float(c["bic"]), 1)} for c in hmm.bic_curve_]

@@ -80,7 +80,8 @@ def learn(args: argparse.Namespace) -> dict:
         args.shape, args.teach, args.seed, args.quiet)
     bar = _progress(4 * args.self_reproductions, "self-reproduction", args.quiet)
     report = learn_initial_skills(demos, out, seed=args.seed, n_weights=args.weights,
-                                  self_reproductions=args.self_reproductions, progress=bar.update)
+                                  self_reproductions=args.self_reproductions, progress=bar.update,
+                                  hmm_training=args.hmm_training)
     bar.close()
     report["source"] = str(args.demos) if args.demos else f"taught in process: {args.teach} per direction, seed {args.seed}"
     report["seed"] = args.seed
@@ -191,6 +192,9 @@ def add_parser(sub) -> None:
     lp.add_argument("--seed", type=int, default=0, help="seed of k-means, self-reproduction starts, HMM restarts")
     lp.add_argument("--weights", type=int, default=30, help="DMP basis functions per dimension")
     lp.add_argument("--self-reproductions", type=int, default=5, help="robot executions per cluster")
+    lp.add_argument("--hmm-training", choices=["both", "self", "demonstrations"], default="both",
+                    help="HMM data: the robot's own successful runs and the demonstrations (default), "
+                    "the robot's only (the paper), or the demonstrations only")
     lp.add_argument("--force", action="store_true", help="replace an existing library at --out")
     lp.add_argument("--quiet", action="store_true")
     lp.add_argument("--json", action="store_true", help="print one JSON object on stdout")
