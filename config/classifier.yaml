@@ -15,3 +15,4 @@ classifier:
     max_gap_s: 0.1              # a longer gap in the wrench stamps resets the window
     stale_after_s: 0.5          # no wrench for longer: diagnostics warn "stale input"
     reload_poll_s: 1.0          # how often the library index is checked for changes on disk
+    realtime_priority: 0        # 1-99: SCHED_FIFO for the node's threads (needs CAP_SYS_NICE), as the bridge

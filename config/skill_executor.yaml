@@ -44,7 +44,7 @@ skill_executor:
     dwell_s: 0.3                      # contact time before a classification counts (s)
     classification_timeout_s: 3.0     # then wait at most this long for one (s)
     # A hole search or an insertion running longer than this is stopped ("timeout").
-    max_stage_time_s: 12.0
+    max_stage_time_s: 25.0
     # Full insertion: the TCP at or below insertion_goal_z_m (base frame; the cell's plate top is
     # at z = 0, holes 20 mm deep, 0.5 mm slack) stops the insertion and the goal succeeds.
     # false: the insertion runs its DMP to the end ("not_inserted" is then never reported).

@@ -207,3 +207,31 @@ def test_measured_state_convention_and_validation(tilt_dmp):
         SkillExecutor("hole_search", tilt_dmp, np.eye(4), exploration=np.zeros((3, 2)))
     with pytest.raises(ValueError, match="wrench_filter"):
         ExecutionConfig(wrench_filter=0.0)
+
+
+# --------------------------------------------------------------------------- insertion regime
+def test_insertion_force_state_is_in_the_estimated_hole_frame():
+    from peghole_dmp.execution import force_frame, measured_dmp_state
+
+    yaw = np.radians(12.0)
+    c, s = np.cos(yaw), np.sin(yaw)
+    tool_down = np.diag([1.0, -1.0, -1.0])
+    reference = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ tool_down
+    frame = force_frame(reference)
+    assert np.allclose(frame @ frame.T, np.eye(3)) and np.allclose(frame[:, 2], [0, 0, 1])
+    # A push along the hole's x axis (world: turned by the yaw) reads as +x in the state.
+    world_push = frame @ np.array([2.0, 0.0, -5.0])
+    state = measured_dmp_state("peg_insertion", reference, np.concatenate([world_push, np.zeros(3)]),
+                               np.eye(3), reference)
+    assert np.allclose(state[:3], [2.0, 0.0, -5.0]) and np.allclose(state[3:], 0.0)
+
+
+@pytest.mark.parametrize("field", ["friction_compensation", "deep_push_force", "deep_max_speed",
+                                   "insertion_lateral_damping", "insertion_max_speed"])
+def test_insertion_settings_reject_impossible_values(field):
+    from peghole_dmp.execution import ExecutionConfig
+
+    with pytest.raises(ValueError, match=field):
+        ExecutionConfig(**{field: -1.0})
+    with pytest.raises(ValueError, match="deep_rotational_stiffness"):
+        ExecutionConfig(deep_rotational_stiffness=np.array([1.0, np.nan, 0.0]))

@@ -27,6 +27,8 @@ from __future__ import annotations
 import statistics
 import time
 
+from pathlib import Path
+
 import numpy as np
 from threadpoolctl import threadpool_limits
 
@@ -86,6 +88,18 @@ def _time_pass(scorer: OnlineScorer, samples: np.ndarray) -> tuple[float, float]
     return (time.process_time() - cpu) / n * 1e6, (time.perf_counter() - wall) / n * 1e6
 
 
+def _skill_library_hmms(root) -> list:
+    """The HMMs of a skill library (LIB/skills/<id>/hmm.npz), in skill-id order."""
+    import json
+
+    from .library_io import load_skill_hmm
+
+    index = json.loads((Path(root) / "library.json").read_text())
+    ids = sorted(index["skills"])
+    return [load_skill_hmm(Path(root) / "skills" / sid / "hmm") for sid in ids
+            if (Path(root) / "skills" / sid / "hmm.npz").exists()]
+
+
 def bench_classifier(window: int = 50, n_samples: int = 2000, seed: int = 0, library: str | None = None,
                      tm_variant: str = "uniform", start: str = "uniform", n_baseline: int = 150,
                      n_check: int = 150) -> dict:
@@ -98,7 +112,8 @@ def bench_classifier(window: int = 50, n_samples: int = 2000, seed: int = 0, lib
         Samples streamed per timed pass.
     seed : int
     library : str, optional
-        A library directory (``load_hmm_library``) instead of the synthetic one.
+        A library directory instead of the synthetic one: a skill library (library.json, every
+        skill's HMM) or an HMM library (``load_hmm_library``).
     tm_variant : {"uniform", "lee_kim"}
     start : {"uniform", "stationary", "model"}
     n_baseline : int
@@ -114,6 +129,8 @@ def bench_classifier(window: int = 50, n_samples: int = 2000, seed: int = 0, lib
     with threadpool_limits(limits=1):
         if library is None:
             models, train_seconds = build_synthetic_library(seed)
+        elif (Path(library) / "library.json").exists():  # a skill library: every skill's HMM
+            models, train_seconds = _skill_library_hmms(library), 0.0
         else:
             models, train_seconds = load_hmm_library(library), 0.0
         tm = build_threshold_model(models, tm_variant)

@@ -7,6 +7,7 @@ its health on /diagnostics (samples, classifications, skipped inputs by reason, 
 """
 from __future__ import annotations
 
+import os
 import signal
 import threading
 import time
@@ -41,6 +42,7 @@ class ClassifierNode(Node):
             "max_gap_s": float(self.declare_parameter("max_gap_s", 0.1).value),
             "stale_after_s": float(self.declare_parameter("stale_after_s", 0.5).value),
             "reload_poll_s": float(self.declare_parameter("reload_poll_s", 1.0).value),
+            "realtime_priority": int(self.declare_parameter("realtime_priority", 0).value),
         }
         if not p["library"]:
             raise ValueError("parameter 'library' (a skill or HMM library directory) is required")
@@ -143,6 +145,18 @@ def main(args: list[str] | None = None) -> int:
 
         thread = threading.Thread(target=spin, name="executor", daemon=True)
         thread.start()
+        priority = node.params["realtime_priority"] if hasattr(node, "params") else 0
+        if priority > 0:
+            # As the bridge and the skill executor: under competing load the wrench callbacks
+            # otherwise queue behind other processes (measured: p99 wrench-to-classification
+            # 134 ms on this shared 2-core machine with normal scheduling).
+            try:
+                for tid in os.listdir("/proc/self/task"):
+                    os.sched_setscheduler(int(tid), os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0),
+                                          os.sched_param(priority))
+                node.get_logger().info(f"threads run under SCHED_FIFO priority {priority}")
+            except (OSError, ValueError) as exc:
+                node.get_logger().warning(f"SCHED_FIFO not applied ({exc}); normal scheduling")
         while not stop.wait(0.2):
             pass
     except Exception as exc:

@@ -190,17 +190,6 @@ class ExecutionConfig:
         therefore lengthened by mu times the measured normal force, along its own direction:
         the classic friction compensation of force control. 0.2 on the cell (its friction);
         calibrate on a real cell by sliding the peg on the plate.
-    contact_gate_speed : float
-        Peg insertion: phase stopping at the two-point contact (0 = off). While the DMP asks
-        for a lateral force of at least ``contact_gate_min_force`` (N) and the peg still slides
-        sideways faster than this (m/s, TCP over the last 50 Hz sample), it has not reached the
-        far wall yet: the DMP sample is held (its set-point kept) instead of advancing, for at
-        most ``contact_gate_max_steps`` samples in all. This is Ijspeert's phase stopping with
-        an infinite gain on the slide: a start farther from the hole than the demonstrations'
-        slides longer before the DMP turns the peg upright. Held samples count as execution
-        time steps (the paper's measure).
-    contact_gate_min_force : float
-    contact_gate_max_steps : int
     sensor_in_flange : ndarray, shape (4, 4)
         FT sensor frame in the flange frame (identity: the FT300 frame as tool0_controller).
     safety : SafetyLimits
@@ -233,9 +222,6 @@ class ExecutionConfig:
     deep_push_force: float = 0.0
     deep_rotational_stiffness: np.ndarray = field(default_factory=lambda: np.array([1.5, 1.5, 0.05]))
     friction_compensation: float = 0.0
-    contact_gate_speed: float = 0.0
-    contact_gate_min_force: float = 0.3
-    contact_gate_max_steps: int = 250
     sensor_in_flange: np.ndarray = field(default_factory=lambda: np.eye(4))
     safety: SafetyLimits = field(default_factory=SafetyLimits)
     joint_limits: JointLimits = field(default_factory=lambda: UR3_LIMITS)
@@ -247,8 +233,7 @@ class ExecutionConfig:
                                   ("insertion_max_angular_speed", False),
                                   ("deep_insertion_depth", False),
                                   ("deep_stiffness_xy", True), ("deep_max_speed", False), ("deep_push_force", True),
-                                  ("friction_compensation", True), ("contact_gate_speed", True),
-                                  ("contact_gate_min_force", True),
+                                  ("friction_compensation", True),
                                   ("search_stiffness_xy", True), ("contact_force", False),
                                   ("approach_speed", False), ("approach_timeout", False)):
             value = float(getattr(self, name))
@@ -295,8 +280,8 @@ class ExecutionLog:
     dmp_measured : ndarray, shape (n, n_dims)
         The measured counterpart (:func:`measured_dmp_state`).
     dmp_index : ndarray of int, shape (n,)
-        The DMP sample each row executed (rows held by the contact gate repeat an index;
-        without holds it is 0, 1, ..., n-1). PoWER maps rows to basis activations with it.
+        The DMP sample each row executed (the insertion's overrun rows past T repeat the last
+        index; otherwise 0, 1, ..., n-1). PoWER maps rows to basis activations with it.
     """
 
     skill_type: str
@@ -717,7 +702,6 @@ class SkillExecutor:
         self._sample_position = self.runner.position.copy()
         self._sample_velocity = self.runner.velocity.copy()
         self._run_tick = 0
-        self._held_steps = 0
         self._overrun_steps = 0
         self._deep = False
         self._deep_upright = None
@@ -762,14 +746,6 @@ class SkillExecutor:
                 self._hermite[0] = runner.position
                 return True
             return False
-        if self.skill_type == "peg_insertion" and cfg.contact_gate_speed > 0.0 \
-                and self._held_steps < cfg.contact_gate_max_steps and len(log["tcp_position"]) > 1:
-            speed = float(np.linalg.norm(log["tcp_position"][-1][:2] - log["tcp_position"][-2][:2])) / self.dmp.dt
-            if np.linalg.norm(runner.position[:2]) >= cfg.contact_gate_min_force and speed > cfg.contact_gate_speed:
-                self._held_steps += 1
-                self._hermite[:] = 0.0
-                self._hermite[0] = runner.position
-                return True
         x0, v0 = runner.position.copy(), runner.velocity.copy()
         runner.step(measured if runner.phase_coupling > 0.0 else None)
         x1, v1 = runner.position, runner.velocity

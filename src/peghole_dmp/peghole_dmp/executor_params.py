@@ -51,7 +51,7 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "joint_state_timeout_s": (0.05, "stop when no joint state arrived for this long (s)"),
     "dwell_s": (0.3, "'auto': contact time before a classification counts (s)"),
     "classification_timeout_s": (3.0, "'auto': stop when no usable classification came this long after the dwell (s)"),
-    "max_stage_time_s": (12.0, "stop a hole search or an insertion running longer than this (s)"),
+    "max_stage_time_s": (25.0, "stop a hole search or an insertion running longer than this (s)"),
     "use_insertion_goal": (True, "stop the insertion (success) when the TCP reaches insertion_goal_z_m"),
     "insertion_goal_z_m": (-0.0195, "TCP height (base frame) of full insertion: plate top 0, hole 20 mm, 0.5 mm slack"),
     "press_force_n": (10.0, "hole search: force pressing the peg on the plate (N)"),

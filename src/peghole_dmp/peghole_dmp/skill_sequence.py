@@ -161,7 +161,7 @@ class SequenceSettings:
     tcp: np.ndarray = field(default_factory=lambda: np.eye(4))
     dwell_s: float = 0.3
     classification_timeout_s: float = 3.0
-    max_stage_time_s: float = 12.0
+    max_stage_time_s: float = 25.0
     insertion_goal_z: float | None = None
 
     def __post_init__(self):

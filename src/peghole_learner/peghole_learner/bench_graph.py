@@ -156,7 +156,7 @@ def bench_graph(library: str | Path, duration: float = 30.0, skill_id: str = "au
             parameters = {}
             if name != "sim_bridge":
                 parameters["library"] = str(library)
-            if name != "classifier" and realtime_priority:
+            if realtime_priority:
                 parameters["realtime_priority"] = int(realtime_priority)
             procs[name] = start_node(name, exe, domain_id, log_dir, CONFIG_DIR / params, parameters=parameters,
                                      max_lifetime_s=duration + 300.0)

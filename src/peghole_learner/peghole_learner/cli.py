@@ -107,6 +107,8 @@ def build_parser() -> argparse.ArgumentParser:
     bclf.add_argument("--window", type=int, default=50, help="sliding window W (samples at 50 Hz)")
     bclf.add_argument("--samples", type=int, default=2000, help="samples streamed through the scorer")
     bclf.add_argument("--seed", type=int, default=0)
+    bclf.add_argument("--library", default=None,
+                      help="a skill library (peghole skills learn) instead of the synthetic 8-skill one")
     _add_json(bclf)
     bclf.set_defaults(func=commands.bench_classifier)
 

@@ -146,7 +146,7 @@ def bench_classifier(args: argparse.Namespace) -> dict:
 
     if args.window < 2 or args.samples < args.window:
         raise ValueError(f"need --window >= 2 and --samples >= --window, got {args.window} and {args.samples}")
-    out = run(window=args.window, n_samples=args.samples, seed=args.seed)
+    out = run(window=args.window, n_samples=args.samples, seed=args.seed, library=args.library)
     if not args.json:
         print(f"online scorer: {out['per_sample_us']:.1f} us/sample for {out['n_models']} skills + TM at W={out['window']} "
               f"(hmmlearn rescoring {out['baseline_per_sample_us']:.0f} us: {out['speedup']:.0f}x); "

@@ -164,12 +164,19 @@ class SkillRun:
 
 
 def run_skill_pair(cell, search: MotorSkill, insertion: MotorSkill, config: ExecutionConfig | None = None,
-                   max_time: float = 12.0) -> SkillRun:
-    """Execute hole search then peg insertion from the cell's current state (in process)."""
+                   max_time: float | None = None) -> SkillRun:
+    """Execute hole search then peg insertion from the cell's current state (in process).
+
+    ``max_time`` (s of simulated time per skill) defaults to what the skill may need: its
+    length (plus the approach for the search, plus the overrun for the insertion) and 2 s.
+    """
     config = config or execution_config()
+    dt = search.dmp.dt
+    search_time = max_time or (config.approach_timeout + search.length * dt + 2.0)
+    insertion_time = max_time or ((insertion.length + config.insertion_overrun_steps) * dt + 2.0)
     tcp = cell.tcp_transform
     hs = SkillExecutor("hole_search", search.dmp, tcp, n_steps=search.length, goal=search.target, config=config)
-    r1 = run_skill_in_process(cell, hs, max_time)
+    r1 = run_skill_in_process(cell, hs, search_time)
     if not r1.success:
         return SkillRun(False, f"hole search: {r1.status} {r1.reason}", r1.n_steps, r1.n_steps, 0,
                         _max_force(r1), cell.max_penetration_m * 1e3, {"hole_search": r1})
@@ -184,7 +191,7 @@ def run_skill_pair(cell, search: MotorSkill, insertion: MotorSkill, config: Exec
     pi = SkillExecutor("peg_insertion", insertion.dmp, tcp, n_steps=insertion.length, goal=insertion.target,
                        config=config, initial_command=cell.last_command, rotation_reference=vertical,
                        surface_height=float(r1.log.tcp_position[0][2]))
-    r2 = run_skill_in_process(cell, pi, max_time, stop_condition=reached_bottom)
+    r2 = run_skill_in_process(cell, pi, insertion_time, stop_condition=reached_bottom)
     ok = r2.success and cell.peg_in_hole()
     reason = "" if ok else (f"insertion: {r2.status} {r2.reason}" if not r2.success else
                             f"peg at {cell.insertion_depth_m() * 1e3:.1f} mm of {cell.spec.depth * 1e3:.0f}")

@@ -1,0 +1,1099 @@
+r"""``peghole reproduce table2|fig8|fig9|table3|fig10_11|all`` and ``peghole bench rollouts``.
+
+The paper's Section 3.3 results, rerun in process on the MuJoCo cell with the self-learning
+library (:mod:`peghole_learner.self_learning`) and the episodes of :mod:`peghole_learner.rollouts`.
+Every experiment writes a run directory (default ``runs/<experiment>-<timestamp>/``) with
+``iterations.csv`` (one row per learning run and iteration), ``summary.csv``, PNG plots in the
+style of the paper's figures, ``report.md`` (our numbers beside the paper's, the definitions,
+mean and spread over seeds, the seed and configuration) and ``result.json``.
+
+Seeds. Run i of N (``--seeds N``) uses learner seed ``seed + i`` and starts toward the paper's
+direction ``(30, 120, 210, 300)[i % 4]``; the learner derives every episode's seed from it, so
+all cases of one seed see the same sequence of starts (common random numbers), and the results
+do not depend on ``--workers``. Runs shared between experiments (the iPoWER runs of Table 2 are
+Figure 8's "ipower", Figure 9's "hmm_dmp" and Table 3's "improve rect") are run once per
+invocation of ``reproduce all``.
+
+Budget. The paper runs up to 300 iterations; on this 2-core machine ``reproduce all --seeds 5``
+must fit in about an hour, so the defaults are ``--iterations 8 --rollouts 5`` (5 exploration
+rollouts + 1 noise-free evaluation per iteration; the paper's importance sampling pool of 10
+best rollouts is kept). Table 2's rows "iteration 50/150/300" are then reported at the last
+iteration run; every report states which (``carried`` = the run had converged, so the value
+is the converged one; ``last run`` = it had not, so the value is the last iteration run).
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import sys
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from peghole_learner.rollouts import CellRollout, RolloutContext, RolloutPool
+from peghole_learner.self_learning import GPoWER, IPoWER, LearnerConfig, RolloutRequest
+
+DIRECTIONS = (30.0, 120.0, 210.0, 300.0)
+SKILL_TYPES = ("hole_search", "peg_insertion")
+EXPERIMENTS = ("table2", "fig8", "fig9", "table3", "fig10_11")
+TABLE2_ROWS = (1, 50, 150, 300)
+FIG10_SHAPES = ("pentagon", "hexagon", "triangle", "star")
+
+#: The paper's numbers (Table 2, Table 3).
+PAPER_TABLE2 = {
+    "hole_search": {1: (0.7412, 64), 50: (0.9253, 17), 150: (0.9479, 13), 300: (0.9611, 9)},
+    "peg_insertion": {1: (0.6233, 75), 50: (0.8803, 20), 150: (0.9053, 14), 300: (0.9249, 10)},
+}
+PAPER_TABLE3 = {
+    "improve rect": 35, "improve triangle": 37, "improve star": 41,
+    "generalise triangle from initial rect": 95, "generalise triangle from improved rect": 46,
+    "generalise star from initial rect": 146, "generalise star from improved rect": 59,
+}
+
+DEFINITIONS = """\
+- **Iteration** k (k = 0 is the initial skill, the paper's row "1"): one noise-free rollout of
+  Theta_k (its mean reward per step is the *expected return*, its 50 Hz rows of the learned
+  skill are the *execution time steps*, overrun push to the bottom included), then K
+  exploration rollouts of Theta_k, one PoWER update over the 10 best rollouts of all
+  iterations, then T (iPoWER: the return-weighted mean stop step T~ of those rollouts, never
+  longer) or T and X^g (gPoWER: the best rollout's argmax step) are updated.
+- **Converged**: for `patience` consecutive iterations ||Omega_{k+1} - Omega_k||_F /
+  ||Omega_k||_F <= `weight_tolerance`, |T_{k+1} - T_k| <= `length_tolerance` samples and
+  ||X^g_{k+1} - X^g_k||_inf <= `target_tolerance`; a converged run stops, and later rows carry
+  its values forward. An iteration that collected no rollout (all failed) does not count as
+  stable. *Iterations to converge* = iterations run when the test first held; a
+  run that did not converge within the budget is censored at the budget (shown as ">N" and
+  counted as N in means, a lower bound).
+- **Success** of a rollout: the peg at full depth (hole depth - 0.5 mm) with no safety stop;
+  for a hole search, the library's insertion run after it verifies that the hole was found.
+- **Expected return** uses the reward of eq. 8 (hole search) or eq. 9 (insertion) per 50 Hz
+  sample, averaged over the samples of the rollout (PoWER's `q_normalisation`)."""
+
+
+# ============================================================================ settings
+@dataclass
+class Settings:
+    library: str
+    seeds: int = 5
+    seed: int = 0
+    iterations: int = 8
+    rollouts: int = 5
+    workers: int = 2
+    out: str | None = None
+    learning_yaml: str | None = None
+    stop_tolerance: float | None = None
+    weight_tolerance: float = 0.01
+    length_tolerance: int = 2
+    target_tolerance: float = 0.002
+    patience: int = 2
+    q_normalisation: str | None = None
+    trials: int = 20
+    shape_libraries: dict = field(default_factory=dict)
+    quiet: bool = False
+
+    def __post_init__(self):
+        for name in ("seeds", "iterations", "rollouts", "workers", "trials", "patience"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"--{name} must be at least 1, got {getattr(self, name)}")
+
+    def learner_config(self) -> LearnerConfig:
+        base = LearnerConfig.from_yaml(self.learning_yaml)
+        power = base.power if self.q_normalisation is None else replace(base.power, q_normalisation=self.q_normalisation)
+        return replace(base, rollouts_per_iteration=int(self.rollouts), max_iterations=int(self.iterations),
+                       weight_tolerance=float(self.weight_tolerance), length_tolerance=int(self.length_tolerance),
+                       target_tolerance=float(self.target_tolerance), patience=int(self.patience),
+                       stop_tolerance=float(self.stop_tolerance if self.stop_tolerance is not None
+                                            else base.stop_tolerance), power=power)
+
+    def seed_of(self, i: int) -> int:
+        return int(self.seed) + i
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _tag(direction: float) -> str:
+    return f"d{int(direction):03d}"
+
+
+def _direction(i: int) -> float:
+    return DIRECTIONS[i % 4]
+
+
+# ============================================================================ learning runs
+class FixedLengthPoWER(IPoWER):
+    """The original PoWER for Figure 8: the same update and pool, but every rollout runs the
+    full length T_0 (no stop signal) and T is never changed."""
+
+    algorithm = "power"
+    stop_at_target = False
+
+    def _after_update(self, info, chosen):
+        pass
+
+
+ALGORITHMS = {"ipower": IPoWER, "power": FixedLengthPoWER, "gpower": GPoWER}
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One learning run. ``init``: "skill" (the library skill's Omega, X^g, T), "random"
+    (random Omega with the RMS of the skill's, its X^g and T: Figure 9's HMM-only case), or
+    the key of another run whose final parameters start this one ("from improved")."""
+
+    case: str
+    algorithm: str
+    library: str
+    skill_id: str
+    shape: str
+    direction_deg: float
+    seed: int
+    partner_id: str | None = None
+    init: str = "skill"
+
+    @property
+    def key(self) -> str:
+        return (f"{self.case}|{self.algorithm}|{Path(self.library).name}|{self.skill_id}|{self.shape}|"
+                f"{self.direction_deg:g}|{self.seed}|{self.partner_id}|{self.init}")
+
+    @property
+    def skill_type(self) -> str:
+        return "hole_search" if self.skill_id.startswith("hole_search") else "peg_insertion"
+
+
+class _EvalRecorder:
+    """map_fn wrapper that keeps the info of every noise-free evaluation (index 0)."""
+
+    def __init__(self, map_fn):
+        self.map_fn = map_fn
+        self.evals: dict[int, dict] = {}
+
+    def __call__(self, fn, requests):
+        outcomes = self.map_fn(fn, requests)
+        for request, outcome in zip(requests, outcomes):
+            if request.index == 0:
+                self.evals[request.iteration] = dict(outcome.info, reached_target=bool(outcome.reached_target))
+        return outcomes
+
+
+class Runner:
+    """Runs learning runs and trials over one shared process pool, caching results by key.
+
+    Several runs go at once (threads, each mapping its iteration's rollouts into the pool),
+    so both workers stay busy while one run waits for its slowest rollout.
+    """
+
+    def __init__(self, settings: Settings, pool: RolloutPool, progress=None):
+        self.settings = settings
+        self.pool = pool
+        self.config = settings.learner_config()
+        self.cache: dict[str, dict] = {}
+        self._libraries: dict = {}
+        self._lock = threading.Lock()
+        self.progress = progress or (lambda msg: None)
+
+    def library(self, path: str):
+        from peghole_learner.library import SkillLibrary
+
+        with self._lock:
+            if path not in self._libraries:
+                self._libraries[path] = SkillLibrary.load(path)
+            return self._libraries[path]
+
+    def _initial(self, spec: RunSpec):
+        skill = self.library(spec.library)[spec.skill_id]
+        if spec.init == "skill":
+            return skill.dmp.weights_.copy(), skill.target.copy(), int(skill.length)
+        if spec.init == "random":
+            rng = np.random.default_rng([spec.seed, 0xF19])
+            w = skill.dmp.weights_
+            rms = np.sqrt(np.mean(w**2, axis=1, keepdims=True))
+            return rng.standard_normal(w.shape) * rms, skill.target.copy(), int(skill.length)
+        base = self.cache.get(spec.init)
+        if base is None:
+            raise ValueError(f"run {spec.key} starts from {spec.init}, which has not been run")
+        return np.array(base["final_weights"]), np.array(base["final_target"]), int(base["final_length"])
+
+    def run(self, spec: RunSpec) -> dict:
+        if spec.key in self.cache:
+            return self.cache[spec.key]
+        started = time.perf_counter()
+        weights, target, length = self._initial(spec)
+        context = RolloutContext(spec.library, spec.skill_id, shape=spec.shape, direction_deg=spec.direction_deg,
+                                 partner_id=spec.partner_id, learning_yaml=self.settings.learning_yaml)
+        recorder = _EvalRecorder(self.pool.map)
+        learner = ALGORITHMS[spec.algorithm](CellRollout(context), weights, target, length, seed=spec.seed,
+                                             config=self.config, map_fn=recorder)
+        while not learner.converged_ and learner.iteration_ < self.settings.iterations:
+            metrics = learner.iteration()
+            if metrics.n_collected == 0:
+                # Nothing collected, so nothing could change: not evidence of convergence.
+                learner.stable_count_, learner.converged_ = 0, False
+        history = []
+        for m in learner.history_:
+            row = m.to_dict()
+            ev = recorder.evals.get(m.iteration, {})
+            row["execution_steps"] = ev.get("steps")
+            row["success"] = ev.get("success")
+            history.append(row)
+        result = {
+            "key": spec.key, "case": spec.case, "algorithm": spec.algorithm, "skill_id": spec.skill_id,
+            "skill_type": spec.skill_type, "shape": spec.shape, "direction_deg": spec.direction_deg,
+            "seed": spec.seed, "init": spec.init, "partner_id": spec.partner_id,
+            "iterations_run": learner.iteration_, "converged": bool(learner.converged_),
+            "iterations_to_converge": learner.iteration_ if learner.converged_ else None,
+            "initial_length": int(length), "final_length": int(learner.length_),
+            "final_target": learner.target_.tolist(), "final_weights": learner.weights_.tolist(),
+            "history": history, "wall_s": round(time.perf_counter() - started, 1),
+        }
+        with self._lock:
+            self.cache[spec.key] = result
+        self.progress(f"{spec.case:40s} {spec.skill_id:20s} {spec.shape:8s} seed {spec.seed}: "
+                      f"{result['iterations_run']} it, J {history[0]['expected_return']:.3f} -> "
+                      f"{history[-1]['expected_return']:.3f}, steps {history[0]['execution_steps']} -> "
+                      f"{history[-1]['execution_steps']}, {result['wall_s']} s")
+        return result
+
+    def run_many(self, specs: list[RunSpec]) -> list[dict]:
+        """Run specs concurrently (dependencies, ``init`` naming another spec, run first)."""
+        pending = [s for s in dict.fromkeys(specs) if s.key not in self.cache]
+        keys = {s.key for s in pending}
+        first = [s for s in pending if s.init not in keys]
+        later = [s for s in pending if s.init in keys]
+        for group in (first, later):
+            if group:
+                # In-process map (1 worker): one Cell in this process, so one run at a time.
+                threads = 1 if self.pool.workers <= 1 else max(1, min(len(group), 3 * self.pool.workers))
+                with ThreadPoolExecutor(threads) as ex:
+                    list(ex.map(self.run, group))
+        return [self.cache[s.key] for s in specs]
+
+    def trials(self, library: str, skill_id: str, shape: str, direction: float, seeds: list[int],
+               parameters: tuple | None = None, partner_id: str | None = None) -> list[dict]:
+        """Noise-free pair executions (hole search ``skill_id`` or given parameters, then the
+        library's insertion) from the starts of ``seeds``: success per trial."""
+        skill = self.library(library)[skill_id]
+        w, x, T = parameters if parameters is not None else (skill.dmp.weights_, skill.target, skill.length)
+        fn = CellRollout(RolloutContext(library, skill_id, shape=shape, direction_deg=direction,
+                                        partner_id=partner_id, learning_yaml=self.settings.learning_yaml))
+        requests = [RolloutRequest(weights=np.asarray(w), exploration=None, length=int(T), target=np.asarray(x),
+                                   seed=int(s), stop_at_target=False, stop_tolerance=1e-3, iteration=0, index=0)
+                    for s in seeds]
+        return [dict(o.info, reached_target=bool(o.reached_target)) for o in self.pool.map(fn, requests)]
+
+
+# ============================================================================ summaries
+def _value_at(result: dict, paper_iteration: int, name: str):
+    """Value at the paper's 1-based iteration: (value, source) with the carry-forward rule."""
+    hist = result["history"]
+    k = paper_iteration - 1
+    if k < len(hist):
+        return hist[k][name], "run"
+    return hist[-1][name], ("carried" if result["converged"] else "last run")
+
+
+def _stats(values) -> dict:
+    v = np.array([x for x in values if x is not None], dtype=float)
+    if not len(v):
+        return {"mean": None, "std": None, "n": 0}
+    return {"mean": float(v.mean()), "std": float(v.std(ddof=1)) if len(v) > 1 else 0.0, "n": int(len(v))}
+
+
+def _final(result: dict) -> dict:
+    last = result["history"][-1]
+    return {"return": last["expected_return"], "steps": last["execution_steps"], "success": last["success"]}
+
+
+def _convergence(results: list[dict], budget: int) -> dict:
+    its = [r["iterations_to_converge"] for r in results]
+    censored = sum(v is None for v in its)
+    values = [budget if v is None else v for v in its]
+    s = _stats(values)
+    return {"mean": s["mean"], "std": s["std"], "per_seed": its, "censored": censored,
+            "text": (f"{s['mean']:.1f} +- {s['std']:.1f}" + (f" ({censored}/{len(its)} censored at >{budget})"
+                                                            if censored else ""))}
+
+
+def _fmt(x, digits=3):
+    if x is None:
+        return "-"
+    if isinstance(x, float):
+        return f"{x:.{digits}f}"
+    return str(x)
+
+
+def _write_csv(path: Path, rows: list[dict]) -> None:
+    if not rows:
+        return
+    fields = list(dict.fromkeys(k for r in rows for k in r))
+    with open(path, "w", newline="") as handle:
+        w = csv.DictWriter(handle, fieldnames=fields)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (json.dumps(v) if isinstance(v, (list, dict)) else v) for k, v in r.items()})
+
+
+def _iteration_rows(results: list[dict]) -> list[dict]:
+    rows = []
+    for r in results:
+        for h in r["history"]:
+            rows.append({"case": r["case"], "algorithm": r["algorithm"], "skill_id": r["skill_id"],
+                         "skill_type": r["skill_type"], "shape": r["shape"], "direction_deg": r["direction_deg"],
+                         "seed": r["seed"], "init": r["init"], "iteration": h["iteration"],
+                         "expected_return": h["expected_return"], "execution_steps": h["execution_steps"],
+                         "dmp_samples": h["steps"], "length_T": h["length"], "success": h["success"],
+                         "reached_target": h["reached_target"], "rollout_return_mean": h["rollout_return_mean"],
+                         "rollout_return_max": h["rollout_return_max"], "n_collected": h["n_collected"],
+                         "weight_change": h["weight_change"], "length_change": h["length_change"],
+                         "target_change": h["target_change"], "stable": h["stable"], "sigma_mean": h["sigma_mean"]})
+    return rows
+
+
+def _curves(results: list[dict], name: str, budget: int) -> np.ndarray:
+    """(n_runs, budget) values per iteration, carried/held after the last iteration run."""
+    out = np.full((len(results), budget), np.nan)
+    for i, r in enumerate(results):
+        vals = [h[name] if h[name] is not None else np.nan for h in r["history"]]
+        out[i, :len(vals)] = vals
+        out[i, len(vals):] = vals[-1] if vals else np.nan
+    return out
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _band(ax, data: np.ndarray, color: str, label: str):
+    x = np.arange(1, data.shape[1] + 1)
+    mean = np.nanmean(data, axis=0)
+    std = np.nanstd(data, axis=0)
+    ax.plot(x, mean, color=color, lw=2, label=label)
+    ax.fill_between(x, mean - std, mean + std, color=color, alpha=0.2)
+
+
+# ============================================================================ experiments
+class Experiment:
+    """Base: a run directory, a report, a result dict."""
+
+    name = ""
+
+    def __init__(self, runner: Runner, out: Path):
+        self.runner = runner
+        self.settings = runner.settings
+        self.out = out
+        out.mkdir(parents=True, exist_ok=True)
+
+    def seeds(self):
+        return [(i, self.settings.seed_of(i), _direction(i)) for i in range(self.settings.seeds)]
+
+    def ipower_spec(self, skill_type: str, i: int, library: str | None = None, shape: str = "rect") -> RunSpec:
+        library = library or self.settings.library
+        return RunSpec("ipower", "ipower", library, _skill_for(self.runner, library, skill_type, _direction(i)),
+                       shape, _direction(i), self.settings.seed_of(i))
+
+    def header(self, title: str) -> list[str]:
+        s = self.settings
+        return [f"# {title}", "",
+                f"Command: `peghole reproduce {self.name} --seeds {s.seeds} --seed {s.seed} --iterations "
+                f"{s.iterations} --rollouts {s.rollouts} --workers {s.workers} --library {s.library}`", "",
+                f"Seeds {s.seed} .. {s.seed + s.seeds - 1} (run i starts toward "
+                f"{', '.join(f'{d:.0f}' for d in DIRECTIONS)} deg [i % 4]). Library `{s.library}`.", "",
+                "**Budget (scaled down from the paper's up to 300 iterations):** "
+                f"at most {s.iterations} iterations of {s.rollouts} exploration rollouts + 1 noise-free "
+                "evaluation each; the PoWER pool keeps the 10 best rollouts of all iterations as in the paper. "
+                "Convergence test scaled with it (below). HMMs are not re-estimated after learning "
+                "(Algorithm 2/3 line 15 is available through `SelfLearner.finish`, not needed for these numbers; "
+                "skills are chosen by the staged direction, not by the classifier).", "",
+                "## Definitions", "", DEFINITIONS, "",
+                f"Convergence settings: weight_tolerance {s.weight_tolerance}, length_tolerance "
+                f"{s.length_tolerance}, target_tolerance {s.target_tolerance}, patience {s.patience}; "
+                f"stop tolerance (hole search, commanded tilt) {self.runner.config.stop_tolerance} rad; "
+                f"q_normalisation {self.runner.config.power.q_normalisation}; sigma0 {self.runner.config.sigma0} "
+                f"x RMS of the weights.", ""]
+
+    def finish(self, result: dict, report: list[str], rows: list[dict], summary: list[dict],
+               runs: list[dict] | None = None) -> dict:
+        _write_csv(self.out / "iterations.csv", rows)
+        if runs:
+            slim = [{k: v for k, v in r.items() if k != "final_weights"} for r in runs]
+            (self.out / "runs.json").write_text(json.dumps(slim, indent=1, default=str))
+        _write_csv(self.out / "summary.csv", summary)
+        result = {"experiment": self.name, "run_dir": str(self.out), **result}
+        report += ["", "## Configuration", "", "```json",
+                   json.dumps({"settings": self.settings.to_dict(), "learner": self.runner.config.to_dict()},
+                              indent=1, default=str), "```", ""]
+        (self.out / "report.md").write_text("\n".join(report))
+        (self.out / "result.json").write_text(json.dumps(result, indent=1, default=str))
+        return result
+
+
+def _skill_for(runner: Runner, library: str, skill_type: str, direction: float) -> str:
+    """The library's skill of a type nearest a direction."""
+    lib = runner.library(library)
+    sid = f"{skill_type}_{_tag(direction)}"
+    if sid in lib.skills:
+        return sid
+    pool = [s for s in lib.of_type(skill_type) if s.direction_deg is not None]
+    if not pool:
+        raise ValueError(f"{library}: no {skill_type} skill with a direction")
+    return min(pool, key=lambda s: abs((s.direction_deg - direction + 180.0) % 360.0 - 180.0)).skill_id
+
+
+class Table2(Experiment):
+    name = "table2"
+
+    def specs(self):
+        return [self.ipower_spec(t, i) for t in SKILL_TYPES for i, _, _ in self.seeds()]
+
+    def run(self) -> dict:
+        results = self.runner.run_many(self.specs())
+        budget = self.settings.iterations
+        out: dict = {}
+        summary = []
+        report = self.header("Table 2: expected return and execution time steps with iPoWER")
+        report += ["## Result", "", "| skill | paper iteration | paper return | paper steps | our return (mean +- sd) "
+                   "| our steps (mean +- sd) | success of the evaluations | value taken at |", "|---|---|---|---|---|---|---|---|"]
+        for t in SKILL_TYPES:
+            rs = [r for r in results if r["skill_type"] == t]
+            out[t] = {}
+            for p in TABLE2_ROWS:
+                ret = [_value_at(r, p, "expected_return") for r in rs]
+                steps = [_value_at(r, p, "execution_steps") for r in rs]
+                succ = [_value_at(r, p, "success")[0] for r in rs]
+                sr, ss = _stats([v for v, _ in ret]), _stats([v for v, _ in steps])
+                sources = sorted({src for _, src in ret})
+                taken = "iteration %d" % (p - 1) if sources == ["run"] else \
+                    f"{'/'.join(sources)} (iterations {sorted({len(r['history']) - 1 for r in rs})})"
+                out[t][str(p)] = {"return_mean": sr["mean"], "return_std": sr["std"], "steps_mean": ss["mean"],
+                                  "steps_std": ss["std"], "successes": f"{sum(bool(x) for x in succ)}/{len(succ)}",
+                                  "taken_at": taken, "paper_return": PAPER_TABLE2[t][p][0],
+                                  "paper_steps": PAPER_TABLE2[t][p][1]}
+                summary.append({"skill_type": t, "paper_iteration": p, **out[t][str(p)]})
+                report.append(f"| {t} | {p} | {PAPER_TABLE2[t][p][0]} | {PAPER_TABLE2[t][p][1]} | "
+                              f"{_fmt(sr['mean'])} +- {_fmt(sr['std'])} | {_fmt(ss['mean'], 1)} +- {_fmt(ss['std'], 1)} | "
+                              f"{out[t][str(p)]['successes']} | {taken} |")
+            first, last = out[t]["1"], out[t]["300"]
+            gain = None if first["return_mean"] is None or last["return_mean"] is None else \
+                last["return_mean"] - first["return_mean"]
+            ratio = None if not first["steps_mean"] or last["steps_mean"] is None else \
+                last["steps_mean"] / first["steps_mean"]
+            out[t]["goal"] = {"return_gain": gain, "steps_ratio": ratio,
+                              "met": bool(gain is not None and ratio is not None and gain >= 0.15 and ratio <= 1 / 3)}
+            out[t]["iterations_to_converge"] = _convergence(rs, budget)["text"]
+            out[t]["final_length_T"] = _stats([r["final_length"] for r in rs])["mean"]
+            out[t]["initial_length_T"] = _stats([r["initial_length"] for r in rs])["mean"]
+        report += ["", "Goals (issue 6): return +0.15 from iteration 1 to 300 and steps at 300 <= 1/3 of steps at 1:"]
+        for t in SKILL_TYPES:
+            g = out[t]["goal"]
+            report.append(f"- {t}: return gain {_fmt(g['return_gain'])}, steps ratio {_fmt(g['steps_ratio'], 2)}, "
+                          f"T {_fmt(out[t]['initial_length_T'], 0)} -> {_fmt(out[t]['final_length_T'], 0)}, "
+                          f"met: {g['met']}; iterations to converge {out[t]['iterations_to_converge']}")
+        self.plot(results)
+        report += ["", "![Table 2 curves](table2.png)", "",
+                   "Per-seed values of every iteration: `iterations.csv`."]
+        return self.finish(out, report, _iteration_rows(results), summary, results)
+
+    def plot(self, results):
+        plt = _plt()
+        budget = self.settings.iterations
+        fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
+        for j, t in enumerate(SKILL_TYPES):
+            rs = [r for r in results if r["skill_type"] == t]
+            _band(axes[0, j], _curves(rs, "expected_return", budget), "tab:red", "iPoWER")
+            _band(axes[1, j], _curves(rs, "execution_steps", budget), "tab:red", "iPoWER")
+            p = PAPER_TABLE2[t]
+            axes[0, j].set_title(f"{t.replace('_', ' ')} (paper: {p[1][0]} -> {p[300][0]}, {p[1][1]} -> {p[300][1]} steps)",
+                                 fontsize=9)
+            axes[0, j].set_ylabel("expected return")
+            axes[1, j].set_ylabel("execution time steps")
+            axes[1, j].set_xlabel("iteration")
+            axes[0, j].grid(alpha=0.3)
+            axes[1, j].grid(alpha=0.3)
+        fig.suptitle(f"iPoWER, mean +- sd over {self.settings.seeds} seeds", fontsize=10)
+        fig.tight_layout()
+        fig.savefig(self.out / "table2.png", dpi=110)
+        plt.close(fig)
+
+
+class Fig8(Experiment):
+    name = "fig8"
+
+    def specs(self):
+        out = []
+        for t in SKILL_TYPES:
+            for i, _, _ in self.seeds():
+                s = self.ipower_spec(t, i)
+                out += [s, replace(s, case="power", algorithm="power")]
+        return out
+
+    def run(self) -> dict:
+        results = self.runner.run_many(self.specs())
+        out, summary = {}, []
+        report = self.header("Figure 8: iPoWER against the original PoWER (fixed T)")
+        report += ["The original PoWER here: the same update and pool, every rollout runs the full T_0 "
+                   "(no stop signal), T never changes.", "", "## Result", "",
+                   "| skill | algorithm | final return (mean +- sd) | final steps (mean +- sd) | initial return | "
+                   "initial steps | successes (final evaluations) |", "|---|---|---|---|---|---|---|"]
+        for t in SKILL_TYPES:
+            out[t] = {}
+            for case in ("ipower", "power"):
+                rs = [r for r in results if r["skill_type"] == t and r["case"] == case]
+                fr = _stats([_final(r)["return"] for r in rs])
+                fs = _stats([_final(r)["steps"] for r in rs])
+                ir = _stats([r["history"][0]["expected_return"] for r in rs])
+                is_ = _stats([r["history"][0]["execution_steps"] for r in rs])
+                ok = sum(bool(_final(r)["success"]) for r in rs)
+                out[t][case] = {"final_return": fr["mean"], "final_return_std": fr["std"], "final_steps": fs["mean"],
+                                "final_steps_std": fs["std"], "initial_return": ir["mean"], "initial_steps": is_["mean"],
+                                "final_successes": f"{ok}/{len(rs)}"}
+                summary.append({"skill_type": t, "algorithm": case, **out[t][case]})
+                report.append(f"| {t} | {case} | {_fmt(fr['mean'])} +- {_fmt(fr['std'])} | {_fmt(fs['mean'], 1)} +- "
+                              f"{_fmt(fs['std'], 1)} | {_fmt(ir['mean'])} | {_fmt(is_['mean'], 1)} | {ok}/{len(rs)} |")
+            a, b = out[t]["ipower"], out[t]["power"]
+            out[t]["ipower_fewer_steps_at_equal_or_better_return"] = bool(
+                None not in (a["final_steps"], b["final_steps"], a["final_return"], b["final_return"])
+                and a["final_steps"] < b["final_steps"] and a["final_return"] >= b["final_return"] - 1e-9)
+        # Top-level keys the issue asks for: ipower / power with final_return and final_steps (both skills pooled).
+        for case in ("ipower", "power"):
+            rs = [r for r in results if r["case"] == case]
+            out[case] = {"final_return": _stats([_final(r)["return"] for r in rs])["mean"],
+                         "final_steps": _stats([_final(r)["steps"] for r in rs])["mean"]}
+        report += ["", f"Both skills pooled: ipower {out['ipower']}, power {out['power']}.",
+                   "Paper (Figure 8): iPoWER needs fewer execution time steps at similar returns.", "",
+                   "![Figure 8](fig8.png)"]
+        self.plot(results)
+        return self.finish(out, report, _iteration_rows(results), summary, results)
+
+    def plot(self, results):
+        plt = _plt()
+        budget = self.settings.iterations
+        fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
+        for j, t in enumerate(SKILL_TYPES):
+            for case, color, label in (("ipower", "tab:red", "iPoWER"), ("power", "tab:blue", "PoWER")):
+                rs = [r for r in results if r["skill_type"] == t and r["case"] == case]
+                _band(axes[0, j], _curves(rs, "expected_return", budget), color, label)
+                _band(axes[1, j], _curves(rs, "execution_steps", budget), color, label)
+            axes[0, j].set_title(f"({'ab'[j]}) {t.replace('_', ' ')}", fontsize=10)
+            axes[0, j].set_ylabel("return")
+            axes[1, j].set_ylabel("execution time steps")
+            axes[1, j].set_xlabel("iteration")
+            axes[0, j].legend(fontsize=8)
+            for ax in axes[:, j]:
+                ax.grid(alpha=0.3)
+        fig.tight_layout()
+        fig.savefig(self.out / "fig8.png", dpi=110)
+        plt.close(fig)
+
+
+class Fig9(Experiment):
+    name = "fig9"
+    CASES = (("hmm_only", "tab:olive", "HMM only (random DMP weights, iPoWER)"),
+             ("dmp_only", "tab:blue", "DMP only (DMP of another direction, gPoWER)"),
+             ("hmm_dmp", "tab:red", "HMM + DMP (iPoWER)"))
+
+    def specs(self):
+        out = []
+        lib = self.settings.library
+        for t in SKILL_TYPES:
+            other = "peg_insertion" if t == "hole_search" else "hole_search"
+            for i, seed, d in self.seeds():
+                s = self.ipower_spec(t, i)
+                wrong = _skill_for(self.runner, lib, t, _direction(i + 1))
+                out += [s, replace(s, case="hmm_only", init="random"),
+                        RunSpec("dmp_only", "gpower", lib, wrong, "rect", d, seed,
+                                partner_id=_skill_for(self.runner, lib, other, d))]
+        return out
+
+    def run(self) -> dict:
+        results = self.runner.run_many(self.specs())
+        budget = self.settings.iterations
+        out, summary = {}, []
+        report = self.header("Figure 9: initial skills from HMM only, DMP only, HMM + DMP")
+        report += ["Cases: **hmm_only** = the skill's target X^g and T, DMP weights drawn at random (normal, the RMS "
+                   "of the learned weights per dimension), improved with iPoWER; **dmp_only** = without an HMM the "
+                   "skill of the wrong direction (the next of the four, +90 deg) is used and generalised with gPoWER "
+                   "from the true direction's starts; **hmm_dmp** = the skill of the true direction improved with "
+                   "iPoWER (the Table 2 runs).", "", "## Result", "",
+                   "| skill | case | final return (mean +- sd) | iterations to converge | initial return |",
+                   "|---|---|---|---|---|"]
+
+        def case_of(r):
+            return "hmm_dmp" if r["case"] == "ipower" else r["case"]
+
+        for t in SKILL_TYPES:
+            out[t] = {}
+            for case, _, _ in self.CASES:
+                rs = [r for r in results if r["skill_type"] == t and case_of(r) == case]
+                fr = _stats([_final(r)["return"] for r in rs])
+                conv = _convergence(rs, budget)
+                out[t][case] = {"final_return": fr["mean"], "final_return_std": fr["std"],
+                                "iterations_to_converge": conv["mean"], "iterations_to_converge_text": conv["text"],
+                                "initial_return": _stats([r["history"][0]["expected_return"] for r in rs])["mean"]}
+                summary.append({"skill_type": t, "case": case, **out[t][case]})
+                report.append(f"| {t} | {case} | {_fmt(fr['mean'])} +- {_fmt(fr['std'])} | {conv['text']} | "
+                              f"{_fmt(out[t][case]['initial_return'])} |")
+        for case, _, _ in self.CASES:
+            rs = [r for r in results if case_of(r) == case]
+            conv = _convergence(rs, budget)
+            out[case] = {"final_return": _stats([_final(r)["return"] for r in rs])["mean"],
+                         "iterations_to_converge": conv["mean"], "censored": conv["censored"]}
+        report += ["", "Both skills pooled: " + ", ".join(f"{c}: {out[c]}" for c, _, _ in self.CASES),
+                   "", "Paper (Figure 9): HMM + DMP reaches the highest return in the fewest iterations; DMP only "
+                   "converges faster than HMM only.", "", "![Figure 9](fig9.png)"]
+        self.plot(results, case_of)
+        return self.finish(out, report, _iteration_rows(results), summary, results)
+
+    def plot(self, results, case_of):
+        plt = _plt()
+        budget = self.settings.iterations
+        fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharex=True)
+        for j, t in enumerate(SKILL_TYPES):
+            for case, color, label in self.CASES:
+                rs = [r for r in results if r["skill_type"] == t and case_of(r) == case]
+                _band(axes[j], _curves(rs, "expected_return", budget), color, label)
+            axes[j].set_title(t.replace("_", " "), fontsize=10)
+            axes[j].set_xlabel("iteration")
+            axes[j].set_ylabel("expected return")
+            axes[j].grid(alpha=0.3)
+        axes[0].legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(self.out / "fig9.png", dpi=110)
+        plt.close(fig)
+
+
+def build_shape_library(shape: str, out_dir: Path, seed: int, per_direction: int = 4, self_reproductions: int = 1,
+                        progress=None) -> str:
+    """Initial skills for ``shape`` from demonstrations taught in process (for Table 3's
+    improvement rows); reused if ``out_dir`` already holds a library."""
+    from peghole_learner.skills import learn_initial_skills
+    from peghole_learner.skills_cli import teach_demonstrations
+
+    if (out_dir / "library.json").exists():
+        return str(out_dir)
+    if progress:
+        progress(f"teaching {4 * per_direction} demonstrations on {shape} and learning its initial skills ...")
+    demos = teach_demonstrations(shape, per_direction, seed, quiet=True)
+    report = learn_initial_skills(demos, out_dir, seed=seed, self_reproductions=self_reproductions)
+    (out_dir / "learn_report.json").write_text(json.dumps(report, indent=1, default=str))
+    return str(out_dir)
+
+
+class Table3(Experiment):
+    name = "table3"
+
+    def shape_library(self, shape: str) -> str:
+        given = self.settings.shape_libraries.get(shape)
+        if given:
+            return given
+        return build_shape_library(shape, self.out / "libraries" / shape, self.settings.seed,
+                                   progress=self.runner.progress)
+
+    def specs(self):
+        lib = self.settings.library
+        specs = []
+        libs = {s: self.shape_library(s) for s in ("triangle", "star")}
+        for i, seed, d in self.seeds():
+            rect = self.ipower_spec("hole_search", i)
+            specs.append(rect)
+            for shape in ("triangle", "star"):
+                specs.append(replace(self.ipower_spec("hole_search", i, library=libs[shape], shape=shape),
+                                     case=f"improve {shape}"))
+                g = RunSpec(f"generalise {shape} from initial rect", "gpower", lib, rect.skill_id, shape, d, seed)
+                specs += [g, replace(g, case=f"generalise {shape} from improved rect", init=rect.key)]
+        return specs
+
+    def run(self) -> dict:
+        specs = self.specs()
+        results = self.runner.run_many(specs)
+        budget = self.settings.iterations
+
+        def case_of(r):
+            return "improve rect" if r["case"] == "ipower" else r["case"]
+
+        report = self.header("Table 3: iterations to converge, improvement and generalisation")
+        report += ["All rows learn the **hole search** (the skill that fails on new shapes; the paper: the insertion "
+                   "skills work on every shape without RL). Improvement rows: iPoWER of the shape's own initial "
+                   "skill (triangle and star skills learned here from demonstrations taught in process, 4 per "
+                   "direction, 1 self-reproduction per cluster). Generalisation rows: gPoWER from the rectangle skill "
+                   "of the same direction, initial or improved (the improved one is the final policy of the "
+                   "'improve rect' run of the same seed), on the new shape; the verifying insertion is the "
+                   "rectangle library's.", "", "## Result", "",
+                   "| case | paper iterations | our iterations to converge (mean +- sd) | final return | initial return |",
+                   "|---|---|---|---|---|"]
+        rows, summary = [], []
+        for case, paper in PAPER_TABLE3.items():
+            rs = [r for r in results if case_of(r) == case]
+            conv = _convergence(rs, budget)
+            row = {"case": case, "iterations": conv["mean"], "iterations_std": conv["std"],
+                   "censored": conv["censored"], "per_seed": conv["per_seed"], "paper_iterations": paper,
+                   "final_return": _stats([_final(r)["return"] for r in rs])["mean"],
+                   "initial_return": _stats([r["history"][0]["expected_return"] for r in rs])["mean"]}
+            rows.append(row)
+            summary.append(row)
+            report.append(f"| {case} | {paper} | {conv['text']} | {_fmt(row['final_return'])} | "
+                          f"{_fmt(row['initial_return'])} |")
+        by = {r["case"]: r for r in rows}
+        checks = {}
+        for shape in ("triangle", "star"):
+            a, b = by[f"generalise {shape} from improved rect"], by[f"generalise {shape} from initial rect"]
+            checks[shape] = bool(a["iterations"] is not None and b["iterations"] is not None
+                                 and a["iterations"] < b["iterations"])
+        report += ["", f"Generalisation from improved skills converges in fewer iterations than from initial ones: "
+                   f"{checks}", "", "![Table 3](table3.png)"]
+        self.plot(rows)
+        return self.finish({"rows": rows, "improved_faster": checks}, report, _iteration_rows(results), summary, results)
+
+    def plot(self, rows):
+        plt = _plt()
+        fig, ax = plt.subplots(figsize=(10, 4))
+        x = np.arange(len(rows))
+        ax.bar(x - 0.2, [r["paper_iterations"] for r in rows], 0.4, color="tab:gray", label="paper")
+        ax.bar(x + 0.2, [r["iterations"] or 0 for r in rows], 0.4, yerr=[r["iterations_std"] or 0 for r in rows],
+               color="tab:red", label=f"ours (budget {self.settings.iterations})")
+        ax.set_xticks(x)
+        ax.set_xticklabels([r["case"].replace(" from ", "\nfrom ") for r in rows], fontsize=7)
+        ax.set_ylabel("iterations to converge")
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3, axis="y")
+        fig.tight_layout()
+        fig.savefig(self.out / "table3.png", dpi=110)
+        plt.close(fig)
+
+
+class Fig10_11(Experiment):
+    name = "fig10_11"
+
+    def run(self) -> dict:
+        s = self.settings
+        lib = s.library
+        n = s.trials
+        trial_seeds = [s.seed * 100000 + 7000 + i for i in range(n)]
+        before, after, learned = {}, {}, {}
+        report = self.header("Figures 10 and 11: rectangle skills on other shapes, before and after gPoWER")
+        # Before: the rectangle library's skills of the staged direction.
+        for shape in FIG10_SHAPES:
+            before[shape] = {}
+            for j, d in enumerate(DIRECTIONS):
+                idx = [i for i in range(n) if i % 4 == j]
+                sid = _skill_for(self.runner, lib, "hole_search", d)
+                res = self.runner.trials(lib, sid, shape, d, [trial_seeds[i] for i in idx])
+                before[shape][d] = dict(zip(idx, res))
+        # Generalise every (shape, direction) with a failure: gPoWER from the initial rect skill.
+        specs = {}
+        for shape in FIG10_SHAPES:
+            for d in DIRECTIONS:
+                if any(not r["reached_target"] for r in before[shape][d].values()):
+                    sid = _skill_for(self.runner, lib, "hole_search", d)
+                    specs[(shape, d)] = RunSpec(f"generalise {shape}", "gpower", lib, sid, shape, d, s.seed)
+        results = self.runner.run_many(list(specs.values()))
+        for (shape, d), spec in specs.items():
+            r = self.runner.cache[spec.key]
+            learned[(shape, d)] = r
+        # After: the new skill where one was learned, else the rectangle skill (same outcome as before).
+        summary, per_shape = [], {}
+        for shape in FIG10_SHAPES:
+            after[shape] = {}
+            for d in DIRECTIONS:
+                if (shape, d) in learned:
+                    r = learned[(shape, d)]
+                    idx = sorted(before[shape][d])
+                    params = (np.array(r["final_weights"]), np.array(r["final_target"]), r["final_length"])
+                    res = self.runner.trials(lib, r["skill_id"], shape, d, [trial_seeds[i] for i in idx], params)
+                    after[shape][d] = dict(zip(idx, res))
+                else:
+                    after[shape][d] = before[shape][d]
+            b = sum(r["reached_target"] for v in before[shape].values() for r in v.values())
+            a = sum(r["reached_target"] for v in after[shape].values() for r in v.values())
+            per_shape[shape] = {"trials": n, "before_successes": int(b), "after_successes": int(a),
+                                "generalised_directions": [d for d in DIRECTIONS if (shape, d) in learned],
+                                "per_direction_before": {f"{d:.0f}": f"{sum(r['reached_target'] for r in before[shape][d].values())}/{len(before[shape][d])}" for d in DIRECTIONS},
+                                "per_direction_after": {f"{d:.0f}": f"{sum(r['reached_target'] for r in after[shape][d].values())}/{len(after[shape][d])}" for d in DIRECTIONS}}
+            summary.append({"shape": shape, **per_shape[shape]})
+        report += [f"{n} trials per shape (trial i toward {', '.join(f'{d:.0f}' for d in DIRECTIONS)} deg [i % 4], "
+                   "5-10 mm from the hole with the vision error), the rectangle library's hole search of the staged "
+                   "direction followed by its insertion. Every (shape, direction) with a failed trial is generalised "
+                   f"with gPoWER from the initial rectangle skill (learner seed {s.seed}); 'after' reruns the same "
+                   "trials with the new skill for those directions.", "", "## Result", "",
+                   "| shape | trials | before successes | after successes | generalised directions | before per direction | after per direction |",
+                   "|---|---|---|---|---|---|---|"]
+        for shape, v in per_shape.items():
+            report.append(f"| {shape} | {v['trials']} | {v['before_successes']} | {v['after_successes']} | "
+                          f"{', '.join(f'{d:.0f}' for d in v['generalised_directions']) or '-'} | "
+                          f"{v['per_direction_before']} | {v['per_direction_after']} |")
+        goal = all(v["after_successes"] >= math.ceil(0.95 * n) for v in per_shape.values())
+        report += ["", f"Goal (every shape >= 19 of 20 after gPoWER): {goal}.", "",
+                   "Paper: Figure 10, the rectangle skills work on pentagon and hexagon (and some triangle/star "
+                   "cases); Figure 11a, failures on triangle and star when finding the hole's direction; Figure 11b, "
+                   "solved after gPoWER.", "", "![Figures 10 and 11](fig10_11.png)"]
+        trial_rows = [{"phase": phase, "shape": shape, "direction_deg": d, "trial": i, **{k: v for k, v in r.items()}}
+                      for phase, table in (("before", before), ("after", after)) for shape in table
+                      for d in table[shape] for i, r in table[shape][d].items()]
+        _write_csv(self.out / "trials.csv", trial_rows)
+        self.plot(per_shape)
+        return self.finish({"shapes": per_shape, "goal_met": goal}, report, _iteration_rows(results), summary, results)
+
+    def plot(self, per_shape):
+        plt = _plt()
+        fig, ax = plt.subplots(figsize=(7, 3.8))
+        shapes = list(per_shape)
+        x = np.arange(len(shapes))
+        ax.bar(x - 0.2, [per_shape[s]["before_successes"] for s in shapes], 0.4, color="tab:gray",
+               label="rectangle skills (before)")
+        ax.bar(x + 0.2, [per_shape[s]["after_successes"] for s in shapes], 0.4, color="tab:green",
+               label="after gPoWER")
+        ax.axhline(self.settings.trials, color="k", lw=0.8, ls="--")
+        ax.set_xticks(x)
+        ax.set_xticklabels(shapes)
+        ax.set_ylabel(f"successes of {self.settings.trials}")
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(self.out / "fig10_11.png", dpi=110)
+        plt.close(fig)
+
+
+EXPERIMENT_CLASSES = {"table2": Table2, "fig8": Fig8, "fig9": Fig9, "table3": Table3, "fig10_11": Fig10_11}
+
+
+# ============================================================================ entry points
+def _progress(quiet: bool):
+    started = time.perf_counter()
+
+    def say(msg: str) -> None:
+        if not quiet:
+            print(f"[{time.perf_counter() - started:7.1f} s] {msg}", file=sys.stderr, flush=True)
+
+    return say
+
+
+def _default_library(out: Path, seed: int, progress) -> str:
+    """No --library: teach and learn a rectangle library into the run directory."""
+    from peghole_learner.skills import learn_initial_skills
+    from peghole_learner.skills_cli import teach_demonstrations
+
+    lib = out / "library"
+    if not (lib / "library.json").exists():
+        progress("no --library: teaching 16 rectangle demonstrations and learning the initial skills ...")
+        demos = teach_demonstrations("rect", 4, seed, quiet=True)
+        learn_initial_skills(demos, lib, seed=seed, self_reproductions=2)
+    return str(lib)
+
+
+def reproduce(experiment: str, settings: Settings) -> dict:
+    """Run one experiment (or ``all``) and return its JSON result."""
+    if experiment not in EXPERIMENTS + ("all",):
+        raise ValueError(f"unknown experiment {experiment!r}; choose from {', '.join(EXPERIMENTS + ('all',))}")
+    started = time.perf_counter()
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    out = Path(settings.out) if settings.out else Path("runs") / f"{experiment}-{stamp}"
+    out.mkdir(parents=True, exist_ok=True)
+    progress = _progress(settings.quiet)
+    if not settings.library:
+        settings.library = _default_library(out, settings.seed, progress)
+    if not (Path(settings.library) / "library.json").exists():
+        raise FileNotFoundError(f"no skill library at {settings.library}")
+    names = EXPERIMENTS if experiment == "all" else (experiment,)
+    results = {}
+    with RolloutPool(settings.workers) as pool:
+        runner = Runner(settings, pool, progress)
+        for name in names:
+            t0 = time.perf_counter()
+            progress(f"--- {name}")
+            exp = EXPERIMENT_CLASSES[name](runner, out / name if experiment == "all" else out)
+            results[name] = exp.run()
+            results[name]["wall_time_s"] = round(time.perf_counter() - t0, 1)
+    wall = round(time.perf_counter() - started, 1)
+    if experiment == "all":
+        lines = ["# Reproduction of the paper's Section 3.3 (all experiments)", "",
+                 f"Wall time {wall} s on {settings.workers} workers; seeds {settings.seeds}.", ""]
+        for name in names:
+            lines.append(f"- [{name}]({name}/report.md): {results[name]['wall_time_s']} s")
+        (out / "report.md").write_text("\n".join(lines) + "\n")
+        result = {"experiment": "all", "run_dir": str(out), **results, "wall_time_s": wall}
+        (out / "result.json").write_text(json.dumps(result, indent=1, default=str))
+        return result
+    result = results[experiment]
+    result["wall_time_s"] = wall
+    return result
+
+
+def bench_rollouts(n_rollouts: int = 8, workers_list=(1, 2), library: str | None = None, seed: int = 0,
+                   progress=None) -> dict:
+    """Rollouts per second in process with 1 and 2 workers (noise-free pairs: hole search +
+    insertion, the four directions in turn, half learning the search and half the insertion)
+    and whether every worker count gives identical outcomes."""
+    from peghole_learner.library import SkillLibrary
+
+    lib = SkillLibrary.load(library)
+    jobs = []
+    for i in range(n_rollouts):
+        d = DIRECTIONS[i % 4]
+        skill_type = SKILL_TYPES[(i // 4) % 2]
+        sid = f"{skill_type}_{_tag(d)}"
+        if sid not in lib.skills:
+            sid = min(lib.of_type(skill_type), key=lambda s: abs((s.direction_deg or 0) - d)).skill_id
+        sk = lib[sid]
+        jobs.append((CellRollout(RolloutContext(str(library), sid)),
+                     RolloutRequest(weights=sk.dmp.weights_, exploration=None, length=sk.length, target=sk.target,
+                                    seed=seed * 1000 + i, stop_at_target=True, stop_tolerance=1e-3,
+                                    iteration=0, index=0)))
+    out = {"rollouts": n_rollouts, "library": str(library), "cpu_count": os.cpu_count(),
+           "rollout": "hole search + insertion from a random 5-10 mm start (one of them the learned skill)"}
+    reference = None
+    for w in workers_list:
+        t0 = time.perf_counter()
+        with RolloutPool(w) as pool:
+            # Warm up every worker (process start, imports, Cell, library) outside the timing.
+            warm = [(f, replace(r, seed=r.seed + 10**6)) for f, r in jobs[: max(1, w)]]
+            pool.map(_bench_call, warm)
+            startup = time.perf_counter() - t0
+            t1 = time.perf_counter()
+            outcomes = pool.map(_bench_call, jobs)
+            elapsed = time.perf_counter() - t1
+        summary = [(o.n_steps, bool(o.reached_target), float(np.sum(o.rewards))) for o in outcomes]
+        identical = None if reference is None else summary == reference
+        reference = reference or summary
+        out[f"workers_{w}"] = {"rollouts_per_s": round(n_rollouts / elapsed, 3), "wall_s": round(elapsed, 2),
+                               "startup_s": round(startup, 2),
+                               "steps_per_s": round(sum(o.info.get("steps", 0) + o.info.get("search_steps", 0)
+                                                        + o.info.get("insertion_steps", 0) for o in outcomes) / elapsed, 1),
+                               "identical_to_1_worker": identical}
+        if progress:
+            progress(f"{w} worker(s): {out[f'workers_{w}']}")
+    keys = [f"workers_{w}" for w in workers_list]
+    if len(keys) > 1:
+        out["speedup"] = round(out[keys[-1]]["rollouts_per_s"] / out[keys[0]]["rollouts_per_s"], 2)
+    out["deterministic"] = all(out[k]["identical_to_1_worker"] in (None, True) for k in keys)
+    return out
+
+
+def _bench_call(job):
+    fn, request = job
+    return fn(request)
+
+
+# ============================================================================ CLI
+def _settings_from_args(args) -> Settings:
+    shape_libraries = {}
+    for item in args.shape_library or []:
+        if "=" not in item:
+            raise ValueError(f"--shape-library wants SHAPE=PATH, got {item!r}")
+        k, v = item.split("=", 1)
+        shape_libraries[k] = v
+    return Settings(library=args.library, seeds=args.seeds, seed=args.seed, iterations=args.iterations,
+                    rollouts=args.rollouts, workers=args.workers, out=args.out, learning_yaml=args.learning_config,
+                    stop_tolerance=args.stop_tolerance, weight_tolerance=args.weight_tolerance,
+                    length_tolerance=args.length_tolerance, target_tolerance=args.target_tolerance,
+                    patience=args.patience, q_normalisation=args.q_normalisation, trials=args.trials,
+                    shape_libraries=shape_libraries, quiet=args.quiet)
+
+
+def _summary_text(result: dict) -> str:
+    name = result.get("experiment")
+    lines = [f"{name}: {result.get('run_dir')} ({result.get('wall_time_s')} s)"]
+    if name == "all":
+        for k in EXPERIMENTS:
+            if k in result:
+                lines.append(_summary_text(result[k]))
+        return "\n".join(lines)
+    if name == "table2":
+        for t in SKILL_TYPES:
+            lines.append("  " + t + ": " + "; ".join(
+                f"it {p}: J {_fmt(result[t][str(p)]['return_mean'])} steps {_fmt(result[t][str(p)]['steps_mean'], 1)}"
+                for p in TABLE2_ROWS))
+    elif name in ("fig8", "fig9"):
+        for t in SKILL_TYPES:
+            lines.append(f"  {t}: {json.dumps(result[t], default=str)}")
+    elif name == "table3":
+        for r in result["rows"]:
+            lines.append(f"  {r['case']:42s} {_fmt(r['iterations'], 1)} (paper {r['paper_iterations']})")
+    elif name == "fig10_11":
+        for s, v in result["shapes"].items():
+            lines.append(f"  {s:9s} before {v['before_successes']}/{v['trials']} after {v['after_successes']}/{v['trials']}")
+    return "\n".join(lines)
+
+
+def cmd_reproduce(args) -> dict:
+    result = reproduce(args.experiment, _settings_from_args(args))
+    if not args.json:
+        print(_summary_text(result))
+    return result
+
+
+def cmd_bench_rollouts(args) -> dict:
+    progress = _progress(args.quiet)
+    library = args.library
+    if not library:
+        out = Path(args.out or Path("runs") / f"bench-rollouts-{time.strftime('%Y%m%d-%H%M%S')}")
+        library = _default_library(out, 0, progress)
+    workers = tuple(int(w) for w in str(args.workers).split(","))
+    result = bench_rollouts(args.rollouts, workers, library, args.seed, progress)
+    if not args.json:
+        for w in workers:
+            print(f"{w} worker(s): {result[f'workers_{w}']['rollouts_per_s']} rollouts/s")
+    return result
+
+
+def _add_bench(sub) -> None:
+    bench = sub.choices.get("bench")
+    if bench is None:
+        bench = sub.add_parser("bench", help="benchmarks that print figures (JSON)")
+        bench.add_subparsers(dest="action", metavar="WHAT", required=True)
+    action = next(a for a in bench._actions if isinstance(a, argparse._SubParsersAction))
+    bp = action.add_parser("rollouts", help="self-learning rollouts per second in process with 1 and 2 workers",
+                           description="Noise-free rollouts (hole search + insertion on the MuJoCo cell) through "
+                           "the process pool of peghole_learner.rollouts, timed after the workers are warm; also "
+                           "checks that every worker count gives identical outcomes.")
+    bp.add_argument("--library", default=None, help="skill library (default: teach and learn one, ~2 min)")
+    bp.add_argument("--rollouts", type=int, default=8)
+    bp.add_argument("--workers", default="1,2", help="comma-separated worker counts")
+    bp.add_argument("--seed", type=int, default=0)
+    bp.add_argument("--out", default=None, help="where to build the library when --library is not given")
+    bp.add_argument("--quiet", action="store_true")
+    bp.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    bp.set_defaults(func=cmd_bench_rollouts)
+
+
+def add_parser(sub) -> None:
+    """Register ``peghole reproduce`` and ``peghole bench rollouts`` (call after ``bench`` exists)."""
+    rp = sub.add_parser(
+        "reproduce", help="the paper's Section 3.3 results (Table 2, Figures 8-11, Table 3) on the simulated cell",
+        description="Runs iPoWER/gPoWER in process on the MuJoCo cell (rollouts in parallel worker processes, "
+        "deterministic for a seed whatever the worker count) and writes a run directory with CSV, PNG plots and "
+        "a markdown report beside the paper's numbers. The budget is scaled down from the paper's 300 iterations "
+        "(see --iterations, --rollouts); the report states it.")
+    rp.add_argument("experiment", choices=EXPERIMENTS + ("all",))
+    rp.add_argument("--library", default=None, help="rectangle skill library (default: teach and learn one)")
+    rp.add_argument("--seeds", type=int, default=5, help="learning runs per case (seed, seed+1, ...)")
+    rp.add_argument("--seed", type=int, default=0, help="first seed")
+    rp.add_argument("--iterations", type=int, default=8, help="iterations per learning run (the paper: up to 300)")
+    rp.add_argument("--rollouts", type=int, default=5, help="exploration rollouts per iteration (+1 evaluation)")
+    rp.add_argument("--workers", type=int, default=2, help="worker processes for the rollouts")
+    rp.add_argument("--out", default=None, help="run directory (default runs/<experiment>-<timestamp>)")
+    rp.add_argument("--trials", type=int, default=20, help="fig10_11: trials per shape")
+    rp.add_argument("--shape-library", action="append", metavar="SHAPE=PATH",
+                    help="table3: initial skills of triangle/star (default: taught and learned in the run directory)")
+    rp.add_argument("--learning-config", default=None, help="learning YAML (default config/learning.yaml)")
+    rp.add_argument("--stop-tolerance", type=float, default=None,
+                    help="hole-search stop margin on the commanded tilt, rad (default the config's 0.001)")
+    rp.add_argument("--weight-tolerance", type=float, default=0.01, help="convergence: relative weight change")
+    rp.add_argument("--length-tolerance", type=int, default=2, help="convergence: |T change| in samples")
+    rp.add_argument("--target-tolerance", type=float, default=0.002, help="convergence: target change (state units)")
+    rp.add_argument("--patience", type=int, default=2, help="convergence: consecutive stable iterations")
+    rp.add_argument("--q-normalisation", choices=["mean", "hold"], default=None,
+                    help="PoWER's return scale (default the config's)")
+    rp.add_argument("--quiet", action="store_true")
+    rp.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    rp.set_defaults(func=cmd_reproduce)
+    _add_bench(sub)

@@ -1,0 +1,42 @@
+"""`peghole skills run --runner graph`: trials through the sim bridge and the skill-execution node
+(real processes, real time, loopback only, a leased domain), one per direction here. The CLI runs
+as its own process, as a user runs it; asserted: every trial ran to a result with a reason, the
+figures are consistent, and no process is left behind."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from peghole_learner.skills import learn_initial_skills
+from peghole_learner.skills_cli import teach_demonstrations
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def library(tmp_path_factory):
+    demos = teach_demonstrations("rect", 2, seed=6, quiet=True)
+    out = tmp_path_factory.mktemp("graphlib")
+    learn_initial_skills(demos, out, seed=0, self_reproductions=0)  # HMMs from the demonstrations
+    return out
+
+
+def test_trials_on_the_node_graph_report_every_result(library):
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    proc = subprocess.run([str(ROOT / ".venv" / "bin" / "peghole"), "skills", "run", "--library", str(library),
+                           "--trials", "4", "--seed", "11", "--runner", "graph", "--json", "--quiet"],
+                          capture_output=True, text=True, timeout=600, env=env, cwd=ROOT)
+    assert proc.returncode in (0, 1), proc.stderr[-3000:]
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert result["runner"] == "graph" and result["trials"] == 4
+    assert 0 <= result["successes"] <= 4 and len(result["failures"]) == 4 - result["successes"]
+    assert all(f["reason"] and f["reason"] != "done" for f in result["failures"])
+    assert set(result["per_direction"]) == {"30", "120", "210", "300"}
+    # Every node process ended (stopped by PID by the CLI itself).
+    leftover = subprocess.run(["pgrep", "-f", f"skill_executor.*{library}"], capture_output=True, text=True)
+    assert leftover.stdout.strip() == "", leftover.stdout
