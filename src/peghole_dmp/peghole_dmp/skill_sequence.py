@@ -320,6 +320,7 @@ class SkillSequence:
         self._end: tuple[bool, str, str] | None = None
         self._last_command: np.ndarray | None = None
         self._rotation_reference: np.ndarray | None = None
+        self._surface_height: float | None = None
         self._stage_start = 0.0
         self._contact: tuple[float, float] | None = None  # (t, sensor stamp) of the first contact
         self._goal_reached = False
@@ -445,6 +446,7 @@ class SkillSequence:
             n_steps = n_steps or skill.length
             if stage == STAGE_INSERTION and self._rotation_reference is not None:
                 kwargs["rotation_reference"] = self._rotation_reference
+                kwargs["surface_height"] = self._surface_height
             self.executor = SkillExecutor(stage, skill.dmp, s.tcp, n_steps=n_steps, goal=skill.target, config=cfg,
                                           **kwargs)
         self.stage = stage
@@ -507,7 +509,10 @@ class SkillSequence:
         elif self.stage == STAGE_HOLE_SEARCH:
             # As run_skill_pair: the insertion's rotation reference is the measured orientation at
             # the first sample of the hole search (the vertical peg).
-            self._rotation_reference = (flange_transform(q) @ self.settings.tcp)[:3, :3].copy()
+            T = flange_transform(q) @ self.settings.tcp
+            self._rotation_reference = T[:3, :3].copy()
+            # ... and the plate's height where the search met it (the insertion's in-hole regime).
+            self._surface_height = float(T[2, 3])
 
     def _on_stop_start(self, t: float, sensor_stamp: float, wrench, was_running: bool) -> None:
         ex = self.executor
