@@ -147,6 +147,13 @@ def bench_classifier(args: argparse.Namespace) -> dict:
     if args.window < 2 or args.samples < args.window:
         raise ValueError(f"need --window >= 2 and --samples >= --window, got {args.window} and {args.samples}")
     out = run(window=args.window, n_samples=args.samples, seed=args.seed, library=args.library)
+    if args.library:
+        # The timing stream is synthetic: its labels mean nothing to a learned library's skills
+        # (`peghole classify eval` measures classification on real reactions).
+        for key in ("familiar_rate", "unfamiliar_rate", "direction_accuracy", "n_familiar_windows",
+                    "n_unfamiliar_windows"):
+            out.pop(key, None)
+        out["note"] = "timing and exactness on a synthetic wrench stream; classification: peghole classify eval"
     if not args.json:
         print(f"online scorer: {out['per_sample_us']:.1f} us/sample for {out['n_models']} skills + TM at W={out['window']} "
               f"(hmmlearn rescoring {out['baseline_per_sample_us']:.0f} us: {out['speedup']:.0f}x); "

@@ -47,6 +47,15 @@ def _plot(episodes, out: Path) -> None:
     plt.close(fig)
 
 
+def _normal_scheduling() -> None:
+    """Back to SCHED_OTHER for every thread (the learning that follows is CPU-bound)."""
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            os.sched_setscheduler(int(tid), os.SCHED_OTHER, os.sched_param(0))
+        except OSError:
+            pass
+
+
 def run_demo(args: argparse.Namespace) -> dict:
     # Loopback only, on a domain id of our own, before rclpy is imported anywhere.
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
@@ -59,7 +68,16 @@ def run_demo(args: argparse.Namespace) -> dict:
     print("peghole demo: the simulated UR3 cell on the live ROS 2 node graph")
     print(f"  ROS_DOMAIN_ID={lease.domain_id}, discovery on loopback only; run directory {out}/")
     print("  starting the sim bridge (UR3 + FT300 + wrist camera on the UR driver's topics) ...")
-    bridge = start_node("sim_bridge", "sim_bridge", lease.domain_id, out / "logs", params_file="sim_bridge.yaml")
+    # SCHED_FIFO 10 for the bridge and the teaching hand (this process) while they run in real
+    # time, as `peghole demos record` does: other load on the machine would otherwise make the
+    # hand late (measured: a push timeout and a 97 N spike under two busy workers).
+    bridge = start_node("sim_bridge", "sim_bridge", lease.domain_id, out / "logs", params_file="sim_bridge.yaml",
+                        parameters={"realtime_priority": 10})
+    from peghole_sim_bridge.ros_processes import apply_realtime_priority
+
+    why_not = apply_realtime_priority(10)
+    if why_not:
+        print(f"  ({why_not})")
     episodes = []
     try:
         from peghole_sim_bridge.teacher_client import SUCCESS_CRITERION, SpinningNode, TeacherClient
@@ -86,6 +104,7 @@ def run_demo(args: argparse.Namespace) -> dict:
         code = bridge.stop()
         lease.release()
         clean_fastdds_shm()
+        _normal_scheduling()
     firsts = [next(e for e in episodes if e.shape == s) for s in SHAPES if any(e.shape == s for e in episodes)]
     _plot(firsts, out / "forces.png")
     import matplotlib.pyplot as plt
