@@ -117,3 +117,39 @@ def test_failed_rollouts_are_flagged(library):
         pytest.skip("the reversed search happened to find the hole from this start")
     assert out.info["verified"] is False and out.info["success"] is False
     assert np.all(out.rewards <= 1e-3) and np.all(out.rewards > 0.0)
+
+
+def _fake_run(returns, converged, initial=0.5, final=0.8):
+    history = [{"return_rows": r, "execution_steps": 100 - i, "success": True} for i, r in enumerate(returns)]
+    return {"history": history, "iterations_run": len(returns), "converged": converged,
+            "iterations_to_converge": len(returns) if converged else None,
+            "initial_eval": {"return": initial, "steps": 100.0, "success_rate": 1.0},
+            "final_eval": {"return": final, "steps": 90.0, "success_rate": 0.75}}
+
+
+def test_table_rows_follow_the_carry_forward_rule():
+    from peghole_learner.reproduce import _convergence, _value_at
+
+    done = _fake_run([0.5, 0.6, 0.7], converged=True)
+    assert _value_at(done, 1, "return") == (0.5, "initial")
+    assert _value_at(done, 2, "return") == (0.6, "run")
+    assert _value_at(done, 50, "return") == (0.8, "carried")
+    cut = _fake_run([0.5, 0.6], converged=False)
+    assert _value_at(cut, 300, "steps") == (90.0, "last run")
+    conv = _convergence([done, cut], budget=10)
+    assert conv["per_seed"] == [3, None] and conv["censored"] == 1 and conv["mean"] == 6.5
+
+
+def test_cli_registration():
+    import argparse
+
+    from peghole_learner import cli, reproduce
+
+    parser = cli.build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    if "reproduce" not in sub.choices:
+        reproduce.add_parser(sub)
+    args = parser.parse_args(["reproduce", "table2", "--seeds", "2", "--iterations", "3", "--json"])
+    assert args.func is reproduce.cmd_reproduce and args.seeds == 2 and args.iterations == 3
+    args = parser.parse_args(["bench", "rollouts", "--rollouts", "4", "--json"])
+    assert args.func is reproduce.cmd_bench_rollouts and args.rollouts == 4

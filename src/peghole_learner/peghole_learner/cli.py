@@ -138,6 +138,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     classify_eval.add_parser(sub)
 
+    # peghole reproduce ... and peghole bench rollouts (self-learning, paper Section 3.3)
+    from peghole_learner import reproduce
+
+    reproduce.add_parser(sub)
+
     # peghole graph up
     graph = sub.add_parser("graph", help="the live ROS 2 node graph")
     graphsub = graph.add_subparsers(dest="action", metavar="ACTION", required=True)

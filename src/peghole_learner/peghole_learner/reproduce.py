@@ -15,9 +15,10 @@ Figure 8's "ipower", Figure 9's "hmm_dmp" and Table 3's "improve rect") are run 
 invocation of ``reproduce all``.
 
 Budget. The paper runs up to 300 iterations; on this 2-core machine ``reproduce all --seeds 5``
-must fit in about an hour, so the defaults are ``--iterations 8 --rollouts 5`` (5 exploration
-rollouts + 1 noise-free evaluation per iteration; the paper's importance sampling pool of 10
-best rollouts is kept). Table 2's rows "iteration 50/150/300" are then reported at the last
+must fit in about an hour, so the defaults are ``--iterations 10 --rollouts 3`` (3 exploration
+rollouts + 1 noise-free evaluation per iteration, two rounds of two workers; the paper's
+importance sampling pool of 10 best rollouts of all iterations is kept), and the initial and
+final policy of every run are evaluated from ``--eval-starts 4`` fixed starts. Table 2's rows "iteration 50/150/300" are then reported at the last
 iteration run; every report states which (``carried`` = the run had converged, so the value
 is the converged one; ``last run`` = it had not, so the value is the last iteration run).
 """
@@ -59,22 +60,26 @@ PAPER_TABLE3 = {
 
 DEFINITIONS = """\
 - **Iteration** k (k = 0 is the initial skill, the paper's row "1"): one noise-free rollout of
-  Theta_k (its mean reward per step is the *expected return*, its 50 Hz rows of the learned
-  skill are the *execution time steps*, overrun push to the bottom included), then K
-  exploration rollouts of Theta_k, one PoWER update over the 10 best rollouts of all
-  iterations, then T (iPoWER: the return-weighted mean stop step T~ of those rollouts, never
-  longer) or T and X^g (gPoWER: the best rollout's argmax step) are updated.
+  Theta_k from one start (the per-iteration curves), then K exploration rollouts of Theta_k,
+  one PoWER update over the 10 best rollouts of all iterations, then T (iPoWER: the
+  return-weighted mean stop step T~ of those rollouts, never longer) or T and X^g (gPoWER:
+  the best rollout's argmax step) are updated.
+- **Expected return** of a policy (table rows, "final" values): its noise-free rollouts from
+  `eval_starts` starts fixed by the seed (the same starts for the initial and the final
+  policy and for every case of that seed), mean over the starts of the mean eq. 8 / eq. 9
+  reward per 50 Hz execution step after the start. A hole search that fails verification
+  keeps its rewards times 0.001 (the paper: zero). **Execution time steps**: the same
+  rollouts' 50 Hz steps of the learned skill (for the insertion including the push to the
+  bottom after T).
 - **Converged**: for `patience` consecutive iterations ||Omega_{k+1} - Omega_k||_F /
   ||Omega_k||_F <= `weight_tolerance`, |T_{k+1} - T_k| <= `length_tolerance` samples and
   ||X^g_{k+1} - X^g_k||_inf <= `target_tolerance`; a converged run stops, and later rows carry
-  its values forward. An iteration that collected no rollout (all failed) does not count as
-  stable. *Iterations to converge* = iterations run when the test first held; a
+  its final values forward. An iteration that collected no rollout (all failed) does not
+  count as stable. *Iterations to converge* = iterations run when the test first held; a
   run that did not converge within the budget is censored at the budget (shown as ">N" and
   counted as N in means, a lower bound).
 - **Success** of a rollout: the peg at full depth (hole depth - 0.5 mm) with no safety stop;
-  for a hole search, the library's insertion run after it verifies that the hole was found.
-- **Expected return** uses the reward of eq. 8 (hole search) or eq. 9 (insertion) per 50 Hz
-  sample, averaged over the samples of the rollout (PoWER's `q_normalisation`)."""
+  for a hole search, the library's insertion run after it verifies that the hole was found."""
 
 
 # ============================================================================ settings
@@ -83,8 +88,8 @@ class Settings:
     library: str
     seeds: int = 5
     seed: int = 0
-    iterations: int = 8
-    rollouts: int = 5
+    iterations: int = 10
+    rollouts: int = 3
     workers: int = 2
     out: str | None = None
     learning_yaml: str | None = None
@@ -95,11 +100,12 @@ class Settings:
     patience: int = 2
     q_normalisation: str | None = None
     trials: int = 20
+    eval_starts: int = 4
     shape_libraries: dict = field(default_factory=dict)
     quiet: bool = False
 
     def __post_init__(self):
-        for name in ("seeds", "iterations", "rollouts", "workers", "trials", "patience"):
+        for name in ("seeds", "iterations", "rollouts", "workers", "trials", "patience", "eval_starts"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"--{name} must be at least 1, got {getattr(self, name)}")
 
@@ -242,7 +248,11 @@ class Runner:
             ev = recorder.evals.get(m.iteration, {})
             row["execution_steps"] = ev.get("steps")
             row["success"] = ev.get("success")
+            row["return_rows"] = ev.get("return_rows")
             history.append(row)
+        stop = type(learner).stop_at_target
+        initial_eval = self.evaluate(spec, context, weights, target, length, stop)
+        final_eval = self.evaluate(spec, context, learner.weights_, learner.target_, learner.length_, stop)
         result = {
             "key": spec.key, "case": spec.case, "algorithm": spec.algorithm, "skill_id": spec.skill_id,
             "skill_type": spec.skill_type, "shape": spec.shape, "direction_deg": spec.direction_deg,
@@ -251,15 +261,38 @@ class Runner:
             "iterations_to_converge": learner.iteration_ if learner.converged_ else None,
             "initial_length": int(length), "final_length": int(learner.length_),
             "final_target": learner.target_.tolist(), "final_weights": learner.weights_.tolist(),
+            "initial_eval": initial_eval, "final_eval": final_eval,
             "history": history, "wall_s": round(time.perf_counter() - started, 1),
         }
         with self._lock:
             self.cache[spec.key] = result
         self.progress(f"{spec.case:40s} {spec.skill_id:20s} {spec.shape:8s} seed {spec.seed}: "
-                      f"{result['iterations_run']} it, J {history[0]['expected_return']:.3f} -> "
-                      f"{history[-1]['expected_return']:.3f}, steps {history[0]['execution_steps']} -> "
-                      f"{history[-1]['execution_steps']}, {result['wall_s']} s")
+                      f"{result['iterations_run']} it{' (converged)' if result['converged'] else ''}, J "
+                      f"{initial_eval['return']:.3f} -> {final_eval['return']:.3f}, steps {initial_eval['steps']:.0f} -> "
+                      f"{final_eval['steps']:.0f}, successes {initial_eval['successes']} -> {final_eval['successes']}, "
+                      f"T {length} -> {learner.length_}, {result['wall_s']} s")
         return result
+
+    def evaluate(self, spec: RunSpec, context: RolloutContext, weights, target, length: int,
+                 stop_at_target: bool) -> dict:
+        """The noise-free policy from ``eval_starts`` starts fixed by the run's seed (the same
+        starts for the initial and the final policy and for every case of that seed)."""
+        seeds = [int(np.random.SeedSequence([spec.seed, 0xE7A1, j]).generate_state(1, np.uint32)[0])
+                 for j in range(self.settings.eval_starts)]
+        requests = [RolloutRequest(weights=np.asarray(weights, dtype=float), exploration=None, length=int(length),
+                                   target=np.asarray(target, dtype=float), seed=s, stop_at_target=stop_at_target,
+                                   stop_tolerance=self.config.stop_tolerance, iteration=-1, index=j)
+                    for j, s in enumerate(seeds)]
+        outcomes = self.pool.map(CellRollout(context), requests)
+        infos = [o.info for o in outcomes]
+        return {"return": float(np.mean([i["return_rows"] for i in infos])),
+                "return_std": float(np.std([i["return_rows"] for i in infos])),
+                "return_learner": float(np.mean([i["return_samples"] for i in infos])),
+                "steps": float(np.mean([i.get("steps", 0) for i in infos])),
+                "dmp_samples": float(np.mean([o.n_steps for o in outcomes])),
+                "successes": f"{sum(bool(o.reached_target) for o in outcomes)}/{len(outcomes)}",
+                "success_rate": float(np.mean([bool(o.reached_target) for o in outcomes])),
+                "length": int(length), "starts": seeds}
 
     def run_many(self, specs: list[RunSpec]) -> list[dict]:
         """Run specs concurrently (dependencies, ``init`` naming another spec, run first)."""
@@ -290,13 +323,22 @@ class Runner:
 
 
 # ============================================================================ summaries
+_HISTORY_NAME = {"return": "return_rows", "steps": "execution_steps", "success_rate": "success"}
+
+
 def _value_at(result: dict, paper_iteration: int, name: str):
-    """Value at the paper's 1-based iteration: (value, source) with the carry-forward rule."""
-    hist = result["history"]
+    """Value (``return``, ``steps`` or ``success_rate``) at the paper's 1-based iteration, and
+    where it comes from: row 1 is the initial policy evaluated from ``eval_starts`` starts; a
+    row inside the run is that iteration's single noise-free evaluation; a row past the run is
+    the final policy evaluated from the same starts ("carried" if the run converged, else
+    "last run")."""
     k = paper_iteration - 1
-    if k < len(hist):
-        return hist[k][name], "run"
-    return hist[-1][name], ("carried" if result["converged"] else "last run")
+    if k == 0:
+        return result["initial_eval"][name], "initial"
+    if k < result["iterations_run"]:
+        value = result["history"][k][_HISTORY_NAME[name]]
+        return (float(bool(value)) if name == "success_rate" else value), "run"
+    return result["final_eval"][name], ("carried" if result["converged"] else "last run")
 
 
 def _stats(values) -> dict:
@@ -307,8 +349,13 @@ def _stats(values) -> dict:
 
 
 def _final(result: dict) -> dict:
-    last = result["history"][-1]
-    return {"return": last["expected_return"], "steps": last["execution_steps"], "success": last["success"]}
+    ev = result["final_eval"]
+    return {"return": ev["return"], "steps": ev["steps"], "success": ev["success_rate"]}
+
+
+def _initial(result: dict) -> dict:
+    ev = result["initial_eval"]
+    return {"return": ev["return"], "steps": ev["steps"], "success": ev["success_rate"]}
 
 
 def _convergence(results: list[dict], budget: int) -> dict:
@@ -347,7 +394,8 @@ def _iteration_rows(results: list[dict]) -> list[dict]:
             rows.append({"case": r["case"], "algorithm": r["algorithm"], "skill_id": r["skill_id"],
                          "skill_type": r["skill_type"], "shape": r["shape"], "direction_deg": r["direction_deg"],
                          "seed": r["seed"], "init": r["init"], "iteration": h["iteration"],
-                         "expected_return": h["expected_return"], "execution_steps": h["execution_steps"],
+                         "expected_return": h["expected_return"], "return_rows": h.get("return_rows"),
+                         "execution_steps": h["execution_steps"],
                          "dmp_samples": h["steps"], "length_T": h["length"], "success": h["success"],
                          "reached_target": h["reached_target"], "rollout_return_mean": h["rollout_return_mean"],
                          "rollout_return_max": h["rollout_return_max"], "n_collected": h["n_collected"],
@@ -379,8 +427,17 @@ def _band(ax, data: np.ndarray, color: str, label: str):
     x = np.arange(1, data.shape[1] + 1)
     mean = np.nanmean(data, axis=0)
     std = np.nanstd(data, axis=0)
-    ax.plot(x, mean, color=color, lw=2, label=label)
+    ax.plot(x, mean, color=color, lw=1.5, marker="o", ms=3, label=label)
     ax.fill_between(x, mean - std, mean + std, color=color, alpha=0.2)
+
+
+def _evals(ax, results: list[dict], name: str, color: str, budget: int):
+    """The initial (x = 1) and final (x = budget + 1) policies evaluated from several starts."""
+    for x, key in ((1, "initial_eval"), (budget + 1, "final_eval")):
+        v = np.array([r[key][name] for r in results], dtype=float)
+        if len(v):
+            ax.errorbar([x + (0.08 if key == "final_eval" else -0.08)], [v.mean()], yerr=[v.std()], color=color,
+                        marker="s", ms=6, mfc="white", capsize=3, lw=1)
 
 
 # ============================================================================ experiments
@@ -412,7 +469,7 @@ class Experiment:
                 f"{', '.join(f'{d:.0f}' for d in DIRECTIONS)} deg [i % 4]). Library `{s.library}`.", "",
                 "**Budget (scaled down from the paper's up to 300 iterations):** "
                 f"at most {s.iterations} iterations of {s.rollouts} exploration rollouts + 1 noise-free "
-                "evaluation each; the PoWER pool keeps the 10 best rollouts of all iterations as in the paper. "
+                f"evaluation each, initial and final policies evaluated from {s.eval_starts} starts; the PoWER pool keeps the 10 best rollouts of all iterations as in the paper. "
                 "Convergence test scaled with it (below). HMMs are not re-estimated after learning "
                 "(Algorithm 2/3 line 15 is available through `SelfLearner.finish`, not needed for these numbers; "
                 "skills are chosen by the staged direction, not by the classifier).", "",
@@ -464,26 +521,31 @@ class Table2(Experiment):
         summary = []
         report = self.header("Table 2: expected return and execution time steps with iPoWER")
         report += ["## Result", "", "| skill | paper iteration | paper return | paper steps | our return (mean +- sd) "
-                   "| our steps (mean +- sd) | success of the evaluations | value taken at |", "|---|---|---|---|---|---|---|---|"]
+                   "| our steps (mean +- sd) | success rate | value taken at |", "|---|---|---|---|---|---|---|---|"]
         for t in SKILL_TYPES:
             rs = [r for r in results if r["skill_type"] == t]
             out[t] = {}
             for p in TABLE2_ROWS:
-                ret = [_value_at(r, p, "expected_return") for r in rs]
-                steps = [_value_at(r, p, "execution_steps") for r in rs]
-                succ = [_value_at(r, p, "success")[0] for r in rs]
+                ret = [_value_at(r, p, "return") for r in rs]
+                steps = [_value_at(r, p, "steps") for r in rs]
+                succ = [_value_at(r, p, "success_rate")[0] for r in rs]
                 sr, ss = _stats([v for v, _ in ret]), _stats([v for v, _ in steps])
                 sources = sorted({src for _, src in ret})
-                taken = "iteration %d" % (p - 1) if sources == ["run"] else \
-                    f"{'/'.join(sources)} (iterations {sorted({len(r['history']) - 1 for r in rs})})"
+                if sources == ["initial"]:
+                    taken = f"initial policy, {self.settings.eval_starts} starts per seed"
+                elif sources == ["run"]:
+                    taken = f"iteration {p - 1}, 1 start per seed"
+                else:
+                    taken = (f"final policy ({'/'.join(sources)}; after {sorted({r['iterations_run'] for r in rs})} "
+                             f"iterations), {self.settings.eval_starts} starts per seed")
                 out[t][str(p)] = {"return_mean": sr["mean"], "return_std": sr["std"], "steps_mean": ss["mean"],
-                                  "steps_std": ss["std"], "successes": f"{sum(bool(x) for x in succ)}/{len(succ)}",
+                                  "steps_std": ss["std"], "success_rate": _stats(succ)["mean"],
                                   "taken_at": taken, "paper_return": PAPER_TABLE2[t][p][0],
                                   "paper_steps": PAPER_TABLE2[t][p][1]}
                 summary.append({"skill_type": t, "paper_iteration": p, **out[t][str(p)]})
                 report.append(f"| {t} | {p} | {PAPER_TABLE2[t][p][0]} | {PAPER_TABLE2[t][p][1]} | "
                               f"{_fmt(sr['mean'])} +- {_fmt(sr['std'])} | {_fmt(ss['mean'], 1)} +- {_fmt(ss['std'], 1)} | "
-                              f"{out[t][str(p)]['successes']} | {taken} |")
+                              f"{_fmt(out[t][str(p)]['success_rate'], 2)} | {taken} |")
             first, last = out[t]["1"], out[t]["300"]
             gain = None if first["return_mean"] is None or last["return_mean"] is None else \
                 last["return_mean"] - first["return_mean"]
@@ -511,8 +573,10 @@ class Table2(Experiment):
         fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
         for j, t in enumerate(SKILL_TYPES):
             rs = [r for r in results if r["skill_type"] == t]
-            _band(axes[0, j], _curves(rs, "expected_return", budget), "tab:red", "iPoWER")
+            _band(axes[0, j], _curves(rs, "return_rows", budget), "tab:red", "iPoWER (1 start per iteration)")
             _band(axes[1, j], _curves(rs, "execution_steps", budget), "tab:red", "iPoWER")
+            _evals(axes[0, j], rs, "return", "tab:red", budget)
+            _evals(axes[1, j], rs, "steps", "tab:red", budget)
             p = PAPER_TABLE2[t]
             axes[0, j].set_title(f"{t.replace('_', ' ')} (paper: {p[1][0]} -> {p[300][0]}, {p[1][1]} -> {p[300][1]} steps)",
                                  fontsize=9)
@@ -521,7 +585,8 @@ class Table2(Experiment):
             axes[1, j].set_xlabel("iteration")
             axes[0, j].grid(alpha=0.3)
             axes[1, j].grid(alpha=0.3)
-        fig.suptitle(f"iPoWER, mean +- sd over {self.settings.seeds} seeds", fontsize=10)
+        fig.suptitle(f"iPoWER, mean +- sd over {self.settings.seeds} seeds; squares: initial and final policy from "
+                     f"{self.settings.eval_starts} starts each", fontsize=9)
         fig.tight_layout()
         fig.savefig(self.out / "table2.png", dpi=110)
         plt.close(fig)
@@ -545,22 +610,22 @@ class Fig8(Experiment):
         report += ["The original PoWER here: the same update and pool, every rollout runs the full T_0 "
                    "(no stop signal), T never changes.", "", "## Result", "",
                    "| skill | algorithm | final return (mean +- sd) | final steps (mean +- sd) | initial return | "
-                   "initial steps | successes (final evaluations) |", "|---|---|---|---|---|---|---|"]
+                   "initial steps | final success rate |", "|---|---|---|---|---|---|---|"]
         for t in SKILL_TYPES:
             out[t] = {}
             for case in ("ipower", "power"):
                 rs = [r for r in results if r["skill_type"] == t and r["case"] == case]
                 fr = _stats([_final(r)["return"] for r in rs])
                 fs = _stats([_final(r)["steps"] for r in rs])
-                ir = _stats([r["history"][0]["expected_return"] for r in rs])
-                is_ = _stats([r["history"][0]["execution_steps"] for r in rs])
-                ok = sum(bool(_final(r)["success"]) for r in rs)
+                ir = _stats([_initial(r)["return"] for r in rs])
+                is_ = _stats([_initial(r)["steps"] for r in rs])
+                ok = _stats([_final(r)["success"] for r in rs])["mean"]
                 out[t][case] = {"final_return": fr["mean"], "final_return_std": fr["std"], "final_steps": fs["mean"],
                                 "final_steps_std": fs["std"], "initial_return": ir["mean"], "initial_steps": is_["mean"],
-                                "final_successes": f"{ok}/{len(rs)}"}
+                                "final_success_rate": ok}
                 summary.append({"skill_type": t, "algorithm": case, **out[t][case]})
                 report.append(f"| {t} | {case} | {_fmt(fr['mean'])} +- {_fmt(fr['std'])} | {_fmt(fs['mean'], 1)} +- "
-                              f"{_fmt(fs['std'], 1)} | {_fmt(ir['mean'])} | {_fmt(is_['mean'], 1)} | {ok}/{len(rs)} |")
+                              f"{_fmt(fs['std'], 1)} | {_fmt(ir['mean'])} | {_fmt(is_['mean'], 1)} | {_fmt(ok, 2)} |")
             a, b = out[t]["ipower"], out[t]["power"]
             out[t]["ipower_fewer_steps_at_equal_or_better_return"] = bool(
                 None not in (a["final_steps"], b["final_steps"], a["final_return"], b["final_return"])
@@ -583,8 +648,10 @@ class Fig8(Experiment):
         for j, t in enumerate(SKILL_TYPES):
             for case, color, label in (("ipower", "tab:red", "iPoWER"), ("power", "tab:blue", "PoWER")):
                 rs = [r for r in results if r["skill_type"] == t and r["case"] == case]
-                _band(axes[0, j], _curves(rs, "expected_return", budget), color, label)
+                _band(axes[0, j], _curves(rs, "return_rows", budget), color, label)
                 _band(axes[1, j], _curves(rs, "execution_steps", budget), color, label)
+                _evals(axes[0, j], rs, "return", color, budget)
+                _evals(axes[1, j], rs, "steps", color, budget)
             axes[0, j].set_title(f"({'ab'[j]}) {t.replace('_', ' ')}", fontsize=10)
             axes[0, j].set_ylabel("return")
             axes[1, j].set_ylabel("execution time steps")
@@ -640,7 +707,7 @@ class Fig9(Experiment):
                 conv = _convergence(rs, budget)
                 out[t][case] = {"final_return": fr["mean"], "final_return_std": fr["std"],
                                 "iterations_to_converge": conv["mean"], "iterations_to_converge_text": conv["text"],
-                                "initial_return": _stats([r["history"][0]["expected_return"] for r in rs])["mean"]}
+                                "initial_return": _stats([_initial(r)["return"] for r in rs])["mean"]}
                 summary.append({"skill_type": t, "case": case, **out[t][case]})
                 report.append(f"| {t} | {case} | {_fmt(fr['mean'])} +- {_fmt(fr['std'])} | {conv['text']} | "
                               f"{_fmt(out[t][case]['initial_return'])} |")
@@ -662,7 +729,8 @@ class Fig9(Experiment):
         for j, t in enumerate(SKILL_TYPES):
             for case, color, label in self.CASES:
                 rs = [r for r in results if r["skill_type"] == t and case_of(r) == case]
-                _band(axes[j], _curves(rs, "expected_return", budget), color, label)
+                _band(axes[j], _curves(rs, "return_rows", budget), color, label)
+                _evals(axes[j], rs, "return", color, budget)
             axes[j].set_title(t.replace("_", " "), fontsize=10)
             axes[j].set_xlabel("iteration")
             axes[j].set_ylabel("expected return")
@@ -700,10 +768,13 @@ class Table3(Experiment):
         return build_shape_library(shape, self.out / "libraries" / shape, self.settings.seed,
                                    progress=self.runner.progress)
 
+    def shape_libraries(self) -> dict:
+        return {s: self.shape_library(s) for s in ("triangle", "star")}
+
     def specs(self):
         lib = self.settings.library
         specs = []
-        libs = {s: self.shape_library(s) for s in ("triangle", "star")}
+        libs = self.shape_libraries()
         for i, seed, d in self.seeds():
             rect = self.ipower_spec("hole_search", i)
             specs.append(rect)
@@ -739,7 +810,7 @@ class Table3(Experiment):
             row = {"case": case, "iterations": conv["mean"], "iterations_std": conv["std"],
                    "censored": conv["censored"], "per_seed": conv["per_seed"], "paper_iterations": paper,
                    "final_return": _stats([_final(r)["return"] for r in rs])["mean"],
-                   "initial_return": _stats([r["history"][0]["expected_return"] for r in rs])["mean"]}
+                   "initial_return": _stats([_initial(r)["return"] for r in rs])["mean"]}
             rows.append(row)
             summary.append(row)
             report.append(f"| {case} | {paper} | {conv['text']} | {_fmt(row['final_return'])} | "
@@ -907,18 +978,30 @@ def reproduce(experiment: str, settings: Settings) -> dict:
     results = {}
     with RolloutPool(settings.workers) as pool:
         runner = Runner(settings, pool, progress)
+        exps = {name: EXPERIMENT_CLASSES[name](runner, out / name if experiment == "all" else out) for name in names}
+        if experiment == "all":
+            # The learning runs of table2, fig8, fig9 and table3 go into the pool together (the
+            # workers never wait for the slowest run of one experiment), and table3's shape
+            # libraries are built meanwhile in a thread of this process.
+            t0 = time.perf_counter()
+            progress("--- shared learning runs of table2, fig8, fig9, table3")
+            with ThreadPoolExecutor(1) as ex:
+                libraries = ex.submit(exps["table3"].shape_libraries)
+                runner.run_many(exps["table2"].specs() + exps["fig8"].specs() + exps["fig9"].specs())
+                libraries.result()
+            runner.run_many(exps["table3"].specs())
+            progress(f"shared runs done in {time.perf_counter() - t0:.0f} s")
         for name in names:
             t0 = time.perf_counter()
             progress(f"--- {name}")
-            exp = EXPERIMENT_CLASSES[name](runner, out / name if experiment == "all" else out)
-            results[name] = exp.run()
+            results[name] = exps[name].run()
             results[name]["wall_time_s"] = round(time.perf_counter() - t0, 1)
     wall = round(time.perf_counter() - started, 1)
     if experiment == "all":
         lines = ["# Reproduction of the paper's Section 3.3 (all experiments)", "",
                  f"Wall time {wall} s on {settings.workers} workers; seeds {settings.seeds}.", ""]
         for name in names:
-            lines.append(f"- [{name}]({name}/report.md): {results[name]['wall_time_s']} s")
+            lines.append(f"- [{name}]({name}/report.md): {results[name]['wall_time_s']} s after the shared runs")
         (out / "report.md").write_text("\n".join(lines) + "\n")
         result = {"experiment": "all", "run_dir": str(out), **results, "wall_time_s": wall}
         (out / "result.json").write_text(json.dumps(result, indent=1, default=str))
@@ -996,6 +1079,7 @@ def _settings_from_args(args) -> Settings:
                     stop_tolerance=args.stop_tolerance, weight_tolerance=args.weight_tolerance,
                     length_tolerance=args.length_tolerance, target_tolerance=args.target_tolerance,
                     patience=args.patience, q_normalisation=args.q_normalisation, trials=args.trials,
+                    eval_starts=args.eval_starts,
                     shape_libraries=shape_libraries, quiet=args.quiet)
 
 
@@ -1077,11 +1161,13 @@ def add_parser(sub) -> None:
     rp.add_argument("--library", default=None, help="rectangle skill library (default: teach and learn one)")
     rp.add_argument("--seeds", type=int, default=5, help="learning runs per case (seed, seed+1, ...)")
     rp.add_argument("--seed", type=int, default=0, help="first seed")
-    rp.add_argument("--iterations", type=int, default=8, help="iterations per learning run (the paper: up to 300)")
-    rp.add_argument("--rollouts", type=int, default=5, help="exploration rollouts per iteration (+1 evaluation)")
+    rp.add_argument("--iterations", type=int, default=10, help="iterations per learning run (the paper: up to 300)")
+    rp.add_argument("--rollouts", type=int, default=3, help="exploration rollouts per iteration (+1 evaluation)")
     rp.add_argument("--workers", type=int, default=2, help="worker processes for the rollouts")
     rp.add_argument("--out", default=None, help="run directory (default runs/<experiment>-<timestamp>)")
     rp.add_argument("--trials", type=int, default=20, help="fig10_11: trials per shape")
+    rp.add_argument("--eval-starts", type=int, default=4,
+                    help="starts from which the initial and the final policy of every run are evaluated")
     rp.add_argument("--shape-library", action="append", metavar="SHAPE=PATH",
                     help="table3: initial skills of triangle/star (default: taught and learned in the run directory)")
     rp.add_argument("--learning-config", default=None, help="learning YAML (default config/learning.yaml)")

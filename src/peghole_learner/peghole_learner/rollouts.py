@@ -45,7 +45,9 @@ outcome never has more than T samples: Algorithm 2 line 7, T~ = T_k when the tar
 at or after T_k). ``activations`` and ``states`` are the DMP rollout's (the set-point X(t_k);
 gPoWER's new target is a set-point). ``info`` carries the diagnostics the reports use:
 ``steps`` (50 Hz execution rows of the learned skill, overrun included, the paper's "execution
-time steps"), ``dmp_samples``, ``success`` (the whole pair inserted), ``status``, ``reason``.
+time steps"), ``dmp_samples``, ``success`` (the whole pair inserted), ``status``, ``reason``,
+``return_rows`` (mean reward per execution row after the start) and ``return_samples`` (the
+same per DMP sample: the learner's return with ``q_normalisation: mean``).
 
 A context is a small frozen dataclass (paths and names, no arrays), so the callable pickles in
 a few hundred bytes; each worker process builds one :class:`~peghole_sim_bridge.cell.Cell` and
@@ -220,6 +222,8 @@ def _per_sample(values: np.ndarray, index: np.ndarray, n_samples: int) -> np.nda
 
 def _empty_outcome(dmp, request: RolloutRequest, floor: float, info: dict) -> RolloutOutcome:
     """Two samples at the start with the floor reward: the skill never ran (no contact...)."""
+    info.setdefault("return_rows", floor)
+    info.setdefault("return_samples", floor)
     phase = np.array([1.0, 1.0])
     start = np.asarray(request.target, dtype=float) * 0.0
     return RolloutOutcome(rewards=np.full(2, floor), activations=dmp.basis_activations(phase),
@@ -231,6 +235,11 @@ def _skill_outcome(result, rewards_rows: np.ndarray, request: RolloutRequest, re
     rollout = result.rollout
     n = min(rollout.n_steps, request.length)
     rewards = _per_sample(rewards_rows, result.log.dmp_index, n) * factor
+    # Mean reward per 50 Hz execution row after the start (overrun rows count one each): the
+    # reports' expected return; the learner's own return is the same mean over DMP samples.
+    info["return_rows"] = float(np.mean(rewards_rows[1:]) * factor) if len(rewards_rows) > 1 else float(
+        rewards_rows[0] * factor)
+    info["return_samples"] = float(np.mean(rewards[1:]))
     # Reactions per DMP sample (the HMM's input), the last row of each sample.
     index = np.clip(result.log.dmp_index, 0, n - 1)
     last_row = np.zeros(n, dtype=int)
