@@ -35,8 +35,8 @@ skill_executor:
     tcp_xyz_m: [0.0, 0.0, 0.2175]
 
     # Stale input: stop through ruckig when no message arrived for this long (s).
-    wrench_timeout_s: 0.05            # no wrench for this long: stop ("stale_wrench")
-    joint_state_timeout_s: 0.05       # no joint state: stop ("stale_joint_states")
+    wrench_timeout_s: 0.1             # no wrench for this long: stop ("stale_wrench"); as the bridge's command watchdog
+    joint_state_timeout_s: 0.1        # no joint state: stop ("stale_joint_states")
 
     # Goal "auto": press on the plate dwell_s after first contact, then take the newest
     # classification stamped at least dwell_s after the contact (best hole_search skill with an

@@ -113,6 +113,8 @@ class Graph:
                                        start_azimuth=math.radians(direction_deg), start_radius=START_RADIUS_M)
         response = self.client.call(self.reset_client, request, timeout=10.0)
         assert response.success, response.message
+        # Rejections are counted per test (one test's bad command must not fail every later one).
+        self.rejected_before = int(self.status("sim_bridge")["commands_rejected"])
         done = time.time_ns()  # the reset completed before its response: later stamps are of the new episode
         self.tcp.wait_for(lambda m: _stamp_ns(m) > done, timeout=5.0, what="TCP pose after the reset")
 
@@ -195,7 +197,7 @@ class Graph:
         assert node2["setpoints"] == node1["setpoints"], "setpoints published after the goal ended"
         assert bridge2["commands_accepted"] == bridge1["commands_accepted"], "the bridge still gets commands"
         assert bridge2["mode"] == "hold", bridge2["mode"]
-        assert int(bridge2["commands_rejected"]) == 0
+        assert int(bridge2["commands_rejected"]) == getattr(self, "rejected_before", 0), "the bridge rejected commands"
         node2["dropped"] = int(node2["setpoints"]) - int(bridge2["commands_accepted"])
         return node2
 
@@ -358,9 +360,9 @@ def test_frozen_sensor_streams_stop_the_command_stream(graph):
     reason = wrapped.result.reason
     assert wrapped.status == GoalStatus.STATUS_ABORTED
     assert reason.startswith(("stale_joint_states", "stale_wrench")), reason
-    # Detected within the 50 ms timeout (+ a tick), the goal over soon after (a blind ruckig stop).
+    # Detected within the 100 ms timeout (+ a tick), the goal over soon after (a blind ruckig stop).
     event = [e for e in graph.stop_events(t0) if e["reason"].startswith("stale")][0]
-    assert (event["first_stop_setpoint_wall"] * 1e9 - t_freeze) * 1e-9 < 0.05 + 0.02
+    assert (event["first_stop_setpoint_wall"] * 1e9 - t_freeze) * 1e-9 < 0.1 + 0.02
     assert (t_result - t_freeze) * 1e-9 < 1.5
     # The bridge runs again and holds the arm still (its watchdog: the stream stopped).
     resumed = time.time_ns()
