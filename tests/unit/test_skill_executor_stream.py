@@ -74,10 +74,10 @@ def test_settings_are_the_skills_execution_settings_except_the_approach():
         else:
             assert a == b, f"{f.name}: {a!r} (skill_executor.yaml) vs {b!r} (execution_config)"
     for f in fields(type(ours.safety)):
-        if f.name not in ("wrench_timeout", "joint_state_timeout"):  # receive-time watchdog: 50 ms
+        if f.name not in ("wrench_timeout", "joint_state_timeout"):  # receive-time watchdog: 100 ms
             assert getattr(ours.safety, f.name) == getattr(theirs.safety, f.name), f"safety.{f.name}"
     assert ours.approach_speed > theirs.approach_speed and ours.approach_timeout > theirs.approach_timeout
-    assert ours.safety.wrench_timeout == 0.05 and ours.safety.joint_state_timeout == 0.05
+    assert ours.safety.wrench_timeout == 0.1 and ours.safety.joint_state_timeout == 0.1
     assert np.allclose(settings.tcp, cell_module.Cell().tcp_transform)
 
 
