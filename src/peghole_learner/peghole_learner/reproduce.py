@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import hashlib
 import json
 import math
 import os
@@ -196,7 +197,7 @@ class Runner:
     so both workers stay busy while one run waits for its slowest rollout.
     """
 
-    def __init__(self, settings: Settings, pool: RolloutPool, progress=None):
+    def __init__(self, settings: Settings, pool: RolloutPool, progress=None, cache_dir: str | Path | None = None):
         self.settings = settings
         self.pool = pool
         self.config = settings.learner_config()
@@ -204,6 +205,31 @@ class Runner:
         self._libraries: dict = {}
         self._lock = threading.Lock()
         self.progress = progress or (lambda msg: None)
+        # Every finished run is written here (atomically) and read back on the next start with
+        # the same settings: an interrupted reproduction resumes where it stopped.
+        self.cache_dir = Path(cache_dir) if cache_dir is not None else None
+        self.fingerprint = hashlib.sha256(json.dumps(
+            {"learner": self.config.to_dict(), "iterations": settings.iterations, "eval_starts": settings.eval_starts,
+             "learning_yaml": settings.learning_yaml}, sort_keys=True, default=str).encode()).hexdigest()[:16]
+        if self.cache_dir is not None and self.cache_dir.is_dir():
+            for path in sorted(self.cache_dir.glob("*.json")):
+                try:
+                    doc = json.loads(path.read_text())
+                except (OSError, json.JSONDecodeError):
+                    continue
+                if doc.get("fingerprint") == self.fingerprint and "key" in doc:
+                    self.cache[doc["key"]] = doc
+            if self.cache:
+                self.progress(f"resuming: {len(self.cache)} finished runs read from {self.cache_dir}")
+
+    def _store(self, result: dict) -> None:
+        if self.cache_dir is None:
+            return
+        from peghole_learner.self_learning import _atomic_write_bytes
+
+        self.cache_dir.mkdir(parents=True, exist_ok=True)
+        name = hashlib.sha256(result["key"].encode()).hexdigest()[:20] + ".json"
+        _atomic_write_bytes(self.cache_dir / name, json.dumps(result, default=str).encode())
 
     def library(self, path: str):
         from peghole_learner.library import SkillLibrary
@@ -263,9 +289,11 @@ class Runner:
             "final_target": learner.target_.tolist(), "final_weights": learner.weights_.tolist(),
             "initial_eval": initial_eval, "final_eval": final_eval,
             "history": history, "wall_s": round(time.perf_counter() - started, 1),
+            "fingerprint": self.fingerprint,
         }
         with self._lock:
             self.cache[spec.key] = result
+            self._store(result)
         self.progress(f"{spec.case:40s} {spec.skill_id:20s} {spec.shape:8s} seed {spec.seed}: "
                       f"{result['iterations_run']} it{' (converged)' if result['converged'] else ''}, J "
                       f"{initial_eval['return']:.3f} -> {final_eval['return']:.3f}, steps {initial_eval['steps']:.0f} -> "
@@ -484,7 +512,7 @@ class Experiment:
                runs: list[dict] | None = None) -> dict:
         _write_csv(self.out / "iterations.csv", rows)
         if runs:
-            slim = [{k: v for k, v in r.items() if k != "final_weights"} for r in runs]
+            slim = [{k: v for k, v in r.items() if k not in ("final_weights", "fingerprint")} for r in runs]
             (self.out / "runs.json").write_text(json.dumps(slim, indent=1, default=str))
         _write_csv(self.out / "summary.csv", summary)
         result = {"experiment": self.name, "run_dir": str(self.out), **result}
@@ -977,7 +1005,7 @@ def reproduce(experiment: str, settings: Settings) -> dict:
     names = EXPERIMENTS if experiment == "all" else (experiment,)
     results = {}
     with RolloutPool(settings.workers) as pool:
-        runner = Runner(settings, pool, progress)
+        runner = Runner(settings, pool, progress, cache_dir=out / "cache")
         exps = {name: EXPERIMENT_CLASSES[name](runner, out / name if experiment == "all" else out) for name in names}
         if experiment == "all":
             # The learning runs of table2, fig8, fig9 and table3 go into the pool together (the
@@ -1164,7 +1192,8 @@ def add_parser(sub) -> None:
     rp.add_argument("--iterations", type=int, default=10, help="iterations per learning run (the paper: up to 300)")
     rp.add_argument("--rollouts", type=int, default=3, help="exploration rollouts per iteration (+1 evaluation)")
     rp.add_argument("--workers", type=int, default=2, help="worker processes for the rollouts")
-    rp.add_argument("--out", default=None, help="run directory (default runs/<experiment>-<timestamp>)")
+    rp.add_argument("--out", default=None, help="run directory (default runs/<experiment>-<timestamp>); the same "
+                    "--out again resumes an interrupted run (finished learning runs are kept in OUT/cache)")
     rp.add_argument("--trials", type=int, default=20, help="fig10_11: trials per shape")
     rp.add_argument("--eval-starts", type=int, default=4,
                     help="starts from which the initial and the final policy of every run are evaluated")
