@@ -210,7 +210,7 @@ class Runner:
         self.cache_dir = Path(cache_dir) if cache_dir is not None else None
         self.fingerprint = hashlib.sha256(json.dumps(
             {"learner": self.config.to_dict(), "iterations": settings.iterations, "eval_starts": settings.eval_starts,
-             "learning_yaml": settings.learning_yaml}, sort_keys=True, default=str).encode()).hexdigest()[:16]
+             "learning_yaml": settings.learning_yaml, "format": 2}, sort_keys=True, default=str).encode()).hexdigest()[:16]
         if self.cache_dir is not None and self.cache_dir.is_dir():
             for path in sorted(self.cache_dir.glob("*.json")):
                 try:
@@ -313,7 +313,12 @@ class Runner:
                     for j, s in enumerate(seeds)]
         outcomes = self.pool.map(CellRollout(context), requests)
         infos = [o.info for o in outcomes]
+        ok_steps = [i.get("steps", 0) for i, o in zip(infos, outcomes) if o.reached_target]
         return {"return": float(np.mean([i["return_rows"] for i in infos])),
+                "steps_success": float(np.mean(ok_steps)) if ok_steps else None,
+                "per_start": [{"seed": i.get("seed"), "success": bool(o.reached_target), "steps": i.get("steps"),
+                               "return": i.get("return_rows"), "status": i.get("status"),
+                               "reason": str(i.get("reason", ""))[:120]} for i, o in zip(infos, outcomes)],
                 "return_std": float(np.std([i["return_rows"] for i in infos])),
                 "return_learner": float(np.mean([i["return_samples"] for i in infos])),
                 "steps": float(np.mean([i.get("steps", 0) for i in infos])),
@@ -362,11 +367,14 @@ def _value_at(result: dict, paper_iteration: int, name: str):
     "last run")."""
     k = paper_iteration - 1
     if k == 0:
-        return result["initial_eval"][name], "initial"
+        return result["initial_eval"].get(name), "initial"
     if k < result["iterations_run"]:
-        value = result["history"][k][_HISTORY_NAME[name]]
+        h = result["history"][k]
+        if name == "steps_success":
+            return (h["execution_steps"] if h["success"] else None), "run"
+        value = h[_HISTORY_NAME[name]]
         return (float(bool(value)) if name == "success_rate" else value), "run"
-    return result["final_eval"][name], ("carried" if result["converged"] else "last run")
+    return result["final_eval"].get(name), ("carried" if result["converged"] else "last run")
 
 
 def _stats(values) -> dict:
@@ -549,13 +557,15 @@ class Table2(Experiment):
         summary = []
         report = self.header("Table 2: expected return and execution time steps with iPoWER")
         report += ["## Result", "", "| skill | paper iteration | paper return | paper steps | our return (mean +- sd) "
-                   "| our steps (mean +- sd) | success rate | value taken at |", "|---|---|---|---|---|---|---|---|"]
+                   "| our steps (mean +- sd) | our steps, successful rollouts | success rate | value taken at |",
+                   "|---|---|---|---|---|---|---|---|---|"]
         for t in SKILL_TYPES:
             rs = [r for r in results if r["skill_type"] == t]
             out[t] = {}
             for p in TABLE2_ROWS:
                 ret = [_value_at(r, p, "return") for r in rs]
                 steps = [_value_at(r, p, "steps") for r in rs]
+                ok_steps = _stats([_value_at(r, p, "steps_success")[0] for r in rs])
                 succ = [_value_at(r, p, "success_rate")[0] for r in rs]
                 sr, ss = _stats([v for v, _ in ret]), _stats([v for v, _ in steps])
                 sources = sorted({src for _, src in ret})
@@ -567,12 +577,14 @@ class Table2(Experiment):
                     taken = (f"final policy ({'/'.join(sources)}; after {sorted({r['iterations_run'] for r in rs})} "
                              f"iterations), {self.settings.eval_starts} starts per seed")
                 out[t][str(p)] = {"return_mean": sr["mean"], "return_std": sr["std"], "steps_mean": ss["mean"],
-                                  "steps_std": ss["std"], "success_rate": _stats(succ)["mean"],
+                                  "steps_std": ss["std"], "steps_success_mean": ok_steps["mean"],
+                                  "steps_success_std": ok_steps["std"], "success_rate": _stats(succ)["mean"],
                                   "taken_at": taken, "paper_return": PAPER_TABLE2[t][p][0],
                                   "paper_steps": PAPER_TABLE2[t][p][1]}
                 summary.append({"skill_type": t, "paper_iteration": p, **out[t][str(p)]})
                 report.append(f"| {t} | {p} | {PAPER_TABLE2[t][p][0]} | {PAPER_TABLE2[t][p][1]} | "
                               f"{_fmt(sr['mean'])} +- {_fmt(sr['std'])} | {_fmt(ss['mean'], 1)} +- {_fmt(ss['std'], 1)} | "
+                              f"{_fmt(ok_steps['mean'], 1)} +- {_fmt(ok_steps['std'], 1)} | "
                               f"{_fmt(out[t][str(p)]['success_rate'], 2)} | {taken} |")
             first, last = out[t]["1"], out[t]["300"]
             gain = None if first["return_mean"] is None or last["return_mean"] is None else \
@@ -637,32 +649,37 @@ class Fig8(Experiment):
         report = self.header("Figure 8: iPoWER against the original PoWER (fixed T)")
         report += ["The original PoWER here: the same update and pool, every rollout runs the full T_0 "
                    "(no stop signal), T never changes.", "", "## Result", "",
-                   "| skill | algorithm | final return (mean +- sd) | final steps (mean +- sd) | initial return | "
-                   "initial steps | final success rate |", "|---|---|---|---|---|---|---|"]
+                   "| skill | algorithm | final return (mean +- sd) | final steps (mean +- sd) | final steps, successful "
+                   "rollouts | initial return | initial steps | final success rate |", "|---|---|---|---|---|---|---|---|"]
         for t in SKILL_TYPES:
             out[t] = {}
             for case in ("ipower", "power"):
                 rs = [r for r in results if r["skill_type"] == t and r["case"] == case]
                 fr = _stats([_final(r)["return"] for r in rs])
                 fs = _stats([_final(r)["steps"] for r in rs])
+                fss = _stats([r["final_eval"].get("steps_success") for r in rs])
                 ir = _stats([_initial(r)["return"] for r in rs])
                 is_ = _stats([_initial(r)["steps"] for r in rs])
                 ok = _stats([_final(r)["success"] for r in rs])["mean"]
                 out[t][case] = {"final_return": fr["mean"], "final_return_std": fr["std"], "final_steps": fs["mean"],
-                                "final_steps_std": fs["std"], "initial_return": ir["mean"], "initial_steps": is_["mean"],
+                                "final_steps_std": fs["std"], "final_steps_successful": fss["mean"], "initial_return": ir["mean"], "initial_steps": is_["mean"],
                                 "final_success_rate": ok}
                 summary.append({"skill_type": t, "algorithm": case, **out[t][case]})
                 report.append(f"| {t} | {case} | {_fmt(fr['mean'])} +- {_fmt(fr['std'])} | {_fmt(fs['mean'], 1)} +- "
-                              f"{_fmt(fs['std'], 1)} | {_fmt(ir['mean'])} | {_fmt(is_['mean'], 1)} | {_fmt(ok, 2)} |")
+                              f"{_fmt(fs['std'], 1)} | {_fmt(fss['mean'], 1)} | {_fmt(ir['mean'])} | {_fmt(is_['mean'], 1)} | {_fmt(ok, 2)} |")
             a, b = out[t]["ipower"], out[t]["power"]
+            # Steps of successful rollouts when both have some (failures run to the horizon).
+            key = "final_steps_successful" if None not in (a["final_steps_successful"], b["final_steps_successful"]) \
+                else "final_steps"
             out[t]["ipower_fewer_steps_at_equal_or_better_return"] = bool(
-                None not in (a["final_steps"], b["final_steps"], a["final_return"], b["final_return"])
-                and a["final_steps"] < b["final_steps"] and a["final_return"] >= b["final_return"] - 1e-9)
+                None not in (a[key], b[key], a["final_return"], b["final_return"])
+                and a[key] < b[key] and a["final_return"] >= b["final_return"] - 1e-9)
         # Top-level keys the issue asks for: ipower / power with final_return and final_steps (both skills pooled).
         for case in ("ipower", "power"):
             rs = [r for r in results if r["case"] == case]
             out[case] = {"final_return": _stats([_final(r)["return"] for r in rs])["mean"],
-                         "final_steps": _stats([_final(r)["steps"] for r in rs])["mean"]}
+                         "final_steps": _stats([_final(r)["steps"] for r in rs])["mean"],
+                         "final_steps_successful": _stats([r["final_eval"].get("steps_success") for r in rs])["mean"]}
         report += ["", f"Both skills pooled: ipower {out['ipower']}, power {out['power']}.",
                    "Paper (Figure 8): iPoWER needs fewer execution time steps at similar returns.", "",
                    "![Figure 8](fig8.png)"]
