@@ -56,3 +56,7 @@ self_learning:                  # iPoWER / gPoWER (peghole_learner.self_learning
   failure_policy: discard       # iPoWER: rollouts that miss the target are discarded (Alg. 2 line 9)
   min_length: 5                 # T never below 5 samples (0.1 s at 50 Hz)
   max_length_factor: 4.0        # gPoWER grows T by eps_T in [1, T/4]: cap at 4 T_0
+  evaluate_every: 1             # the noise-free evaluation rollout every n iterations (and at k = 0)
+  length_update: pool           # iPoWER T_{k+1}: "iteration" = this iteration's T~ (Algorithm 2 line 16
+                                # as printed; with K = 1 the rollout's own stop step), "pool" = the
+                                # return-weighted T~ of the best rollouts of all iterations (smoother)

@@ -80,3 +80,34 @@ def test_classify_eval_figures_are_fractions(learned):
     assert 0.0 <= result["direction_accuracy"] <= 1.0 and 0.0 <= result["familiar_rate"] <= 1.0
     assert result["unfamiliar_rate"] is None
     assert all(r["latency_samples"] >= 0 for r in result["rows"])
+
+
+def test_demo_self_learning_part_classifies_learns_and_versions_the_library(learned, tmp_path):
+    # The last part of `peghole demo` on this library, with tiny budgets: it must classify the
+    # two reactions, run Algorithm 1 twice, and save each change as a new library version.
+    import shutil
+
+    from peghole_learner.demo_learning import classify_reaction, self_learning_part
+
+    _demos, out, _report = learned
+    lib_dir = tmp_path / "lib"
+    shutil.copytree(out, lib_dir)
+    version = SkillLibrary.load(lib_dir).version
+    lines: list = []
+    result = self_learning_part(lib_dir, seed=3, lines=lines, say=lambda _msg: None, improve_iterations=2,
+                                generalise_iterations=2, trials=1)
+    library = SkillLibrary.load(lib_dir)
+    assert library.version == version + 2
+    for case in ("rect", "star"):
+        r = result[case]
+        assert r["classification"]["decision"] in ("familiar", "unfamiliar")
+        assert r["learning"]["process"] == ("improve" if r["classification"]["decision"] == "familiar" else "generalise")
+        assert r["learning"]["skill"] in library.skills
+        assert r["learning"]["iterations"] == 2
+        for phase in ("before", "after"):
+            # A failed run of this tiny library's skills scores ~0 (eq. 8 terms near their floor).
+            assert r[phase]["trials"] == 1 and 0.0 <= r[phase]["return"] <= 1.0
+            assert r[phase]["successes"] in (0, 1) and r[phase]["steps"] > 0
+    assert any(line.startswith("| rect |") for line in lines) and any(line.startswith("| star |") for line in lines)
+    with pytest.raises(ValueError, match="no wrench sample"):
+        classify_reaction(library, np.full((5, 6), np.nan))

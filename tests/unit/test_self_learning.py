@@ -123,6 +123,54 @@ def test_ipower_shortens_the_length_when_the_target_is_reached_early():
     assert history[-1].expected_return > history[0].expected_return
 
 
+def test_ipower_length_update_iteration_follows_this_iterations_stop_steps():
+    # Algorithm 2 line 16, T_{k+1} = T~: with one rollout per iteration T jumps to where that
+    # rollout stopped, faster than the pool's return-weighted mean over all iterations.
+    def run(update):
+        config = LearnerConfig(sigma0=0.3, sigma0_scale="absolute", rollouts_per_iteration=1,
+                               length_update=update, patience=1000)
+        learner = IPoWER(speed_fn, np.full((1, 6), 0.9), [1.0], 60, seed=0, config=config)
+        history = learner.run(15)
+        return learner, history
+
+    fast, history = run("iteration")
+    slow, _ = run("pool")
+    lengths = [m.length for m in history]
+    assert all(b <= a for a, b in zip(lengths, lengths[1:]))
+    assert fast.length_ < slow.length_
+    # every change of T is the stop step of that iteration's collected rollout
+    for m, nxt in zip(history, history[1:]):
+        if m.n_collected:
+            assert nxt.length == max(5, min(m.length, int(m.rollout_steps_mean)))
+        else:
+            assert nxt.length == m.length
+
+
+def test_evaluate_every_skips_the_noise_free_rollout_but_not_the_learning():
+    calls = []
+
+    def counting(request):
+        calls.append(request.index)
+        return speed_fn(request)
+
+    config = LearnerConfig(sigma0=0.3, sigma0_scale="absolute", rollouts_per_iteration=2, evaluate_every=3,
+                           patience=1000)
+    learner = IPoWER(counting, np.full((1, 6), 0.9), [1.0], 60, seed=0, config=config)
+    history = learner.run(7)
+    assert calls.count(0) == 3  # iterations 0, 3, 6
+    assert [m.expected_return is not None for m in history] == [True, False, False, True, False, False, True]
+    reference = IPoWER(speed_fn, np.full((1, 6), 0.9), [1.0], 60, seed=0,
+                       config=LearnerConfig(sigma0=0.3, sigma0_scale="absolute", rollouts_per_iteration=2,
+                                            patience=1000))
+    reference.run(7)
+    np.testing.assert_array_equal(learner.weights_, reference.weights_)  # same seeds, same learning
+    assert learner.length_ == reference.length_
+    with pytest.raises(ValueError, match="evaluate_every"):
+        LearnerConfig(evaluate_every=0)
+    with pytest.raises(ValueError, match="length_update"):
+        LearnerConfig(length_update="best")
+
+
 def test_ipower_discards_rollouts_that_miss_the_target():
     config = LearnerConfig(sigma0=0.01, sigma0_scale="absolute")
     learner = IPoWER(speed_fn, np.full((1, 6), 0.1), [1.0], 20, seed=0, config=config)  # far too slow
@@ -321,3 +369,10 @@ def test_algorithm1_improves_or_adds_a_skill(tmp_path):
     assert (tmp_path / "ckpt" / "state.json").exists()
     library.save()
     assert sorted(SkillLibrary.load(tmp_path / "lib").skills) == ["hs30", "hs30_g1"]
+
+    # The classifier's own decision (floor, hysteresis) overrides the plain TM test.
+    from peghole_learner.self_learning import Decision
+
+    forced = Decision(process="generalise", skill_id="hs30", log_likelihood=-5.0, threshold_log_likelihood=-6.0)
+    result = algorithm1(library, {"hs30": -5.0}, -6.0, _search_fn, seed=1, config=config, decision=forced)
+    assert result.decision is forced and result.skill.skill_id == "hs30_g2"

@@ -165,6 +165,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--skills", type=int, default=4, metavar="N",
                       help="then learn the robot's skills from N demonstrations per direction and run them "
                       "in process and on the node graph (0: teaching only)")
+    demo.add_argument("--no-self-learning", dest="self_learning", action="store_false",
+                      help="skip the last part (improve a rectangle skill, generalise to the star peg)")
     demo.set_defaults(func=commands.demo)
     return parser
 

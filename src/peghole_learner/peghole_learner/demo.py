@@ -1,9 +1,11 @@
-"""``peghole demo`` (what ``make demo`` runs): the simulated cell on the live node graph.
+"""``peghole demo`` (what ``make demo`` runs): the whole story on the simulated cell.
 
-It starts the sim bridge node (the stand-in for the UR driver, FT300 and camera), then runs the
-teaching stand-in over the bridge's topics for every shape, prints what happens, and writes a
-run directory a new user can open: ``report.md``, ``summary.json``, a force plot per shape and
-a wrist-camera picture of each hole at first contact.
+It starts the sim bridge node (the stand-in for the UR driver, FT300 and camera), runs the
+teaching stand-in over the bridge's topics for every shape, learns the robot's own skills from
+demonstrations (imitation learning), runs them in process and on the node graph, then lets the
+robot improve a skill and meet the star peg (Algorithm 1, :mod:`peghole_learner.demo_learning`).
+It prints what happens and writes a run directory a new user can open: ``report.md``,
+``summary.json``, a force plot per shape and a wrist-camera picture of each hole at first contact.
 """
 from __future__ import annotations
 
@@ -178,4 +180,9 @@ def _skills_part(args: argparse.Namespace, out: Path, lines: list) -> dict:
                      f"{e['self_reproduction_successes']} | {e['hmm_states']} |")
     lines += ["", f"In process: {inproc['successes']}/{inproc['trials']} inserted ({inproc['per_direction']}); "
               f"on the node graph: {graph['successes']}/{graph['trials']} ({graph['per_direction']}).", ""]
-    return {"learn": {k: v for k, v in report.items() if k != "skills"}, "inprocess": inproc, "graph": graph}
+    result = {"learn": {k: v for k, v in report.items() if k != "skills"}, "inprocess": inproc, "graph": graph}
+    if getattr(args, "self_learning", True):
+        from peghole_learner.demo_learning import self_learning_part
+
+        result["self_learning"] = self_learning_part(lib_dir, args.seed, lines)
+    return result

@@ -14,13 +14,17 @@ do not depend on ``--workers``. Runs shared between experiments (the iPoWER runs
 Figure 8's "ipower", Figure 9's "hmm_dmp" and Table 3's "improve rect") are run once per
 invocation of ``reproduce all``.
 
-Budget. The paper runs up to 300 iterations; on this 2-core machine ``reproduce all --seeds 5``
-must fit in about an hour, so the defaults are ``--iterations 10 --rollouts 3`` (3 exploration
-rollouts + 1 noise-free evaluation per iteration, two rounds of two workers; the paper's
-importance sampling pool of 10 best rollouts of all iterations is kept), and the initial and
-final policy of every run are evaluated from ``--eval-starts 4`` fixed starts. Table 2's rows "iteration 50/150/300" are then reported at the last
-iteration run; every report states which (``carried`` = the run had converged, so the value
-is the converged one; ``last run`` = it had not, so the value is the last iteration run).
+Budget. The paper runs up to 300 iterations. An iteration here is Kober's PoWER iteration: one
+exploration rollout (``--rollouts 1``; the importance sampling pool of the 10 best rollouts of all
+iterations does the averaging) and, every ``--evaluate-every 10`` iterations, one noise-free
+rollout of the current policy; T_{k+1} = that iteration's T~ (Algorithm 2 line 16,
+``length_update: iteration``). The initial policy, the policies at the paper's rows 50, 150 and
+300 (when the run got there) and the final policy are evaluated from ``--eval-starts 4`` starts
+fixed by the seed. ``reproduce table2 --seeds 5 --iterations 300`` runs the paper's budget (~30
+min on 2 cores); ``reproduce all`` defaults to ``--iterations 60`` so that all five experiments
+fit in about an hour, and then reports Table 2's rows 150 and 300 at the last iteration run; every
+report states which (``carried`` = the run had converged, so the value is the converged one;
+``last run`` = it had not, so the value is the last iteration run).
 """
 from __future__ import annotations
 
@@ -60,11 +64,11 @@ PAPER_TABLE3 = {
 }
 
 DEFINITIONS = """\
-- **Iteration** k (k = 0 is the initial skill, the paper's row "1"): one noise-free rollout of
-  Theta_k from one start (the per-iteration curves), then K exploration rollouts of Theta_k,
-  one PoWER update over the 10 best rollouts of all iterations, then T (iPoWER: the
-  return-weighted mean stop step T~ of those rollouts, never longer) or T and X^g (gPoWER:
-  the best rollout's argmax step) are updated.
+- **Iteration** k (k = 0 is the initial skill, the paper's row "1"): K exploration rollouts of
+  Theta_k (and every `evaluate_every` iterations one noise-free rollout of it), one PoWER update
+  over the 10 best rollouts of all iterations, then T (iPoWER: the stop step T~ of this
+  iteration's rollouts that reached the target, never longer) or T and X^g (gPoWER: the best
+  rollout's argmax step) are updated. The per-iteration curves are the exploration rollouts'.
 - **Expected return** of a policy (table rows, "final" values): its noise-free rollouts from
   `eval_starts` starts fixed by the seed (the same starts for the initial and the final
   policy and for every case of that seed), mean over the starts of the mean eq. 8 / eq. 9
@@ -75,8 +79,8 @@ DEFINITIONS = """\
 - **Converged**: for `patience` consecutive iterations ||Omega_{k+1} - Omega_k||_F /
   ||Omega_k||_F <= `weight_tolerance`, |T_{k+1} - T_k| <= `length_tolerance` samples and
   ||X^g_{k+1} - X^g_k||_inf <= `target_tolerance`; a converged run stops, and later rows carry
-  its final values forward. An iteration that collected no rollout (all failed) does not
-  count as stable. *Iterations to converge* = iterations run when the test first held; a
+  its final values forward. An iteration that collected no rollout (all failed) is no
+  evidence either way: it neither counts as stable nor resets the count. *Iterations to converge* = iterations run when the test first held; a
   run that did not converge within the budget is censored at the budget (shown as ">N" and
   counted as N in means, a lower bound).
 - **Success** of a rollout: the peg at full depth (hole depth - 0.5 mm) with no safety stop;
@@ -89,16 +93,18 @@ class Settings:
     library: str
     seeds: int = 5
     seed: int = 0
-    iterations: int = 10
-    rollouts: int = 3
+    iterations: int = 60
+    rollouts: int = 1
+    evaluate_every: int = 10
+    length_update: str = "iteration"
     workers: int = 2
     out: str | None = None
     learning_yaml: str | None = None
     stop_tolerance: float | None = None
-    weight_tolerance: float = 0.01
-    length_tolerance: int = 2
+    weight_tolerance: float = 0.001
+    length_tolerance: int = 0
     target_tolerance: float = 0.002
-    patience: int = 2
+    patience: int = 10
     q_normalisation: str | None = None
     trials: int = 20
     eval_starts: int = 4
@@ -106,7 +112,8 @@ class Settings:
     quiet: bool = False
 
     def __post_init__(self):
-        for name in ("seeds", "iterations", "rollouts", "workers", "trials", "patience", "eval_starts"):
+        for name in ("seeds", "iterations", "rollouts", "workers", "trials", "patience", "eval_starts",
+                     "evaluate_every"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"--{name} must be at least 1, got {getattr(self, name)}")
 
@@ -116,6 +123,7 @@ class Settings:
         return replace(base, rollouts_per_iteration=int(self.rollouts), max_iterations=int(self.iterations),
                        weight_tolerance=float(self.weight_tolerance), length_tolerance=int(self.length_tolerance),
                        target_tolerance=float(self.target_tolerance), patience=int(self.patience),
+                       evaluate_every=int(self.evaluate_every), length_update=str(self.length_update),
                        stop_tolerance=float(self.stop_tolerance if self.stop_tolerance is not None
                                             else base.stop_tolerance), power=power)
 
@@ -176,17 +184,28 @@ class RunSpec:
 
 
 class _EvalRecorder:
-    """map_fn wrapper that keeps the info of every noise-free evaluation (index 0)."""
+    """map_fn wrapper that keeps the info of every noise-free evaluation (index 0) and a summary
+    of each iteration's exploration rollouts (the per-iteration curves)."""
 
     def __init__(self, map_fn):
         self.map_fn = map_fn
         self.evals: dict[int, dict] = {}
+        self.explore: dict[int, dict] = {}
 
     def __call__(self, fn, requests):
         outcomes = self.map_fn(fn, requests)
+        rollouts = []
         for request, outcome in zip(requests, outcomes):
             if request.index == 0:
                 self.evals[request.iteration] = dict(outcome.info, reached_target=bool(outcome.reached_target))
+            else:
+                rollouts.append((request.iteration, outcome))
+        if rollouts:
+            k = rollouts[0][0]
+            self.explore[k] = {
+                "rollout_return_rows": float(np.mean([o.info.get("return_rows", 0.0) for _, o in rollouts])),
+                "rollout_execution_steps": float(np.mean([o.info.get("steps", 0) for _, o in rollouts])),
+                "rollout_success": float(np.mean([bool(o.reached_target) for _, o in rollouts]))}
         return outcomes
 
 
@@ -210,7 +229,7 @@ class Runner:
         self.cache_dir = Path(cache_dir) if cache_dir is not None else None
         self.fingerprint = hashlib.sha256(json.dumps(
             {"learner": self.config.to_dict(), "iterations": settings.iterations, "eval_starts": settings.eval_starts,
-             "learning_yaml": settings.learning_yaml, "format": 2}, sort_keys=True, default=str).encode()).hexdigest()[:16]
+             "learning_yaml": settings.learning_yaml, "format": 3}, sort_keys=True, default=str).encode()).hexdigest()[:16]
         if self.cache_dir is not None and self.cache_dir.is_dir():
             for path in sorted(self.cache_dir.glob("*.json")):
                 try:
@@ -263,11 +282,16 @@ class Runner:
         recorder = _EvalRecorder(self.pool.map)
         learner = ALGORITHMS[spec.algorithm](CellRollout(context), weights, target, length, seed=spec.seed,
                                              config=self.config, map_fn=recorder)
+        # Policies at the paper's table rows (Theta_{row-1}), evaluated from eval_starts starts.
+        snapshots = {}
         while not learner.converged_ and learner.iteration_ < self.settings.iterations:
+            if learner.iteration_ + 1 in TABLE2_ROWS[1:]:
+                snapshots[learner.iteration_ + 1] = (learner.weights_.copy(), learner.target_.copy(), learner.length_)
+            count = learner.stable_count_
             metrics = learner.iteration()
             if metrics.n_collected == 0:
-                # Nothing collected, so nothing could change: not evidence of convergence.
-                learner.stable_count_, learner.converged_ = 0, False
+                # Nothing collected, so nothing could change: no evidence either way.
+                learner.stable_count_, learner.converged_ = count, False
         history = []
         for m in learner.history_:
             row = m.to_dict()
@@ -275,10 +299,12 @@ class Runner:
             row["execution_steps"] = ev.get("steps")
             row["success"] = ev.get("success")
             row["return_rows"] = ev.get("return_rows")
+            row.update(recorder.explore.get(m.iteration, {}))
             history.append(row)
         stop = type(learner).stop_at_target
         initial_eval = self.evaluate(spec, context, weights, target, length, stop)
         final_eval = self.evaluate(spec, context, learner.weights_, learner.target_, learner.length_, stop)
+        row_evals = {str(row): self.evaluate(spec, context, w, x, T, stop) for row, (w, x, T) in snapshots.items()}
         result = {
             "key": spec.key, "case": spec.case, "algorithm": spec.algorithm, "skill_id": spec.skill_id,
             "skill_type": spec.skill_type, "shape": spec.shape, "direction_deg": spec.direction_deg,
@@ -287,7 +313,7 @@ class Runner:
             "iterations_to_converge": learner.iteration_ if learner.converged_ else None,
             "initial_length": int(length), "final_length": int(learner.length_),
             "final_target": learner.target_.tolist(), "final_weights": learner.weights_.tolist(),
-            "initial_eval": initial_eval, "final_eval": final_eval,
+            "initial_eval": initial_eval, "final_eval": final_eval, "row_evals": row_evals,
             "history": history, "wall_s": round(time.perf_counter() - started, 1),
             "fingerprint": self.fingerprint,
         }
@@ -368,6 +394,9 @@ def _value_at(result: dict, paper_iteration: int, name: str):
     k = paper_iteration - 1
     if k == 0:
         return result["initial_eval"].get(name), "initial"
+    row_eval = result.get("row_evals", {}).get(str(paper_iteration))
+    if row_eval is not None:
+        return row_eval.get(name), "row"
     if k < result["iterations_run"]:
         h = result["history"][k]
         if name == "steps_success":
@@ -435,6 +464,9 @@ def _iteration_rows(results: list[dict]) -> list[dict]:
                          "dmp_samples": h["steps"], "length_T": h["length"], "success": h["success"],
                          "reached_target": h["reached_target"], "rollout_return_mean": h["rollout_return_mean"],
                          "rollout_return_max": h["rollout_return_max"], "n_collected": h["n_collected"],
+                         "rollout_return_rows": h.get("rollout_return_rows"),
+                         "rollout_execution_steps": h.get("rollout_execution_steps"),
+                         "rollout_success": h.get("rollout_success"),
                          "weight_change": h["weight_change"], "length_change": h["length_change"],
                          "target_change": h["target_change"], "stable": h["stable"], "sigma_mean": h["sigma_mean"]})
     return rows
@@ -504,8 +536,10 @@ class Experiment:
                 f"Seeds {s.seed} .. {s.seed + s.seeds - 1} (run i starts toward "
                 f"{', '.join(f'{d:.0f}' for d in DIRECTIONS)} deg [i % 4]). Library `{s.library}`.", "",
                 "**Budget (scaled down from the paper's up to 300 iterations):** "
-                f"at most {s.iterations} iterations of {s.rollouts} exploration rollouts + 1 noise-free "
-                f"evaluation each, initial and final policies evaluated from {s.eval_starts} starts; the PoWER pool keeps the 10 best rollouts of all iterations as in the paper. "
+                f"at most {s.iterations} iterations of {s.rollouts} exploration rollout(s) each (+1 noise-free "
+                f"evaluation every {s.evaluate_every}), the initial policy, the policies at rows 50/150/300 reached "
+                f"and the final policy evaluated from {s.eval_starts} starts; the PoWER pool keeps the 10 best "
+                f"rollouts of all iterations as in the paper; T update: {s.length_update}. "
                 "Convergence test scaled with it (below). HMMs are not re-estimated after learning "
                 "(Algorithm 2/3 line 15 is available through `SelfLearner.finish`, not needed for these numbers; "
                 "skills are chosen by the staged direction, not by the classifier).", "",
@@ -571,6 +605,8 @@ class Table2(Experiment):
                 sources = sorted({src for _, src in ret})
                 if sources == ["initial"]:
                     taken = f"initial policy, {self.settings.eval_starts} starts per seed"
+                elif sources == ["row"]:
+                    taken = f"policy of iteration {p - 1}, {self.settings.eval_starts} starts per seed"
                 elif sources == ["run"]:
                     taken = f"iteration {p - 1}, 1 start per seed"
                 else:
@@ -613,8 +649,8 @@ class Table2(Experiment):
         fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
         for j, t in enumerate(SKILL_TYPES):
             rs = [r for r in results if r["skill_type"] == t]
-            _band(axes[0, j], _curves(rs, "return_rows", budget), "tab:red", "iPoWER (1 start per iteration)")
-            _band(axes[1, j], _curves(rs, "execution_steps", budget), "tab:red", "iPoWER")
+            _band(axes[0, j], _curves(rs, "rollout_return_rows", budget), "tab:red", "iPoWER (exploration rollouts)")
+            _band(axes[1, j], _curves(rs, "rollout_execution_steps", budget), "tab:red", "iPoWER")
             _evals(axes[0, j], rs, "return", "tab:red", budget)
             _evals(axes[1, j], rs, "steps", "tab:red", budget)
             p = PAPER_TABLE2[t]
@@ -693,8 +729,8 @@ class Fig8(Experiment):
         for j, t in enumerate(SKILL_TYPES):
             for case, color, label in (("ipower", "tab:red", "iPoWER"), ("power", "tab:blue", "PoWER")):
                 rs = [r for r in results if r["skill_type"] == t and r["case"] == case]
-                _band(axes[0, j], _curves(rs, "return_rows", budget), color, label)
-                _band(axes[1, j], _curves(rs, "execution_steps", budget), color, label)
+                _band(axes[0, j], _curves(rs, "rollout_return_rows", budget), color, label)
+                _band(axes[1, j], _curves(rs, "rollout_execution_steps", budget), color, label)
                 _evals(axes[0, j], rs, "return", color, budget)
                 _evals(axes[1, j], rs, "steps", color, budget)
             axes[0, j].set_title(f"({'ab'[j]}) {t.replace('_', ' ')}", fontsize=10)
@@ -774,7 +810,7 @@ class Fig9(Experiment):
         for j, t in enumerate(SKILL_TYPES):
             for case, color, label in self.CASES:
                 rs = [r for r in results if r["skill_type"] == t and case_of(r) == case]
-                _band(axes[j], _curves(rs, "return_rows", budget), color, label)
+                _band(axes[j], _curves(rs, "rollout_return_rows", budget), color, label)
                 _evals(axes[j], rs, "return", color, budget)
             axes[j].set_title(t.replace("_", " "), fontsize=10)
             axes[j].set_xlabel("iteration")
@@ -1124,7 +1160,7 @@ def _settings_from_args(args) -> Settings:
                     stop_tolerance=args.stop_tolerance, weight_tolerance=args.weight_tolerance,
                     length_tolerance=args.length_tolerance, target_tolerance=args.target_tolerance,
                     patience=args.patience, q_normalisation=args.q_normalisation, trials=args.trials,
-                    eval_starts=args.eval_starts,
+                    eval_starts=args.eval_starts, evaluate_every=args.evaluate_every, length_update=args.length_update,
                     shape_libraries=shape_libraries, quiet=args.quiet)
 
 
@@ -1206,8 +1242,13 @@ def add_parser(sub) -> None:
     rp.add_argument("--library", default=None, help="rectangle skill library (default: teach and learn one)")
     rp.add_argument("--seeds", type=int, default=5, help="learning runs per case (seed, seed+1, ...)")
     rp.add_argument("--seed", type=int, default=0, help="first seed")
-    rp.add_argument("--iterations", type=int, default=10, help="iterations per learning run (the paper: up to 300)")
-    rp.add_argument("--rollouts", type=int, default=3, help="exploration rollouts per iteration (+1 evaluation)")
+    rp.add_argument("--iterations", type=int, default=60, help="iterations per learning run (the paper: up to 300)")
+    rp.add_argument("--rollouts", type=int, default=1, help="exploration rollouts per iteration (Kober's PoWER: 1)")
+    rp.add_argument("--evaluate-every", type=int, default=10,
+                    help="a noise-free rollout of the current policy every N iterations (curves use the exploration "
+                    "rollouts)")
+    rp.add_argument("--length-update", choices=["iteration", "pool"], default="iteration",
+                    help="iPoWER's T_{k+1}: this iteration's stop step (Algorithm 2) or the pool's weighted mean")
     rp.add_argument("--workers", type=int, default=2, help="worker processes for the rollouts")
     rp.add_argument("--out", default=None, help="run directory (default runs/<experiment>-<timestamp>); the same "
                     "--out again resumes an interrupted run (finished learning runs are kept in OUT/cache)")
@@ -1219,10 +1260,10 @@ def add_parser(sub) -> None:
     rp.add_argument("--learning-config", default=None, help="learning YAML (default config/learning.yaml)")
     rp.add_argument("--stop-tolerance", type=float, default=None,
                     help="hole-search stop margin on the commanded tilt, rad (default the config's 0.001)")
-    rp.add_argument("--weight-tolerance", type=float, default=0.01, help="convergence: relative weight change")
-    rp.add_argument("--length-tolerance", type=int, default=2, help="convergence: |T change| in samples")
+    rp.add_argument("--weight-tolerance", type=float, default=0.001, help="convergence: relative weight change")
+    rp.add_argument("--length-tolerance", type=int, default=0, help="convergence: |T change| in samples")
     rp.add_argument("--target-tolerance", type=float, default=0.002, help="convergence: target change (state units)")
-    rp.add_argument("--patience", type=int, default=2, help="convergence: consecutive stable iterations")
+    rp.add_argument("--patience", type=int, default=10, help="convergence: consecutive stable iterations")
     rp.add_argument("--q-normalisation", choices=["mean", "hold"], default=None,
                     help="PoWER's return scale (default the config's)")
     rp.add_argument("--quiet", action="store_true")

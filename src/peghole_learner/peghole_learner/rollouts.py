@@ -22,7 +22,8 @@ One episode (``CellRollout(context)(request)``), all randomness from ``request.s
    ``request.stop_tolerance`` of X^g on every axis. The measured tilt cannot be the test: in
    contact the peg's corner lags the commanded tilt by ~0.015 rad, far above the paper's 0.001.
    Then the partner insertion from the library verifies that the hole was found (the paper's
-   step (ii), "verification at the hole"): ``reached_target`` = the insertion reached full depth.
+   step (ii), "verification at the hole"): ``reached_target`` = the insertion took the peg
+   ``verify_depth_mm`` (5 mm) into the hole, on its axis; it stops there.
    A rollout that fails verification keeps its rewards multiplied by ``verification_penalty``
    (the paper sets them to zero; a tiny positive factor keeps PoWER's importance weights
    defined and gPoWER's argmax meaningful when every rollout of an iteration fails). The
@@ -115,6 +116,11 @@ class RolloutContext:
         rollout succeeds.
     reward_overrides : tuple of (str, value)
         Replace reward settings of the learned skill's type (e.g. (("gamma", 30.0),)).
+    verify_depth_mm : float
+        A hole search is verified once the partner insertion has the peg tip this deep in the
+        hole, on its axis (at most the hole depth - 0.5 mm; 0 = to full depth). 5 mm is 4x what
+        a tilted peg's corner dips over the rim, so the hole was found; running on to the
+        bottom would cost ~3x the simulated time of the search and says nothing more about it.
     """
 
     library: str
@@ -128,6 +134,7 @@ class RolloutContext:
     verification_penalty: float = 1e-3
     stage_attempts: int = 3
     reward_overrides: tuple = ()
+    verify_depth_mm: float = 5.0
 
     def __post_init__(self):
         object.__setattr__(self, "library", str(self.library))
@@ -135,6 +142,8 @@ class RolloutContext:
             raise ValueError(f"verification_penalty must be in (0, 1], got {self.verification_penalty!r}")
         if int(self.stage_attempts) < 1:
             raise ValueError(f"stage_attempts must be >= 1, got {self.stage_attempts!r}")
+        if not (math.isfinite(float(self.verify_depth_mm)) and float(self.verify_depth_mm) >= 0.0):
+            raise ValueError(f"verify_depth_mm must be a finite depth >= 0, got {self.verify_depth_mm!r}")
 
 
 # ============================================================================ per-process state
@@ -344,8 +353,11 @@ def run_rollout(context: RolloutContext, request: RolloutRequest, cell=None) -> 
     pi = SkillExecutor("peg_insertion", partner.dmp, tcp, n_steps=partner.length, goal=partner.target,
                        config=config, initial_command=cell.last_command, rotation_reference=vertical,
                        surface_height=float(r1.log.tcp_position[0][2]))
-    r2 = run_skill_in_process(cell, pi, context.max_time, stop_condition=lambda c, e: depth_goal_reached(c, e, True))
-    verified = bool(r2.success and cell.peg_in_hole())
+    full = cell.spec.depth - 0.0005
+    verify_depth = min(full, float(context.verify_depth_mm) * 1e-3) if context.verify_depth_mm > 0 else full
+    r2 = run_skill_in_process(cell, pi, context.max_time,
+                              stop_condition=lambda c, _e: c.insertion_depth_m() >= verify_depth)
+    verified = bool(r2.success and cell.insertion_depth_m() >= verify_depth)
     info.update(success=verified, verified=verified, insertion_steps=int(r2.n_steps),
                 insertion_status=r2.status, depth_mm=round(cell.insertion_depth_m() * 1e3, 3))
     return _skill_outcome(r1, rows, request, verified, 1.0 if verified else context.verification_penalty, info)

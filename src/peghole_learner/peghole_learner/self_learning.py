@@ -9,8 +9,8 @@ bit-identical results.
 
 Definitions the paper leaves open, as chosen here (state them with any reported number):
 
-- **Iteration** k: evaluate Theta_k once without exploration (the "expected return" of Table 2),
-  run K = ``rollouts_per_iteration`` exploration rollouts of Theta_k, add the collected ones to the
+- **Iteration** k: evaluate Theta_k once without exploration (the "expected return" of Table 2;
+  only every ``evaluate_every`` iterations, and always at k = 0), run K = ``rollouts_per_iteration`` exploration rollouts of Theta_k, add the collected ones to the
   PoWER pool, one PoWER update (:mod:`peghole_learner.power`), update T (and X^g for gPoWER). The
   metrics of iteration k describe Theta_k, so iteration 0 is the initial skill (Table 2's row 1).
 - **Expected return** J: mean reward per action step of the noise-free rollout (the PoWER Q
@@ -25,9 +25,12 @@ Definitions the paper leaves open, as chosen here (state them with any reported 
 - **iPoWER stop signal**: the runner stops a rollout when it reaches the target within
   ``stop_tolerance`` (the paper: X^g +- 0.001) and reports ``reached_target``; T~ is its number of
   samples. Rollouts that did not reach the target are discarded (Algorithm 2 line 9;
-  ``failure_policy="keep"`` keeps them with T~ = n). T_{k+1} = the return-weighted mean T~ of the
-  rollouts PoWER uses (the best ``n_best`` of the pool), never above T_k (iPoWER only shortens)
-  nor below ``min_length``.
+  ``failure_policy="keep"`` keeps them with T~ = n). T_{k+1} = T~ (Algorithm 2 line 16): with
+  ``length_update="iteration"`` the return-weighted mean T~ of this iteration's collected
+  rollouts (with K = 1, the paper's T~ itself; T stays when none was collected); with
+  ``"pool"`` the return-weighted mean over the rollouts PoWER uses (the best ``n_best`` of all
+  iterations: a slower, smoothed shortening, anchored by the old long rollouts of the pool).
+  Never above T_k (iPoWER only shortens) nor below ``min_length``.
 - **gPoWER**: r_max starts as r(T_0), the last reward of the initial noise-free rollout. Each
   exploration rollout runs T_k + eps_T samples, eps_T uniform integer in [1, max(1, T_k // 4)];
   one whose best per-step reward (after the start sample) is >= r_max *as it was at the start of
@@ -236,6 +239,12 @@ class LearnerConfig:
         Lower bound on T.
     max_length_factor : float
         Upper bound on T as a multiple of the initial length (gPoWER grows T).
+    evaluate_every : int
+        The noise-free evaluation rollout runs at iterations k = 0, n, 2n ... (1: every
+        iteration). Skipping it halves the cost of K = 1 iterations; the metrics of the others
+        have no expected return.
+    length_update : {"iteration", "pool"}
+        iPoWER's T_{k+1} (module docstring).
     power : PoWERConfig
     """
 
@@ -251,10 +260,12 @@ class LearnerConfig:
     failure_policy: str = "discard"
     min_length: int = 5
     max_length_factor: float = 4.0
+    evaluate_every: int = 1
+    length_update: str = "pool"
     power: PoWERConfig = field(default_factory=PoWERConfig)
 
     def __post_init__(self):
-        for name in ("rollouts_per_iteration", "max_iterations", "patience", "min_length"):
+        for name in ("rollouts_per_iteration", "max_iterations", "patience", "min_length", "evaluate_every"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
@@ -274,6 +285,8 @@ class LearnerConfig:
         object.__setattr__(self, "length_tolerance", int(self.length_tolerance))
         if self.sigma0_scale not in ("weights_rms", "absolute"):
             raise ValueError(f"sigma0_scale must be 'weights_rms' or 'absolute', got {self.sigma0_scale!r}")
+        if self.length_update not in ("iteration", "pool"):
+            raise ValueError(f"length_update must be 'iteration' or 'pool', got {self.length_update!r}")
         if self.failure_policy not in ("discard", "keep"):
             raise ValueError(f"failure_policy must be 'discard' or 'keep', got {self.failure_policy!r}")
         if isinstance(self.power, Mapping):
@@ -316,11 +329,12 @@ class IterationMetrics:
     ----------
     iteration : int
         k (0 = the initial skill).
-    expected_return : float
-        J of the noise-free rollout of Theta_k (Table 2's "expected return").
-    steps : int
+    expected_return : float or None
+        J of the noise-free rollout of Theta_k (Table 2's "expected return"); None in an
+        iteration without evaluation (``evaluate_every``).
+    steps : int or None
         Samples executed by that rollout (Table 2's "execution time steps").
-    reached_target : bool
+    reached_target : bool or None
         Whether that rollout reached the target.
     length : int
         T_k.
@@ -332,6 +346,10 @@ class IterationMetrics:
         The same per DMP dimension.
     rollout_return_mean, rollout_return_max : float
         J of the K exploration rollouts.
+    rollout_steps_mean : float
+        Mean samples they executed.
+    rollout_reached : int
+        How many of them reached the target.
     n_collected : int
         Exploration rollouts added to the pool.
     best_return : float or None
@@ -349,9 +367,9 @@ class IterationMetrics:
     """
 
     iteration: int
-    expected_return: float
-    steps: int
-    reached_target: bool
+    expected_return: float | None
+    steps: int | None
+    reached_target: bool | None
     length: int
     target: list
     sigma_mean: float
@@ -365,6 +383,8 @@ class IterationMetrics:
     target_change: float
     stable: bool
     r_max: float | None = None
+    rollout_steps_mean: float | None = None
+    rollout_reached: int | None = None
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -544,7 +564,10 @@ class SelfLearner:
         """Run one iteration (see the module docstring) and return its metrics."""
         k = self.iteration_
         requests = self._requests(_STAGE_LEARN, k)
-        outcomes = self._run(requests)
+        if k % self.config.evaluate_every == 0:
+            outcomes = self._run(requests)
+        else:  # no evaluation this iteration: the same requests (and seeds) without index 0
+            outcomes = [None] + self._run(requests[1:])
         evaluation = outcomes[0]
         sigma = self.power_.sigma_
         old_weights, old_length, old_target = self.weights_.copy(), self.length_, self.target_.copy()
@@ -564,14 +587,19 @@ class SelfLearner:
         self.stable_count_ = self.stable_count_ + 1 if stable else 0
         self.converged_ = self.stable_count_ >= self.config.patience
         best = self.power_.best(1)
+        evaluated = evaluation is not None
         metrics = IterationMetrics(
-            iteration=k, expected_return=self._return(evaluation, old_length), steps=evaluation.n_steps,
-            reached_target=evaluation.reached_target, length=old_length, target=old_target.tolist(),
+            iteration=k, expected_return=self._return(evaluation, old_length) if evaluated else None,
+            steps=evaluation.n_steps if evaluated else None,
+            reached_target=bool(evaluation.reached_target) if evaluated else None,
+            length=old_length, target=old_target.tolist(),
             sigma_mean=float(sigma.mean()), sigma_per_dim=sigma.mean(axis=1).tolist(),
             rollout_return_mean=float(np.mean(returns)), rollout_return_max=float(np.max(returns)),
             n_collected=n_collected, best_return=_json_float(best[0].return_) if best else None,
             weight_change=weight_change, length_change=int(length_change), target_change=target_change,
-            stable=bool(stable), r_max=None if self.r_max_ is None else float(self.r_max_))
+            stable=bool(stable), r_max=None if self.r_max_ is None else float(self.r_max_),
+            rollout_steps_mean=float(np.mean([o.n_steps for o in outcomes[1:]])),
+            rollout_reached=int(sum(bool(o.reached_target) for o in outcomes[1:])))
         self.history_.append(metrics)
         self.iteration_ += 1
         return metrics
@@ -700,23 +728,30 @@ class IPoWER(SelfLearner):
 
     def _collect(self, requests, outcomes, evaluation):
         n = 0
+        collected = []
         for request, outcome in zip(requests[1:], outcomes[1:]):
             if not outcome.reached_target and self.config.failure_policy == "discard":
                 continue
             # T~ = the step the stop signal fired (or T_k when it fired only at the end).
             self.power_.add_rollout(request.exploration, outcome.activations, outcome.rewards,
                                     horizon=request.length, length=outcome.n_steps)
+            collected.append((self._return(outcome, request.length), outcome.n_steps))
             n += 1
-        return n, {}
+        return n, {"collected": collected}
 
     def _after_update(self, info, chosen):
-        if info["skipped"]:
+        if self.config.length_update == "iteration":
+            pairs = chosen.get("collected", [])
+            returns = np.array([r for r, _ in pairs], dtype=float)
+            lengths = np.array([t for _, t in pairs], dtype=float)
+        else:
+            if info["skipped"]:
+                return
+            best = self.power_.best()
+            returns = np.array([e.return_ for e in best])
+            lengths = np.array([e.length for e in best], dtype=float)
+        if not len(returns) or returns.sum() <= 0.0:
             return
-        best = self.power_.best()
-        returns = np.array([e.return_ for e in best])
-        if returns.sum() <= 0.0:
-            return
-        lengths = np.array([e.length for e in best], dtype=float)
         proposal = int(math.floor(float(returns @ lengths) / float(returns.sum()) + 0.5))
         self.length_ = max(self.config.min_length, min(self.length_, proposal))
 
@@ -857,7 +892,8 @@ def algorithm1(library, log_likelihoods: Mapping[str, float], threshold_log_like
                rollout_fn: RolloutFn, *, seed: int, config: LearnerConfig | None = None,
                new_skill_id: str | None = None, delta: float = 0.0, map_fn: MapFn | None = None,
                retrain_hmm: Callable[[list], object] | None = None,
-               checkpoint_dir: str | os.PathLike | None = None) -> SelfLearningResult:
+               checkpoint_dir: str | os.PathLike | None = None,
+               decision: "Decision | None" = None) -> SelfLearningResult:
     """Algorithm 1: improve the familiar skill or generalise from the most likely one.
 
     Runs the learner to convergence (or ``max_iterations``), retrains the HMM through
@@ -865,9 +901,12 @@ def algorithm1(library, log_likelihoods: Mapping[str, float], threshold_log_like
     :class:`~peghole_learner.library.SkillLibrary`; the caller saves it). The threshold model is
     rebuilt from the library by whoever needs it next (it is a function of the HMMs).
     With ``checkpoint_dir`` the run checkpoints every iteration and resumes from a checkpoint
-    found there (it must be of the same process, else ValueError).
+    found there (it must be of the same process, else ValueError). ``decision`` overrides the
+    plain TM test of :func:`decide` with the classifier's own (its log-likelihood floor and
+    hysteresis); the log-likelihoods are then not used.
     """
-    decision = decide(log_likelihoods, threshold_log_likelihood, delta)
+    if decision is None:
+        decision = decide(log_likelihoods, threshold_log_likelihood, delta)
     base = library[decision.skill_id]
     learner = make_learner(base, decision, rollout_fn, seed=seed, config=config, map_fn=map_fn,
                            retrain_hmm=retrain_hmm)
