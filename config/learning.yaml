@@ -60,3 +60,4 @@ self_learning:                  # iPoWER / gPoWER (peghole_learner.self_learning
   length_update: pool           # iPoWER T_{k+1}: "iteration" = this iteration's T~ (Algorithm 2 line 16
                                 # as printed; with K = 1 the rollout's own stop step), "pool" = the
                                 # return-weighted T~ of the best rollouts of all iterations (smoother)
+  hmm_rollouts: 0               # rollouts of the learned policy whose reactions retrain the HMM (0: K)

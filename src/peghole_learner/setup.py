@@ -23,6 +23,7 @@ setup(
         "console_scripts": [
             'peghole = peghole_learner.cli:main',
             'demo_recorder = peghole_learner.recorder_node:main',
+            'learner = peghole_learner.learner_node:main',
         ],
     },
 )

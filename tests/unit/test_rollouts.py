@@ -153,3 +153,116 @@ def test_cli_registration():
     assert args.func is reproduce.cmd_reproduce and args.seeds == 2 and args.iterations == 3
     args = parser.parse_args(["bench", "rollouts", "--rollouts", "4", "--json"])
     assert args.func is reproduce.cmd_bench_rollouts and args.rollouts == 4
+
+
+# ----------------------------------------------------------------------------- the graph runner's path
+@pytest.mark.parametrize("which", ["hole_search", "peg_insertion"])
+def test_graph_result_round_trip_gives_the_in_process_outcome(library, which):
+    # What the learner node does with an ExecuteSkill result (the node's SkillSequence with the
+    # learner's override, its trace packed into the action result, unpacked and rewarded) must
+    # give the outcome the in-process definitions give for the same executed stage.
+    from peghole_dmp.executor_params import settings_from_parameters
+    from peghole_dmp.node import fill_learning_trace
+    from peghole_dmp.skill_library import load_skill_library
+    from peghole_dmp.skill_sequence import LearningOverride, SkillSequence, plan_goal
+    from peghole_interfaces.action import ExecuteSkill
+    from peghole_learner.graph_rollout import goal_for_request, outcome_from_result, start_for_seed
+    from peghole_learner.rollouts import _cell, reward_for, skill_outcome
+    from peghole_sim_bridge.shapes import ShapeCatalogue
+
+    path, search, insertion = library
+    skill = search if which == "hole_search" else insertion
+    context = RolloutContext(path, skill.skill_id)
+    rng = np.random.default_rng(4)
+    eps = rng.standard_normal(skill.dmp.weights_.shape) * 0.02 * np.abs(skill.dmp.weights_).mean()
+    request = _request(skill, 21, eps, stop=True, index=1)
+    goal = goal_for_request(context, skill, insertion if skill is search else search, request, ExecuteSkill.Goal)
+    assert goal.skill_id == f"pair:{skill.skill_id.split('_')[-1]}" and goal.learned_skill_id == skill.skill_id
+    assert len(goal.exploration) == eps.size and goal.learned_length == skill.length
+    assert goal.stop_depth_m == (0.005 if which == "hole_search" else 0.0)
+
+    view = load_skill_library(path)
+    from peghole_dmp.node import learning_override
+
+    plan = plan_goal(goal.skill_id, view, 0, learning_override(goal, view))
+    cell = _cell()
+    azimuth, radius = start_for_seed(request.seed, skill.direction_deg)
+    cell.reset_offset_from_hole("rect", request.seed, np.radians(azimuth), radius * 1e-3, start_height_m=0.004)
+    settings = settings_from_parameters({"tcp_xyz_m": cell.tcp_transform[:3, 3].tolist()})
+    seq = SkillSequence(plan, view, settings)
+    while not seq.done:
+        t = cell.time
+        out = seq.tick(t, cell.joint_positions(), cell.wrench(), t, t, t)
+        if out is None:
+            break
+        cell.command_joint_positions(*out)
+        cell.step(2)
+    outcome_seq = seq.result()
+    result = ExecuteSkill.Result()
+    result.success, result.steps, result.reason = outcome_seq.success, outcome_seq.steps, outcome_seq.reason
+    fill_learning_trace(result, plan, outcome_seq, view)
+    depth = ShapeCatalogue.from_yaml()["rect"].depth
+    got = outcome_from_result(context, skill, request, result, depth, {}).validated(request, skill.dmp.n_weights)
+
+    stage = dict(outcome_seq.stages)[skill.skill_type]
+    reward = reward_for(context, skill.skill_type)
+    rl = stage.log.rl_state
+    if which == "peg_insertion":
+        from dataclasses import replace
+
+        rows = replace(reward, z_target=outcome_seq.surface_height - depth)(rl[:, :3], rl[:, 3:6], rl[:, 6])
+        factor = 1.0
+    else:
+        rows = reward(rl[:, :3], rl[:, 3:6], rl[:, 6:9])
+        factor = 1.0 if outcome_seq.success else context.verification_penalty
+    want = skill_outcome(stage, rows, request, outcome_seq.success, factor, {})
+    assert got.reached_target == outcome_seq.success
+    assert np.allclose(got.rewards, want.rewards, rtol=1e-12, atol=0.0)
+    assert np.allclose(got.activations, want.activations, atol=1e-12)  # recomputed from the phase
+    assert np.array_equal(got.states, want.states) and np.array_equal(got.reactions, want.reactions)
+
+
+def test_graph_goal_needs_a_partner_of_the_same_tag(library):
+    from dataclasses import replace
+
+    from peghole_interfaces.action import ExecuteSkill
+    from peghole_learner.graph_rollout import goal_for_request
+
+    path, search, insertion = library
+    other = replace(insertion, skill_id="peg_insertion_d999")
+    with pytest.raises(ValueError, match="pair:<tag>"):
+        goal_for_request(RolloutContext(path, search.skill_id), search, other, _request(search, 1), ExecuteSkill.Goal)
+
+
+@pytest.mark.parametrize("process", ["improve", "generalise"])
+def test_learn_skill_in_process_writes_the_run_and_a_new_library_version(library, tmp_path, process):
+    import json
+    import shutil
+
+    from peghole_learner.learning_run import LearningSpec, learn_skill
+    from peghole_learner.library import SkillLibrary
+
+    path, search, _insertion = library
+    lib = tmp_path / "lib"
+    shutil.copytree(path, lib)
+    before = SkillLibrary.load(lib)
+    spec = LearningSpec(library=str(lib), skill_id=search.skill_id, process=process, shape="rect", seed=2,
+                        out=str(tmp_path / "run"), iterations=2, rollouts_per_iteration=1, evaluate_every=1)
+    seen = []
+    record = learn_skill(spec, CellRollout(spec.context()), on_iteration=seen.append)
+    after = SkillLibrary.load(lib)
+    assert [m.iteration for m in seen] == [0, 1] and record["iterations"] == 2
+    assert after.version == before.version + 1 and record["library_version"] == after.version
+    on_disk = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert on_disk["status"] == "done" and on_disk["seed"] == 2 and len(on_disk["history"]) == 2
+    assert on_disk["config"]["max_iterations"] == 2 and (tmp_path / "run" / "checkpoint" / "state.json").exists()
+    if process == "improve":
+        assert record["skill"] == search.skill_id
+    else:  # a new skill; its HMM is its own (retrained) or none, never the parent's
+        assert record["skill"] == f"{search.skill_id}_g1" and record["skill"] in after.skills
+        new = after[record["skill"]]
+        assert (new.hmm is None) == (not record["hmm_retrained"])
+        if new.hmm is not None:
+            assert new.hmm.skill_id == record["skill"]
+    with pytest.raises(ValueError, match="process must be"):
+        LearningSpec(library=str(lib), skill_id=search.skill_id, process="both", shape="rect", seed=0, out="x")

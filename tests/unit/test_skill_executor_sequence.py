@@ -279,3 +279,84 @@ def test_insertion_goal_height_ends_the_goal_with_success(cell, library):
     r = seq.result()
     assert r.success and r.reason == "done" and r.stop.code == "inserted"
     assert np.allclose(commands[-1][1], 0.0)
+
+
+# ----------------------------------------------------------------------------- learning overrides
+def test_learning_override_is_validated_against_the_skill(library):
+    from peghole_dmp.skill_sequence import LearningOverride
+
+    w = library["hole_search_d030"].dmp.weights_
+    plan = plan_goal("pair:d030", library, learning=LearningOverride("hole_search_d030", weights=w + 0.1,
+                                                                     exploration=np.zeros_like(w), length=30))
+    assert plan.learning.length == 30 and plan.learning.weights.shape == w.shape
+    with pytest.raises(GoalError, match=r"weights must be finite with shape \(3, 10\)"):
+        plan_goal("pair:d030", library, learning=LearningOverride("hole_search_d030", weights=np.zeros((3, 9))))
+    with pytest.raises(GoalError, match="exploration"):
+        plan_goal("pair:d030", library, learning=LearningOverride("hole_search_d030", exploration=np.zeros((7, 3, 10))))
+    with pytest.raises(GoalError, match="not a skill of goal"):
+        plan_goal("pair:d120", library, learning=LearningOverride("hole_search_d030"))
+    with pytest.raises(GoalError, match="not a skill of goal"):
+        plan_goal("auto", library, learning=LearningOverride("hole_search_d030"))
+    with pytest.raises(GoalError, match="stop_depth"):
+        plan_goal("pair:d030", library, learning=LearningOverride("hole_search_d030", stop_depth=-0.001))
+
+
+def test_node_goal_fields_become_a_learning_override(library):
+    from types import SimpleNamespace
+
+    from peghole_dmp.node import learning_override
+
+    w = library["hole_search_d030"].dmp.weights_
+    goal = SimpleNamespace(learned_skill_id="hole_search_d030", weights=w.ravel().tolist(), exploration=[],
+                           learned_target=[0.01, 0.0, 0.0], learned_length=0, stop_at_target=True,
+                           stop_tolerance=0.0, stop_depth_m=0.005)
+    override = learning_override(goal, library)
+    assert np.array_equal(override.weights, w) and override.exploration is None
+    assert override.target.shape == (3,) and override.stop_tolerance == 1e-3 and override.stop_depth == 0.005
+    n = library["hole_search_d030"].length
+    goal.exploration = np.ones(n * w.size).tolist()  # per step
+    assert learning_override(goal, library).exploration.shape == (n,) + w.shape
+    goal.weights = [0.0] * 7
+    with pytest.raises(GoalError, match="weights of hole_search_d030: 7 values"):
+        learning_override(goal, library)
+    assert learning_override(SimpleNamespace(learned_skill_id=""), library) is None
+
+
+def test_learned_hole_search_runs_the_learner_policy_and_stops_at_its_target(cell, library):
+    from peghole_dmp.skill_sequence import LearningOverride
+
+    skill = library["hole_search_d030"]
+    weights = skill.dmp.weights_ * 0.5
+    # A new target 2.3 deg away on x: the stop fires once the set-point is within 0.01 rad of it.
+    target = np.array([0.04, 0.0, 0.0])
+    learn = LearningOverride("hole_search_d030", weights=weights, target=target, length=skill.length + 10,
+                             stop_at_target=True, stop_tolerance=0.01)
+    _reset(cell)
+    seq = SkillSequence(plan_goal("pair:d030", library, learning=learn), library, _settings(cell))
+    run(cell, seq)
+    r = seq.result()
+    search = dict(r.stages)["hole_search"]
+    assert search.status == "stop_requested" and 2 <= search.n_steps < skill.length + 10
+    assert r.surface_height is not None and np.isfinite(r.surface_height)
+    # The executed set-points are those of the learner's weights, not the library's.
+    expected = skill.dmp.with_weights(weights).rollout(skill.length + 10, start=search.rollout.positions[0],
+                                                       goal=target).positions
+    got = search.rollout.positions
+    assert np.allclose(got, expected[: len(got)], atol=1e-9)
+    # The stop fired on the first set-point within the tolerance (the runner's next sample).
+    errors = np.max(np.abs(expected - target), axis=1)
+    assert errors[len(got)] <= 0.01 and np.all(errors[: len(got)] > 0.01)
+
+
+def test_stop_depth_sets_the_insertion_goal_below_the_surface(cell, library):
+    from peghole_dmp.skill_sequence import LearningOverride
+
+    settings = replace(_settings(cell), insertion_goal_z=-0.0195)
+    learn = LearningOverride("hole_search_d030", stop_depth=0.005)
+    seq = SkillSequence(plan_goal("pair:d030", library, learning=learn), library, settings)
+    assert seq._insertion_goal_z() == -0.0195  # no surface yet: full depth
+    seq._surface_height = 0.001
+    assert seq._insertion_goal_z() == pytest.approx(-0.004)  # 5 mm below where the search met the plate
+    plain = SkillSequence(plan_goal("pair:d030", library), library, settings)
+    plain._surface_height = 0.001
+    assert plain._insertion_goal_z() == -0.0195

@@ -12,8 +12,11 @@ Interfaces:
   skill_id = a skill of the library, ``"pair:<tag>"`` (hole_search_<tag> then
   peg_insertion_<tag>) or ``"auto"`` (approach, the classifier's hole-search skill at first
   contact, then the insertion of its tag); ``length`` (50 Hz samples, single skills only;
-  0 = the skill's). Rejected: unknown ids, a target override (not supported yet), a goal
-  while another runs. Feedback at ``feedback_rate_hz`` (step, phase, wrench, reward_so_far = 0);
+  0 = the skill's); the self-learning fields (``learned_skill_id``, weights, exploration,
+  target, length, stop signals: :class:`~peghole_dmp.skill_sequence.LearningOverride`) run one
+  stage with a learner's policy and return that stage's trace in the result. Rejected: unknown
+  ids, learning arrays of the wrong size, a target override (not supported yet), a goal while
+  another runs. Feedback at ``feedback_rate_hz`` (step, phase, wrench, reward_so_far = 0);
   result (success, steps = 50 Hz DMP samples executed, reason = "done" or "<code>: <detail>",
   codes in :class:`~peghole_dmp.skill_sequence.SequenceResult`);
 - subscribes ``/joint_states`` (reordered by joint name), the wrench topic, and
@@ -71,7 +74,7 @@ from peghole_dmp.command_stream import CommandStream, apply_realtime_priority
 from peghole_dmp.executor_params import EXECUTION_PREFIX, PARAMETERS, STARTUP_ONLY, settings_from_parameters
 from peghole_dmp.skill_library import LibraryReadError, index_stamp, load_skill_library
 from peghole_dmp.skill_sequence import Classification as ClassificationData
-from peghole_dmp.skill_sequence import GoalError, SkillSequence, plan_goal
+from peghole_dmp.skill_sequence import GoalError, LearningOverride, SkillSequence, plan_goal
 from peghole_interfaces.action import ExecuteSkill
 from peghole_interfaces.msg import Classification
 
@@ -389,7 +392,7 @@ class SkillExecutorNode(Node):
         if self.library is None:
             return self._reject(f"{goal.skill_id!r}: no skill library ({self.library_error})")
         try:
-            plan = plan_goal(goal.skill_id, self.library, int(goal.length))
+            plan = plan_goal(goal.skill_id, self.library, int(goal.length), learning_override(goal, self.library))
         except GoalError as exc:
             return self._reject(str(exc))
         self._busy = True
@@ -433,6 +436,7 @@ class SkillExecutorNode(Node):
         self._busy = False
         result.success = bool(outcome.success)
         result.steps = int(outcome.steps)
+        fill_learning_trace(result, plan, outcome, library)
         result.reason = "done" if outcome.success else f"{outcome.reason}: {outcome.detail}"
         chosen = f" (classifier chose {outcome.chosen_skill})" if outcome.chosen_skill else ""
         self._last_result = f"{goal.skill_id}: {result.reason}{chosen}"
@@ -550,6 +554,65 @@ class SkillExecutorNode(Node):
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.status = [entry]
         self.pub_diag.publish(msg)
+
+
+def learning_override(goal, library) -> LearningOverride | None:
+    """The goal's self-learning fields as a LearningOverride (None without learned_skill_id);
+    flat arrays are reshaped to the skill's DMP, wrong sizes raise GoalError."""
+    skill_id = (goal.learned_skill_id or "").strip()
+    if not skill_id:
+        return None
+    if skill_id not in library:
+        raise GoalError(f"learned_skill_id {skill_id!r} is not in the library")
+    shape = tuple(np.shape(library[skill_id].dmp.weights_))
+    n = int(np.prod(shape))
+
+    def flat(name, values, sizes):
+        values = np.asarray(values, dtype=float)
+        if values.size == 0:
+            return None
+        for size, target_shape in sizes:
+            if values.size == size:
+                return values.reshape(target_shape)
+        raise GoalError(f"{name} of {skill_id}: {values.size} values, expected "
+                        + " or ".join(str(size) for size, _ in sizes))
+
+    length = int(goal.learned_length) or None
+    per_step = (length or library[skill_id].length,) + shape
+    return LearningOverride(
+        skill_id=skill_id, weights=flat("weights", goal.weights, [(n, shape)]),
+        exploration=flat("exploration", goal.exploration, [(n, shape), (int(np.prod(per_step)), per_step)]),
+        target=flat("learned_target", goal.learned_target, [(shape[0], (shape[0],))]), length=length,
+        stop_at_target=bool(goal.stop_at_target),
+        stop_tolerance=float(goal.stop_tolerance) if goal.stop_tolerance > 0.0 else 1e-3,
+        stop_depth=float(goal.stop_depth_m))
+
+
+def fill_learning_trace(result, plan, outcome, library) -> None:
+    """Copy the learned stage's trace (DMP set-points, phase, Table 1 state per row, wrench) into
+    an ExecuteSkill result; heights always (NaN when unknown)."""
+    nan = float("nan")
+    result.surface_height = nan if outcome.surface_height is None else float(outcome.surface_height)
+    result.final_tcp_z = nan if outcome.final_tcp_z is None else float(outcome.final_tcp_z)
+    if plan.learning is None:
+        return
+    learned_type = library[plan.learning.skill_id].skill_type  # stages are named by skill type
+    stage_result = next((r for stage, r in outcome.stages if stage == learned_type), None)
+    if stage_result is None:
+        return
+    result.learned_status = str(stage_result.status)
+    rollout, log = stage_result.rollout, stage_result.log
+    if rollout is not None:
+        result.learned_dims = int(rollout.positions.shape[1])
+        result.learned_n_weights = int(rollout.activations.shape[1])
+        result.learned_positions = np.asarray(rollout.positions, dtype=float).ravel().tolist()
+        result.learned_phase = np.asarray(rollout.phase, dtype=float).ravel().tolist()
+    if log is not None and log.n_samples > 0:
+        rl = np.asarray(log.rl_state, dtype=float)
+        result.learned_rl_dims = int(rl.shape[1])
+        result.learned_rl_state = rl.ravel().tolist()
+        result.learned_dmp_index = np.asarray(log.dmp_index, dtype=np.int32).ravel().tolist()
+        result.learned_wrench = np.asarray(log.wrench, dtype=float).ravel().tolist()
 
 
 def main(args: list[str] | None = None) -> int:

@@ -25,6 +25,15 @@ Goals (:func:`plan_goal`):
     such classification within ``classification_timeout_s`` after the dwell: the arm stops
     (reason "no_classification").
 
+A :class:`LearningOverride` (a self-learning rollout, ``peghole_learner``'s graph runner) replaces
+the weights (plus exploration), target X^g and length T of one stage of a single-skill or pair
+goal, and adds the learner's stop signals: a hole search stopped once its DMP set-point is
+within ``stop_tolerance`` of X^g on every axis (iPoWER's T~ < T); an insertion stopped at full
+depth only once its horizon is over unless ``stop_at_target``; and ``stop_depth`` (verification of
+a hole search: the insertion succeeds once the TCP is that far below the surface height where the
+search met the plate). The executed stage's trace (:attr:`SequenceResult.stages`) is what the
+learner rewards.
+
 Every stop goes through the executor's ruckig stop: a cancel (:meth:`SkillSequence.request_stop`)
 is forwarded on the next tick; safety violations (force and moment limits, stale wrench or joint
 state, IK, workspace, following error) start the stop on the tick that sees them.
@@ -55,6 +64,7 @@ __all__ = [
     "PAIR_PREFIX",
     "GoalError",
     "GoalPlan",
+    "LearningOverride",
     "Classification",
     "SequenceSettings",
     "StopEvent",
@@ -80,6 +90,74 @@ class GoalError(ValueError):
 
 
 @dataclass(frozen=True)
+class LearningOverride:
+    """One stage of a goal run with a learner's policy instead of the library's.
+
+    Attributes
+    ----------
+    skill_id : str
+        The stage's skill (the single skill of the goal or one of the pair's).
+    weights : ndarray, shape (n_dims, n_weights) or None
+        Omega replacing the DMP's weights; None keeps them.
+    exploration : ndarray, shape (n_dims, n_weights) or (length, n_dims, n_weights), or None
+        eps added to the weights (per rollout or per step, as ``DMP.rollout`` takes it).
+    target : ndarray, shape (n_dims,) or None
+        X^g; None keeps the skill's.
+    length : int or None
+        T (50 Hz samples, >= 2); None keeps the skill's.
+    stop_at_target : bool
+        Hole search: stop once max|X(t) - X^g| <= ``stop_tolerance``. Insertion: stop at full
+        depth (``SequenceSettings.insertion_goal_z``) at once, not only after the horizon T.
+    stop_tolerance : float
+        State units of the DMP (rad for hole search); > 0.
+    stop_depth : float
+        > 0: the insertion stage ends the goal with success once the TCP is ``stop_depth`` (m)
+        below the height where the hole search met the plate (the hole was found); 0: off.
+    """
+
+    skill_id: str
+    weights: np.ndarray | None = None
+    exploration: np.ndarray | None = None
+    target: np.ndarray | None = None
+    length: int | None = None
+    stop_at_target: bool = False
+    stop_tolerance: float = 1e-3
+    stop_depth: float = 0.0
+
+    def validated(self, skill) -> "LearningOverride":
+        """Check the arrays against ``skill`` (a SkillEntry); raises :class:`GoalError` naming
+        the bad field and shape."""
+        shape = np.shape(skill.dmp.weights_)
+        n_dims = shape[0]
+        out = {}
+        for name, expected in (("weights", [shape]), ("target", [(n_dims,)])):
+            value = getattr(self, name)
+            if value is not None:
+                value = np.asarray(value, dtype=float)
+                if value.shape not in expected or not np.all(np.isfinite(value)):
+                    raise GoalError(f"learning override of {self.skill_id}: {name} must be finite with shape "
+                                    f"{expected[0]}, got {value.shape}")
+            out[name] = value
+        length = None if self.length in (None, 0) else int(self.length)
+        if length is not None and length < 2:
+            raise GoalError(f"learning override of {self.skill_id}: length must be >= 2 samples, got {length}")
+        eps = self.exploration
+        if eps is not None:
+            eps = np.asarray(eps, dtype=float)
+            per_step = ((length or skill.length),) + tuple(shape)
+            if eps.shape not in (tuple(shape), per_step) or not np.all(np.isfinite(eps)):
+                raise GoalError(f"learning override of {self.skill_id}: exploration must be finite with shape "
+                                f"{tuple(shape)} or {per_step}, got {eps.shape}")
+        tol, depth = float(self.stop_tolerance), float(self.stop_depth)
+        if not (math.isfinite(tol) and tol > 0.0):
+            raise GoalError(f"learning override of {self.skill_id}: stop_tolerance must be > 0, got {tol!r}")
+        if not (math.isfinite(depth) and 0.0 <= depth <= 0.1):
+            raise GoalError(f"learning override of {self.skill_id}: stop_depth must be in [0, 0.1] m, got {depth!r}")
+        return replace(self, weights=out["weights"], target=out["target"], exploration=eps, length=length,
+                       stop_tolerance=tol, stop_depth=depth)
+
+
+@dataclass(frozen=True)
 class GoalPlan:
     """What one goal runs.
 
@@ -91,15 +169,29 @@ class GoalPlan:
         the classifier may choose from (those with an insertion partner).
     length : int or None
         Override of T (50 Hz samples) for a single skill; None keeps the skill's.
+    learning : LearningOverride or None
+        A learner's policy for one stage (validated against the library).
     """
 
     mode: str
     skill_ids: tuple
     length: int | None = None
+    learning: LearningOverride | None = None
 
 
-def plan_goal(skill_id: str, library: SkillLibraryView, length: int = 0) -> GoalPlan:
+def plan_goal(skill_id: str, library: SkillLibraryView, length: int = 0,
+              learning: LearningOverride | None = None) -> GoalPlan:
     """Check a goal against the library and say what it runs; raises :class:`GoalError`."""
+    plan = _plan(skill_id, library, length)
+    if learning is None:
+        return plan
+    if plan.mode == "auto" or learning.skill_id not in plan.skill_ids:
+        raise GoalError(f"learning override of {learning.skill_id!r}: not a skill of goal {skill_id!r} "
+                        f"(runs {', '.join(plan.skill_ids) if plan.mode != 'auto' else 'the classifier choice'})")
+    return replace(plan, learning=learning.validated(library[learning.skill_id]))
+
+
+def _plan(skill_id: str, library: SkillLibraryView, length: int) -> GoalPlan:
     skill_id = (skill_id or "").strip()
     length = int(length)
     if length < 0 or length == 1:
@@ -235,6 +327,8 @@ class SequenceResult:
     ticks : int
     published : int
         Ticks that returned a setpoint.
+    surface_height : float or None
+        TCP height (base frame, m) where the hole search met the plate (its first DMP sample).
     """
 
     success: bool
@@ -247,6 +341,7 @@ class SequenceResult:
     final_tcp_z: float | None
     ticks: int
     published: int
+    surface_height: float | None = None
 
 
 _REASON_CODES = (
@@ -444,11 +539,17 @@ class SkillSequence:
             skill = self.library[self._stage_skills[stage]]
             n_steps = self.plan.length if self.plan.mode == "skill" else None
             n_steps = n_steps or skill.length
+            dmp, goal = skill.dmp, skill.target
+            learn = self._learning(stage)
+            if learn is not None:
+                dmp = dmp if learn.weights is None else dmp.with_weights(learn.weights)
+                goal = skill.target if learn.target is None else learn.target
+                n_steps = learn.length or n_steps
+                kwargs["exploration"] = learn.exploration
             if stage == STAGE_INSERTION and self._rotation_reference is not None:
                 kwargs["rotation_reference"] = self._rotation_reference
                 kwargs["surface_height"] = self._surface_height
-            self.executor = SkillExecutor(stage, skill.dmp, s.tcp, n_steps=n_steps, goal=skill.target, config=cfg,
-                                          **kwargs)
+            self.executor = SkillExecutor(stage, dmp, s.tcp, n_steps=n_steps, goal=goal, config=cfg, **kwargs)
         self.stage = stage
         self._stage_start = t
         self._own_stop = None
@@ -481,12 +582,43 @@ class SkillSequence:
                                   f"no usable classification within {s.classification_timeout_s:.1f} s "
                                   f"after {s.dwell_s:.2f} s of contact")
                 ex.request_stop(self._own_stop[1], STATUS_STOP_REQUESTED)
-        elif self.stage == STAGE_INSERTION and ex.running and s.insertion_goal_z is not None:
+        elif self.stage == STAGE_HOLE_SEARCH and ex.running and ex.runner is not None:
+            learn = self._learning(STAGE_HOLE_SEARCH)
+            if learn is not None and learn.stop_at_target:
+                goal = learn.target if learn.target is not None else self.library[self._stage_skills[self.stage]].target
+                error = float(np.max(np.abs(ex.runner.position - goal)))
+                if error <= learn.stop_tolerance:
+                    self._own_stop = ("at_target", f"hole search set-point within {error:.2g} of the target")
+                    ex.request_stop(self._own_stop[1], STATUS_STOP_REQUESTED)
+        elif self.stage == STAGE_INSERTION and ex.running:
+            goal_z = self._insertion_goal_z()
+            if goal_z is None:
+                return
+            learn = self._learning(STAGE_INSERTION)
+            if learn is not None and not learn.stop_at_target and not (ex.runner is not None and ex.runner.done):
+                return  # fixed-T rollout (gPoWER, PoWER): the depth counts once the horizon is over
             z = float((flange_transform(q) @ s.tcp)[2, 3])
-            if z <= s.insertion_goal_z:
+            if z <= goal_z:
                 self._goal_reached = True
-                self._own_stop = ("inserted", f"TCP at z = {1e3 * z:.1f} mm (goal {1e3 * s.insertion_goal_z:.1f} mm)")
+                self._own_stop = ("inserted", f"TCP at z = {1e3 * z:.1f} mm (goal {1e3 * goal_z:.1f} mm)")
                 ex.request_stop(self._own_stop[1], STATUS_STOP_REQUESTED)
+
+    def _learning(self, stage: str) -> LearningOverride | None:
+        """The plan's learning override if it is for this stage's skill."""
+        learn = self.plan.learning
+        if learn is not None and self._stage_skills.get(stage) == learn.skill_id:
+            return learn
+        return None
+
+    def _insertion_goal_z(self) -> float | None:
+        """TCP height that ends the insertion with success: the settings' full depth, or the
+        learner's verification depth below the surface when that is reached first."""
+        goal = self.settings.insertion_goal_z
+        learn = self.plan.learning
+        if learn is not None and learn.stop_depth > 0.0 and self._surface_height is not None:
+            verify = self._surface_height - learn.stop_depth
+            goal = verify if goal is None else max(goal, verify)
+        return goal
 
     def _pick_classification(self, min_stamp: float) -> str | None:
         c = self._latest_classification()
@@ -551,13 +683,13 @@ class SkillSequence:
             self._finish(False, "no_classification", "the approach ended before a classification")
         elif self._queue:
             return  # the next stage starts on the next tick, from this stage's last command
-        elif self.stage == STAGE_INSERTION and self.settings.insertion_goal_z is not None:
+        elif self.stage == STAGE_INSERTION and self._insertion_goal_z() is not None:
             if self._goal_reached:
                 self._finish(True, "done", self._own_stop[1])
             else:
                 self._finish(False, "not_inserted",
                              f"insertion ended with the TCP at z = {1e3 * self._final_tcp_z:.1f} mm, goal "
-                             f"{1e3 * self.settings.insertion_goal_z:.1f} mm")
+                             f"{1e3 * self._insertion_goal_z():.1f} mm")
         else:
             self._finish(True, "done", result.reason)
 
@@ -570,4 +702,5 @@ class SkillSequence:
         """The outcome (final once :attr:`done`)."""
         success, code, detail = self._end if self._end is not None else (False, self.phase, "")
         return SequenceResult(success, self.steps, code, detail, self.chosen_skill, list(self.stages),
-                              self.stop_event, self._final_tcp_z, self.ticks, self.published)
+                              self.stop_event, self._final_tcp_z, self.ticks, self.published,
+                              self._surface_height)

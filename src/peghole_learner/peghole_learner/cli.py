@@ -143,6 +143,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     reproduce.add_parser(sub)
 
+    # peghole learn (iPoWER / gPoWER of one skill, in process or on the node graph)
+    from peghole_learner import learn_cli
+
+    learn_cli.add_parser(sub)
+
     # peghole graph up
     graph = sub.add_parser("graph", help="the live ROS 2 node graph")
     graphsub = graph.add_subparsers(dest="action", metavar="ACTION", required=True)
@@ -180,6 +185,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError) as exc:
         print(f"peghole: error: {exc}", file=sys.stderr)
         return 2
+    except (RuntimeError, TimeoutError) as exc:  # a node died, a service never appeared, ...
+        print(f"peghole: failed: {exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("peghole: interrupted", file=sys.stderr)
         return 130

@@ -10,7 +10,8 @@
 
 Both learn in process on the MuJoCo cell with the rollouts of :mod:`peghole_learner.rollouts`
 (one exploration rollout per iteration, Kober's PoWER; T_{k+1} = the stop step), and write each
-library change as a new library version. Budgets are small (a demo, not the paper's 300
+library change as a new library version, the skill's HMM retrained on the reactions of the
+learned policy (a new skill gets its own). Budgets are small (a demo, not the paper's 300
 iterations: ``peghole reproduce`` runs those), and the figures printed are the measured ones.
 """
 from __future__ import annotations
@@ -93,6 +94,7 @@ def _trials(lib_dir: Path, skill_id: str, shape: str, params, seeds, stop_at_tar
 
 def _learn(lib_dir: Path, reaction: dict, shape: str, iterations: int, seed: int, say) -> dict:
     """Algorithm 1 for one reaction: iPoWER or gPoWER, the library saved as a new version."""
+    from peghole_learner.learning_run import hmm_retrainer, next_generalised_id
     from peghole_learner.library import SkillLibrary
     from peghole_learner.rollouts import CellRollout, RolloutContext
     from peghole_learner.self_learning import Decision, LearnerConfig, algorithm1
@@ -105,7 +107,7 @@ def _learn(lib_dir: Path, reaction: dict, shape: str, iterations: int, seed: int
                         threshold_log_likelihood=reaction["tm_log_likelihood"])
     config = replace(LearnerConfig.from_yaml(), rollouts_per_iteration=1, max_iterations=int(iterations),
                      evaluate_every=10, length_update="iteration", patience=10, weight_tolerance=1e-3,
-                     length_tolerance=0)
+                     length_tolerance=0, hmm_rollouts=4)
     context = RolloutContext(str(lib_dir), decision.skill_id, shape=shape, direction_deg=DEMO_DIRECTION)
     say(f"  Algorithm 1: {decision.process} {decision.skill_id} "
         f"({'iPoWER' if decision.process == 'improve' else 'gPoWER'}, up to {iterations} iterations) ...")
@@ -120,14 +122,18 @@ def _learn(lib_dir: Path, reaction: dict, shape: str, iterations: int, seed: int
         history.append(k)
         return outs
 
+    new_id = next_generalised_id(library, decision.skill_id) if decision.process == "generalise" else None
+    notes: list = []
     result = algorithm1(library, reaction["log_likelihoods"], reaction["tm_log_likelihood"], CellRollout(context),
-                        seed=seed, config=config, map_fn=tracking_map, decision=decision)
+                        seed=seed, config=config, map_fn=tracking_map, decision=decision, new_skill_id=new_id,
+                        retrain_hmm=hmm_retrainer(new_id or decision.skill_id, seed, notes))
     library.save()
     learner = result.learner
     return {"process": decision.process, "from_skill": decision.skill_id, "skill": result.skill.skill_id,
             "iterations": learner.iteration_, "converged": bool(learner.converged_),
             "initial_length": learner.initial_length, "final_length": learner.length_,
             "library_version": SkillLibrary.load(lib_dir).version,
+            "hmm_retrained": learner.hmm_ is not None, "notes": notes,
             "params": (learner.weights_.copy(), learner.target_.copy(), learner.length_),
             "stop_at_target": type(learner).stop_at_target}
 

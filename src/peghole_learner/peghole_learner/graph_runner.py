@@ -11,7 +11,6 @@ trial's seed.
 """
 from __future__ import annotations
 
-import math
 import os
 import sys
 import tempfile
@@ -72,16 +71,13 @@ def run_trials_on_graph(library: str | Path, shape: str, trials: int, seed: int,
 
 def _client(lib, shape, trials, seed, quiet, goal_timeout_s, pair_for_direction) -> list:
     import rclpy
-    from rclpy.action import ActionClient
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
-    from peghole_interfaces.action import ExecuteSkill
-    from peghole_interfaces.srv import ResetEpisode
+    from peghole_learner.graph_rollout import EpisodeClient
 
     rclpy.init()
     node = rclpy.create_node("peghole_skills_run")
-    reset = node.create_client(ResetEpisode, "/peghole/reset_episode")
-    action = ActionClient(node, ExecuteSkill, "/peghole/execute_skill")
+    client = EpisodeClient(node)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
 
@@ -93,34 +89,18 @@ def _client(lib, shape, trials, seed, quiet, goal_timeout_s, pair_for_direction)
 
     spinner = threading.Thread(target=spin, daemon=True)
     spinner.start()
-
-    def wait(future, timeout):
-        done = threading.Event()
-        future.add_done_callback(lambda _f: done.set())
-        if not done.wait(timeout):
-            raise TimeoutError("no answer within %.0f s" % timeout)
-        return future.result()
-
     rows = []
     try:
-        if not reset.wait_for_service(timeout_sec=30.0) or not action.wait_for_server(timeout_sec=30.0):
-            raise TimeoutError("the bridge's reset service or the execute_skill action did not appear in 30 s")
+        client.wait_ready(30.0)
         for i in range(trials):
             direction = DIRECTIONS_DEG[i % 4]
             rng = np.random.default_rng([seed, i])
             azimuth = float(direction + rng.uniform(-8.0, 8.0))
             radius = float(rng.uniform(5.0, 10.0))
-            response = wait(reset.call_async(ResetEpisode.Request(
-                shape=shape, seed=seed * 1000 + i, use_start_offset=True,
-                start_azimuth=math.radians(azimuth), start_radius=radius * 1e-3)), 20.0)
-            if not response.success:
-                raise RuntimeError(f"reset refused: {response.message}")
+            client.reset(shape, seed * 1000 + i, azimuth, radius)
             search, _insertion = pair_for_direction(lib, direction)
             tag = search.skill_id.split("_")[-1]
-            handle = wait(action.send_goal_async(ExecuteSkill.Goal(skill_id=f"pair:{tag}")), 20.0)
-            if not handle.accepted:
-                raise RuntimeError(f"goal pair:{tag} rejected")
-            outcome = wait(handle.get_result_async(), goal_timeout_s).result
+            outcome = client.execute(client.ExecuteSkill.Goal(skill_id=f"pair:{tag}"), goal_timeout_s)
             rows.append({"trial": i, "direction_deg": direction, "azimuth_deg": round(azimuth, 2),
                          "offset_mm": round(radius, 2), "skills": f"pair:{tag}", "success": bool(outcome.success),
                          "steps": int(outcome.steps), "reason": outcome.reason})

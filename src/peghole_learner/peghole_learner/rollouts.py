@@ -75,6 +75,10 @@ __all__ = [
     "run_rollout",
     "RolloutPool",
     "reference_reaction",
+    "reward_for",
+    "skill_outcome",
+    "empty_outcome",
+    "partner_skill",
     "DIRECTION_TAGS",
 ]
 
@@ -181,7 +185,7 @@ def reference_reaction(library_root, skill_id: str) -> np.ndarray | None:
     return np.mean(ends, axis=0) if ends else None
 
 
-def _reward_fn(context: RolloutContext, skill_type: str):
+def reward_for(context: RolloutContext, skill_type: str):
     """The eq. 8 / eq. 9 reward of the context (cached per process)."""
     key = (context.library, context.skill_id, context.learning_yaml, context.reward_overrides, skill_type)
     if key not in _REWARDS:
@@ -201,7 +205,9 @@ def _reward_fn(context: RolloutContext, skill_type: str):
 
 
 # ============================================================================ one episode
-def _partner(library, skill):
+def partner_skill(library, skill):
+    """The fixed skill of the other type for ``skill``: same direction tag, else the nearest
+    direction."""
     other = "peg_insertion" if skill.skill_type == "hole_search" else "hole_search"
     tag = skill.skill_id.split("_")[-1]
     candidate = f"{other}_{tag}"
@@ -229,7 +235,7 @@ def _per_sample(values: np.ndarray, index: np.ndarray, n_samples: int) -> np.nda
     return out
 
 
-def _empty_outcome(dmp, request: RolloutRequest, floor: float, info: dict) -> RolloutOutcome:
+def empty_outcome(dmp, request: RolloutRequest, floor: float, info: dict) -> RolloutOutcome:
     """Two samples at the start with the floor reward: the skill never ran (no contact...)."""
     info.setdefault("return_rows", floor)
     info.setdefault("return_samples", floor)
@@ -239,8 +245,12 @@ def _empty_outcome(dmp, request: RolloutRequest, floor: float, info: dict) -> Ro
                           states=np.stack([start, start]), reached_target=False, reactions=None, info=info)
 
 
-def _skill_outcome(result, rewards_rows: np.ndarray, request: RolloutRequest, reached: bool,
-                   factor: float, info: dict) -> RolloutOutcome:
+def skill_outcome(result, rewards_rows: np.ndarray, request: RolloutRequest, reached: bool,
+                  factor: float, info: dict) -> RolloutOutcome:
+    """The outcome of one executed skill: ``result`` has ``rollout`` (``n_steps``, ``activations``
+    (n, n_weights), ``positions`` (n, n_dims)) and ``log`` (``dmp_index`` (rows,), ``wrench``
+    (rows, 6)), as an :class:`~peghole_dmp.execution.ExecutionResult` or the graph runner's trace;
+    ``rewards_rows`` (rows,) the eq. 8/9 reward per 50 Hz row; ``factor`` multiplies them."""
     rollout = result.rollout
     n = min(rollout.n_steps, request.length)
     rewards = _per_sample(rewards_rows, result.log.dmp_index, n) * factor
@@ -268,12 +278,12 @@ def run_rollout(context: RolloutContext, request: RolloutRequest, cell=None) -> 
     cell = cell if cell is not None else _cell()
     library = _library(context.library)
     skill = library[context.skill_id]
-    partner = library[context.partner_id] if context.partner_id else _partner(library, skill)
+    partner = library[context.partner_id] if context.partner_id else partner_skill(library, skill)
     direction = context.direction_deg if context.direction_deg is not None else skill.direction_deg
     if direction is None:
         raise ValueError(f"skill {skill.skill_id} has no direction; give RolloutContext.direction_deg")
     dmp = skill.dmp.with_weights(np.asarray(request.weights, dtype=float))
-    reward = _reward_fn(context, skill.skill_type)
+    reward = reward_for(context, skill.skill_type)
     floor = math.exp(-reward.max_exponent)
     config = execution_config()
     tcp = cell.tcp_transform
@@ -308,7 +318,7 @@ def run_rollout(context: RolloutContext, request: RolloutRequest, cell=None) -> 
         if not r1.success:
             info.update(status="stage_failed", reason=f"fixed hole search: {r1.status} {r1.reason}",
                         success=False, steps=0, dmp_samples=0)
-            return _empty_outcome(dmp, request, floor, info)
+            return empty_outcome(dmp, request, floor, info)
         surface = float(r1.log.tcp_position[0][2])
         vertical = matrix_from_quaternion(np.asarray(r1.log.tcp_quaternion)[0])
         pi = SkillExecutor("peg_insertion", dmp, tcp, n_steps=length, goal=target, config=config,
@@ -322,11 +332,11 @@ def run_rollout(context: RolloutContext, request: RolloutRequest, cell=None) -> 
                     search_steps=int(r1.n_steps), depth_mm=round(cell.insertion_depth_m() * 1e3, 3),
                     dmp_samples=int(r2.rollout.n_steps) if r2.rollout is not None else 0)
         if r2.rollout is None or r2.rollout.n_steps < 2 or r2.log.n_samples < 1:
-            return _empty_outcome(dmp, request, floor, info)
+            return empty_outcome(dmp, request, floor, info)
         rl = r2.log.rl_state
         reward = replace(reward, z_target=surface - cell.spec.depth)
         rows = reward(rl[:, :3], rl[:, 3:6], rl[:, 6])
-        return _skill_outcome(r2, rows, request, reached, 1.0, info)
+        return skill_outcome(r2, rows, request, reached, 1.0, info)
 
     # hole search + verification by the partner insertion
     new_start(0)
@@ -343,10 +353,10 @@ def run_rollout(context: RolloutContext, request: RolloutRequest, cell=None) -> 
     if not r1.success or r1.rollout is None or r1.rollout.n_steps < 2:
         info.update(success=False, verified=False)
         if r1.rollout is None or r1.rollout.n_steps < 2:
-            return _empty_outcome(dmp, request, floor, info)
+            return empty_outcome(dmp, request, floor, info)
         rl = r1.log.rl_state
         rows = reward(rl[:, :3], rl[:, 3:6], rl[:, 6:9])
-        return _skill_outcome(r1, rows, request, False, context.verification_penalty, info)
+        return skill_outcome(r1, rows, request, False, context.verification_penalty, info)
     rl = r1.log.rl_state
     rows = reward(rl[:, :3], rl[:, 3:6], rl[:, 6:9])
     vertical = matrix_from_quaternion(np.asarray(r1.log.tcp_quaternion)[0])
@@ -360,7 +370,7 @@ def run_rollout(context: RolloutContext, request: RolloutRequest, cell=None) -> 
     verified = bool(r2.success and cell.insertion_depth_m() >= verify_depth)
     info.update(success=verified, verified=verified, insertion_steps=int(r2.n_steps),
                 insertion_status=r2.status, depth_mm=round(cell.insertion_depth_m() * 1e3, 3))
-    return _skill_outcome(r1, rows, request, verified, 1.0 if verified else context.verification_penalty, info)
+    return skill_outcome(r1, rows, request, verified, 1.0 if verified else context.verification_penalty, info)
 
 
 @dataclass(frozen=True)

@@ -245,6 +245,9 @@ class LearnerConfig:
         have no expected return.
     length_update : {"iteration", "pool"}
         iPoWER's T_{k+1} (module docstring).
+    hmm_rollouts : int
+        Exploration rollouts of the learned policy (plus the noise-free one) whose reactions
+        retrain the HMM in :meth:`SelfLearner.finish`; 0: ``rollouts_per_iteration``.
     power : PoWERConfig
     """
 
@@ -262,6 +265,7 @@ class LearnerConfig:
     max_length_factor: float = 4.0
     evaluate_every: int = 1
     length_update: str = "pool"
+    hmm_rollouts: int = 0
     power: PoWERConfig = field(default_factory=PoWERConfig)
 
     def __post_init__(self):
@@ -283,6 +287,9 @@ class LearnerConfig:
                 or self.length_tolerance < 0:
             raise ValueError(f"length_tolerance must be an integer >= 0, got {self.length_tolerance!r}")
         object.__setattr__(self, "length_tolerance", int(self.length_tolerance))
+        if isinstance(self.hmm_rollouts, bool) or int(self.hmm_rollouts) != self.hmm_rollouts or self.hmm_rollouts < 0:
+            raise ValueError(f"hmm_rollouts must be an integer >= 0, got {self.hmm_rollouts!r}")
+        object.__setattr__(self, "hmm_rollouts", int(self.hmm_rollouts))
         if self.sigma0_scale not in ("weights_rms", "absolute"):
             raise ValueError(f"sigma0_scale must be 'weights_rms' or 'absolute', got {self.sigma0_scale!r}")
         if self.length_update not in ("iteration", "pool"):
@@ -526,12 +533,13 @@ class SelfLearner:
     def _rollout_length(self, rng: np.random.Generator) -> int:
         return self.length_
 
-    def _requests(self, stage: int, iteration: int) -> list[RolloutRequest]:
+    def _requests(self, stage: int, iteration: int, n_explore: int | None = None) -> list[RolloutRequest]:
         common = dict(weights=self.weights_.copy(), target=self.target_.copy(), iteration=iteration,
                       stop_at_target=self.stop_at_target, stop_tolerance=self.config.stop_tolerance)
         requests = [RolloutRequest(exploration=None, length=self.length_, index=0,
                                    seed=self._runner_seed(stage, iteration, 0), **common)]
-        for j in range(1, self.config.rollouts_per_iteration + 1):
+        n_explore = self.config.rollouts_per_iteration if n_explore is None else int(n_explore)
+        for j in range(1, n_explore + 1):
             rng = np.random.default_rng(_seed_sequence(self.seed, stage, iteration, j, _STREAM_NOISE))
             length = self._rollout_length(rng)
             eps = self.power_.sample_exploration(rng, length)
@@ -605,17 +613,20 @@ class SelfLearner:
         return metrics
 
     def run(self, max_iterations: int | None = None, *, checkpoint_dir: str | os.PathLike | None = None,
-            checkpoint_every: int = 1) -> list[IterationMetrics]:
+            checkpoint_every: int = 1,
+            on_iteration: Callable[[IterationMetrics], None] | None = None) -> list[IterationMetrics]:
         """Iterate until converged or ``max_iterations`` (default the config's) iterations in total.
 
         With ``checkpoint_dir``, a checkpoint is written every ``checkpoint_every`` iterations and
-        at the end.
+        at the end; ``on_iteration(metrics)`` is called after each iteration (and its checkpoint).
         """
         limit = self.config.max_iterations if max_iterations is None else int(max_iterations)
         while not self.converged_ and self.iteration_ < limit:
-            self.iteration()
+            metrics = self.iteration()
             if checkpoint_dir is not None and (self.iteration_ % checkpoint_every == 0):
                 self.checkpoint(checkpoint_dir)
+            if on_iteration is not None:
+                on_iteration(metrics)
         if checkpoint_dir is not None:
             self.checkpoint(checkpoint_dir)
         return self.history_
@@ -623,13 +634,14 @@ class SelfLearner:
     def finish(self) -> object | None:
         """Retrain the HMM from reactions of the learned policy (Algorithm 2/3, line 15).
 
-        Runs the noise-free policy and K exploration rollouts of it (seeds of the "final" stage)
-        and passes the reactions of those that reached the target to ``retrain_hmm``. Returns
-        (and stores in ``hmm_``) its result, or None without a callback or without reactions.
+        Runs the noise-free policy and ``hmm_rollouts`` (default K) exploration rollouts of it
+        (seeds of the "final" stage) and passes the reactions of those that reached the target to
+        ``retrain_hmm``. Returns (and stores in ``hmm_``) its result, or None without a callback
+        or without reactions.
         """
         if self.retrain_hmm is None:
             return None
-        outcomes = self._run(self._requests(_STAGE_FINAL, self.iteration_))
+        outcomes = self._run(self._requests(_STAGE_FINAL, self.iteration_, self.config.hmm_rollouts or None))
         reactions = [o.reactions for o in outcomes if o.reached_target and o.reactions is not None]
         self.hmm_ = self.retrain_hmm(reactions) if reactions else None
         return self.hmm_
@@ -893,7 +905,8 @@ def algorithm1(library, log_likelihoods: Mapping[str, float], threshold_log_like
                new_skill_id: str | None = None, delta: float = 0.0, map_fn: MapFn | None = None,
                retrain_hmm: Callable[[list], object] | None = None,
                checkpoint_dir: str | os.PathLike | None = None,
-               decision: "Decision | None" = None) -> SelfLearningResult:
+               decision: "Decision | None" = None,
+               on_iteration: Callable[[IterationMetrics], None] | None = None) -> SelfLearningResult:
     """Algorithm 1: improve the familiar skill or generalise from the most likely one.
 
     Runs the learner to convergence (or ``max_iterations``), retrains the HMM through
@@ -903,7 +916,8 @@ def algorithm1(library, log_likelihoods: Mapping[str, float], threshold_log_like
     With ``checkpoint_dir`` the run checkpoints every iteration and resumes from a checkpoint
     found there (it must be of the same process, else ValueError). ``decision`` overrides the
     plain TM test of :func:`decide` with the classifier's own (its log-likelihood floor and
-    hysteresis); the log-likelihoods are then not used.
+    hysteresis); the log-likelihoods are then not used. ``on_iteration`` as in
+    :meth:`SelfLearner.run`.
     """
     if decision is None:
         decision = decide(log_likelihoods, threshold_log_likelihood, delta)
@@ -912,7 +926,7 @@ def algorithm1(library, log_likelihoods: Mapping[str, float], threshold_log_like
                            retrain_hmm=retrain_hmm)
     if checkpoint_dir is not None and (Path(checkpoint_dir) / "state.json").exists():
         learner.restore(checkpoint_dir)
-    learner.run(checkpoint_dir=checkpoint_dir)
+    learner.run(checkpoint_dir=checkpoint_dir, on_iteration=on_iteration)
     hmm = learner.finish()
     if decision.process == "improve":
         skill = learned_skill(base, learner, hmm=hmm)

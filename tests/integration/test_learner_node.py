@@ -1,0 +1,53 @@
+"""`peghole learn --runner graph`: iPoWER episodes through the sim bridge, the skill-execution
+node and the learner node (real processes, real time, loopback only, a leased domain). Asserted:
+the run ends with its record, checkpoint and a new library version; every episode reached a
+result; the learner published its progress; no process is left behind."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from peghole_learner.library import SkillLibrary
+from peghole_learner.skills import learn_initial_skills
+from peghole_learner.skills_cli import teach_demonstrations
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def library(tmp_path_factory):
+    demos = teach_demonstrations("rect", 2, seed=6, quiet=True)
+    out = tmp_path_factory.mktemp("learnlib")
+    learn_initial_skills(demos, out, seed=0, self_reproductions=0)
+    return out
+
+
+def test_learner_node_runs_ipower_episodes_on_the_graph(library, tmp_path):
+    lib = SkillLibrary.load(library)
+    skill = next(s for s in lib.of_type("hole_search") if s.direction_deg is not None
+                 and f"peg_insertion_{s.skill_id.split('_')[-1]}" in lib.skills)
+    run = tmp_path / "run"
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    proc = subprocess.run([str(ROOT / ".venv" / "bin" / "peghole"), "learn", "--runner", "graph", "--library",
+                           str(library), "--skill", skill.skill_id, "--iterations", "2", "--rollouts", "1",
+                           "--evaluate-every", "1", "--seed", "4", "--out", str(run), "--json"],
+                          capture_output=True, text=True, timeout=900, env=env, cwd=ROOT)
+    assert proc.returncode in (0, 1), proc.stderr[-4000:]
+    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert summary["ok"] and summary["runner"] == "graph" and summary["iterations"] == 2
+    assert summary["library_version"] == lib.version + 1
+    assert SkillLibrary.load(library).version == lib.version + 1
+    record = json.loads((run / "run.json").read_text())
+    assert record["status"] == "done" and record["runner"] == "graph" and len(record["history"]) == 2
+    for h in record["history"]:  # one evaluation + one exploration episode per iteration, each scored
+        assert h["expected_return"] is not None and 0.0 < h["expected_return"] <= 1.0
+        assert 0.0 < h["rollout_return_mean"] <= 1.0
+    assert (run / "checkpoint" / "state.json").exists()
+    # The learner logged every iteration (its progress topic carries the same metrics).
+    assert "iteration 0" in proc.stderr and "iteration 1" in proc.stderr
+    leftover = subprocess.run(["pgrep", "-f", f"learner.*{run}"], capture_output=True, text=True)
+    assert leftover.stdout.strip() == "", leftover.stdout
