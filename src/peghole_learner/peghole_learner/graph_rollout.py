@@ -130,22 +130,35 @@ def outcome_from_result(context: RolloutContext, skill, request: RolloutRequest,
 
 
 class EpisodeClient:
-    """The reset service and the execute-skill action of one rclpy node (spun elsewhere).
+    """The reset service and the execute-skill action of one rclpy node spun by ``executor`` in
+    another thread.
 
-    Calls block the calling thread (the learner's) on futures completed by the spinning thread.
+    Calls block the calling thread (the learner's). The requests themselves are sent from the
+    executor's thread (as tasks): rclpy's ActionClient registers a goal's future after sending the
+    request, so a response that arrives in between, handled by the spinning thread, is lost and
+    the future never completes (ros2/rclpy#1123; seen here: a goal "not answered" under load).
     """
 
-    def __init__(self, node, reset_service: str = RESET_SERVICE, action_name: str = ACTION_NAME):
+    def __init__(self, node, executor, reset_service: str = RESET_SERVICE, action_name: str = ACTION_NAME):
         from rclpy.action import ActionClient
 
         from peghole_interfaces.action import ExecuteSkill
         from peghole_interfaces.srv import ResetEpisode
 
         self.node = node
+        self.executor = executor
         self.ExecuteSkill, self.ResetEpisode = ExecuteSkill, ResetEpisode
         self.reset_client = node.create_client(ResetEpisode, reset_service)
         self.action = ActionClient(node, ExecuteSkill, action_name)
         self._handle = None
+
+    def _in_executor(self, make_future):
+        """A future (an executor task) of ``make_future()``'s result, the call made in the
+        executor's thread."""
+        async def run():
+            return await make_future()
+
+        return self.executor.create_task(run)
 
     @staticmethod
     def _wait(future, timeout: float, what: str):
@@ -164,19 +177,21 @@ class EpisodeClient:
     def reset(self, shape: str, seed: int, azimuth_deg: float, radius_mm: float, timeout: float = 20.0):
         request = self.ResetEpisode.Request(shape=shape, seed=int(seed) & 0xFFFFFFFF, use_start_offset=True,
                                             start_azimuth=math.radians(azimuth_deg), start_radius=radius_mm * 1e-3)
-        response = self._wait(self.reset_client.call_async(request), timeout, "reset_episode")
+        response = self._wait(self._in_executor(lambda: self.reset_client.call_async(request)), timeout,
+                              "reset_episode")
         if not response.success:
             raise RuntimeError(f"reset_episode refused: {response.message}")
         return response
 
     def execute(self, goal, timeout: float, feedback: Callable | None = None):
-        handle = self._wait(self.action.send_goal_async(goal, feedback_callback=feedback), 20.0, "execute_skill goal")
+        handle = self._wait(self._in_executor(lambda: self.action.send_goal_async(goal, feedback_callback=feedback)),
+                            20.0, "execute_skill goal")
         if not handle.accepted:
             raise RuntimeError(f"execute_skill goal {goal.skill_id!r} (learned {goal.learned_skill_id!r}) rejected; "
                                "see the skill_executor log")
         self._handle = handle
         try:
-            return self._wait(handle.get_result_async(), timeout, "execute_skill result").result
+            return self._wait(self._in_executor(handle.get_result_async), timeout, "execute_skill result").result
         except BaseException:
             self.cancel()
             raise
@@ -188,7 +203,7 @@ class EpisodeClient:
         handle = self._handle
         if handle is not None:
             try:
-                self._wait(handle.cancel_goal_async(), 5.0, "cancel")
+                self._wait(self._in_executor(handle.cancel_goal_async), 5.0, "cancel")
             except Exception:  # noqa: BLE001 - best effort on the way out; the executor's watchdogs remain
                 pass
 

@@ -77,9 +77,9 @@ def _client(lib, shape, trials, seed, quiet, goal_timeout_s, pair_for_direction)
 
     rclpy.init()
     node = rclpy.create_node("peghole_skills_run")
-    client = EpisodeClient(node)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
+    client = EpisodeClient(node, executor)
 
     def spin():
         try:

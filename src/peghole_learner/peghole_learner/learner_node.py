@@ -171,7 +171,7 @@ def main(args: list[str] | None = None) -> int:
 
     try:
         node = LearnerNode()
-        client = EpisodeClient(node)
+        client = EpisodeClient(node, executor)
         executor.add_node(node)
         spin_thread = threading.Thread(target=_spin, args=(executor, stop), name="executor", daemon=True)
         spin_thread.start()
