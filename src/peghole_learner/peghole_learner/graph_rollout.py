@@ -37,10 +37,26 @@ import numpy as np
 from peghole_learner.rollouts import RolloutContext, empty_outcome, partner_skill, reward_for, skill_outcome
 from peghole_learner.self_learning import RolloutOutcome, RolloutRequest
 
-__all__ = ["EpisodeClient", "GraphRollout", "goal_for_request", "outcome_from_result", "start_for_seed"]
+__all__ = ["EpisodeClient", "GraphRollout", "goal_for_request", "outcome_from_result", "start_for_seed",
+           "in_executor"]
 
 RESET_SERVICE = "/peghole/reset_episode"
 ACTION_NAME = "/peghole/execute_skill"
+
+
+def in_executor(executor, make_future):
+    """A future (an executor task) of ``make_future()``'s result, the call made in the thread
+    that spins ``executor``.
+
+    For rclpy calls from another thread: ActionClient.send_goal_async (and the goal handle's
+    get_result_async / cancel_goal_async) register their future after sending the request, so a
+    response handled by the spinning thread in between is lost and the future never completes
+    (ros2/rclpy#1123).
+    """
+    async def run():
+        return await make_future()
+
+    return executor.create_task(run)
 
 
 def start_for_seed(seed: int, direction_deg: float, offset_mm: tuple = (5.0, 10.0)) -> tuple[float, float]:
@@ -153,12 +169,7 @@ class EpisodeClient:
         self._handle = None
 
     def _in_executor(self, make_future):
-        """A future (an executor task) of ``make_future()``'s result, the call made in the
-        executor's thread."""
-        async def run():
-            return await make_future()
-
-        return self.executor.create_task(run)
+        return in_executor(self.executor, make_future)
 
     @staticmethod
     def _wait(future, timeout: float, what: str):
