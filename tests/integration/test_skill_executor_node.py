@@ -38,6 +38,7 @@ from std_msgs.msg import String  # noqa: E402
 from peghole_interfaces.action import ExecuteSkill  # noqa: E402
 from peghole_interfaces.msg import Classification  # noqa: E402
 from peghole_interfaces.srv import ResetEpisode  # noqa: E402
+from peghole_learner.graph_rollout import in_executor  # noqa: E402
 
 DIRECTIONS_DEG = (30, 120, 210, 300)
 START_RADIUS_M = 0.0075
@@ -130,8 +131,9 @@ class Graph:
         """Send a goal; returns (goal handle, feedback list)."""
         feedback: list = []
         done = threading.Event()
-        future = self.action.send_goal_async(ExecuteSkill.Goal(skill_id=skill_id),
-                                             feedback_callback=lambda m: feedback.append(m.feedback))
+        # Sent from the executor's thread: rclpy#1123 (a goal response can be lost otherwise).
+        future = in_executor(self.client.executor, lambda: self.action.send_goal_async(
+            ExecuteSkill.Goal(skill_id=skill_id), feedback_callback=lambda m: feedback.append(m.feedback)))
         future.add_done_callback(lambda _f: done.set())
         assert done.wait(timeout), f"no answer to goal {skill_id!r}"
         return future.result(), feedback
@@ -142,16 +144,15 @@ class Graph:
         assert done.wait(timeout), "no result"
         return future.result(), time.time_ns()
 
-    @staticmethod
-    def request_result(handle):
+    def request_result(self, handle):
         done = threading.Event()
-        future = handle.get_result_async()
+        future = in_executor(self.client.executor, handle.get_result_async)
         future.add_done_callback(lambda _f: done.set())
         return future, done
 
     def cancel(self, handle, timeout: float = 10.0):
         done = threading.Event()
-        future = handle.cancel_goal_async()
+        future = in_executor(self.client.executor, handle.cancel_goal_async)
         future.add_done_callback(lambda _f: done.set())
         assert done.wait(timeout), "no answer to the cancel"
         return future.result()
@@ -324,7 +325,9 @@ def test_pair_and_auto_goals_run_to_a_result_and_leave_the_arm_at_rest(graph, di
 
 def test_killing_the_classifier_during_auto_leaves_the_arm_at_rest(graph):
     graph.reset(210)
-    graph.set_parameters(classification_timeout_s=1.0)
+    # A gentle approach: this test is about the classifier dying, and an impact over the force
+    # limit (seen once at 8 mm/s in CI) would end the goal on another path.
+    graph.set_parameters(classification_timeout_s=1.0, approach_speed_m_s=0.005)
     try:
         t0 = time.time_ns()
         handle, _ = graph.send("auto")
@@ -333,7 +336,7 @@ def test_killing_the_classifier_during_auto_leaves_the_arm_at_rest(graph):
         os.killpg(graph.classifier.pid, signal.SIGKILL)  # a crash: no clean shutdown
         wrapped, t_result = graph.result(handle, timeout=30.0)
     finally:
-        graph.set_parameters(classification_timeout_s=3.0)
+        graph.set_parameters(classification_timeout_s=3.0, approach_speed_m_s=0.008)
     assert wrapped.status == GoalStatus.STATUS_ABORTED
     assert wrapped.result.reason.startswith("no_classification"), wrapped.result.reason
     assert any(e["reason"] == "no_classification" for e in graph.stop_events(t0))

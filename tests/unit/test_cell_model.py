@@ -92,6 +92,26 @@ def test_same_seed_gives_bit_identical_trajectories(cell):
     assert not np.array_equal(a[0, 6:], cell.wrench())  # another seed, other noise
 
 
+def test_an_episode_does_not_depend_on_the_shapes_loaded_before():
+    # Regression: the servo's velocity feed-forward gain came from the last model compiled, so a
+    # rect episode changed after a star one had been run in the same process.
+    def run(cell):
+        cell.reset(shape="rect", seed=4)
+        q = cell.joint_positions()
+        out = []
+        for k in range(100):
+            cell.command_joint_positions(q + 0.002 * np.sin(0.05 * k), 0.0001 * np.cos(0.05 * k) * np.ones(6))
+            cell.step(2)
+            out.append(cell.joint_positions())
+        return np.array(out)
+
+    fresh = Cell()
+    a = run(fresh)
+    fresh.reset(shape="star", seed=1)
+    fresh.reset(shape="triangle", seed=1)
+    assert np.array_equal(a, run(fresh))
+
+
 def test_servo_tracks_setpoints_stiffly(cell):
     cell.reset(shape="rect", seed=1)
     q0 = cell.joint_positions()

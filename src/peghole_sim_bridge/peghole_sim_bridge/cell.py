@@ -95,6 +95,7 @@ class Cell:
         self.config = config or CellConfig()
         self.catalogue = ShapeCatalogue.from_yaml(self.config.shapes_yaml)
         self._models: dict[str, mujoco.MjModel] = {}
+        self._servo_kv_over_kp: dict[str, np.ndarray] = {}  # per model: the episode's must not follow the last compiled
         self._renderer = None
         self.reset(shape=shape, seed=seed)
 
@@ -105,12 +106,13 @@ class Cell:
             m = mujoco.MjModel.from_xml_string(
                 build_mjcf(spec, self.config.contact, (self.config.camera_width, self.config.camera_height))
             )
-            self._tune_servo(m)
+            self._servo_kv_over_kp[shape] = self._tune_servo(m)
             self._models[shape] = m
         return self._models[shape]
 
-    def _tune_servo(self, m: mujoco.MjModel) -> None:
-        """Set each servo's damping for the requested damping ratio at a typical pose."""
+    def _tune_servo(self, m: mujoco.MjModel) -> np.ndarray:
+        """Set each servo's damping for the requested damping ratio at a typical pose; returns
+        kv / kp of the model (the velocity feed-forward gain)."""
         d = mujoco.MjData(m)
         d.qpos[:] = [0.0, -1.3, 1.6, -1.87, -1.57, 0.0]
         mujoco.mj_forward(m, d)
@@ -118,7 +120,7 @@ class Cell:
         mujoco.mj_fullM(m, d, M)
         kv = 2 * self.config.servo_damping_ratio * np.sqrt(SERVO_KP * np.diag(M))
         m.actuator_biasprm[:, 2] = -kv
-        self._kv_over_kp = kv / SERVO_KP
+        return kv / SERVO_KP
 
     @property
     def spec(self) -> ShapeSpec:
@@ -150,6 +152,7 @@ class Cell:
         self.seed = int(seed)
         rng = np.random.default_rng([self.seed, 0x9E7])
         self.model = self._model_for(shape)
+        self._kv_over_kp = self._servo_kv_over_kp[shape]
         self.data = mujoco.MjData(self.model)
         if self._renderer is not None:
             self._renderer.close()
