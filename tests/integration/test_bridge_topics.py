@@ -345,7 +345,10 @@ def test_zero_ftsensor_tares_the_wrench(bridge):
             t_moving = time.monotonic()
             assert depth < 0.05, "the peg never touched the plate"
             state["q"] = lowered(depth)
-            if fz(time.time_ns() - 40_000_000) > 3.0:
+            # The newest 40 ms of readings, by their own stamps: a window on the wall clock is
+            # empty whenever this process takes the messages late (CI saw a 50 mm "descent" so).
+            latest = bridge.wrench.latest()
+            if latest is not None and fz(_stamp_ns(latest) - 40_000_000) > 3.0:
                 pressing = settled_fz(depth)
                 t_moving = time.monotonic()
         touch = depth
