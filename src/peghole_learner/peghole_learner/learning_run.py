@@ -24,7 +24,7 @@ import json
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -78,7 +78,6 @@ class LearningSpec:
     learning_yaml: str | None = None
     retrain_hmm: bool = True
     verify_depth_mm: float = 5.0
-    extra: dict = field(default_factory=dict, compare=False)
 
     def __post_init__(self):
         if self.process not in PROCESSES:
@@ -113,7 +112,7 @@ class LearningSpec:
                               verify_depth_mm=self.verify_depth_mm)
 
     def to_dict(self) -> dict:
-        return {k: getattr(self, k) for k in self.__dataclass_fields__ if k != "extra"} | dict(self.extra)
+        return {k: getattr(self, k) for k in self.__dataclass_fields__}
 
 
 def hmm_retrainer(skill_id: str, seed: int, notes: list | None = None) -> Callable[[list], object]:
