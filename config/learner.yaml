@@ -10,18 +10,20 @@
 learner:
   ros__parameters:
     library: ""                 # the skill_executor's library directory
-    skill_id: ""                # e.g. hole_search_d030 or peg_insertion_d030
-    process: "improve"          # improve (iPoWER) or generalise (gPoWER, new skill <id>_g<n>)
+    skill_id: ""                # e.g. hole_search_d030 or peg_insertion_d030 ("" with process auto)
+    process: "improve"          # improve (iPoWER), generalise (gPoWER, new skill <id>_g<n>) or auto:
+                                # Algorithm 1 from a probe episode and the classifier node's decision
+    classification_topic: "/peghole/classification"  # process auto: the classifier's decisions
     shape: "rect"               # rect, triangle, pentagon, hexagon, star (config/shapes.yaml)
     direction_deg: -1.0         # start direction (hole frame, 0-360 deg); negative: the skill's own
-    seed: 0
+    seed: 0                     # exploration, episode starts and vision error derive from it
     out_dir: ""                 # run directory: checkpoint/ and run.json
     # Budgets; 0 or "" keep config/learning.yaml's (max_iterations, rollouts_per_iteration, ...).
-    iterations: 0
-    rollouts_per_iteration: 0
-    evaluate_every: 0
-    length_update: ""
-    learning_yaml: ""
+    iterations: 0               # maximum iterations
+    rollouts_per_iteration: 0   # K exploration rollouts per iteration
+    evaluate_every: 0           # a noise-free evaluation every n iterations
+    length_update: ""           # iPoWER's T update: iteration or pool
+    learning_yaml: ""           # rewards and learner settings ("": config/learning.yaml)
     retrain_hmm: true           # Algorithm 2/3 line 15: the HMM from the learned policy's reactions
     verify_depth_mm: 5.0        # a learned hole search is verified with the peg this deep in the hole
     goal_timeout_s: 120.0       # longest wait for one execute_skill result

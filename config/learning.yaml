@@ -32,8 +32,12 @@ power:                          # Kober and Peters' PoWER (peghole_learner.power
   exploration: per_rollout      # per_rollout: one eps per rollout (Kober's original); per_step: eps_t
                                 # each step (paper Alg. 2), learns markedly slower on DMPs (see power.py)
   update: full                  # full: [sum W Q]^-1 sum W eps Q; diagonal: Kober's Matlab diag(W)
-  q_normalisation: mean         # Q_t / (n - 1): returns are mean rewards per step, one scale for
-                                # shortened episodes; "hold": pad with the last reward to T_k
+  q_normalisation: hold         # "hold": iPoWER pads each rollout with its last reward to the initial
+                                # length T_0 (the robot holds the target), so reaching it sooner pays;
+                                # "mean": Q_t / (n - 1), the mean reward per executed step, which is
+                                # indifferent to speed (reproduce table2, hole search, 60 iterations:
+                                # hold, seed 0: J 0.29 -> 0.46, T 80 -> 38; mean, seeds 3 and 4:
+                                # J 0.42 -> 0.41 and 0.43 -> 0.42, T 85 -> 46 and 80 -> 33)
   adapt_variance: true          # sigma^2 = sum eps^2 Q / sum Q over the best rollouts ...
   variance_clamp: [0.1, 10.0]   # ... clamped to [0.1, 10] sigma0^2
   rcond: 1.0e-10                # full update: singular values below rcond * max are cut (no change

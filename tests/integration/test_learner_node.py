@@ -1,7 +1,10 @@
-"""`peghole learn --runner graph`: iPoWER episodes through the sim bridge, the skill-execution
-node and the learner node (real processes, real time, loopback only, a leased domain). Asserted:
-the run ends with its record, checkpoint and a new library version; every episode reached a
-result; the learner published its progress; no process is left behind."""
+"""`peghole learn --runner graph --process auto`: Algorithm 1 on the node graph. The sim bridge,
+the skill-execution node, the classifier node and the learner node run as real processes (real
+time, loopback only, a leased domain): a probe episode, the classifier's decision on its search
+reaction, then iPoWER or gPoWER episodes of the chosen skill. Asserted: the decision follows the
+classification (familiar: improve that skill; unfamiliar: generalise from it); the run ends with
+its record, checkpoint and a new library version; every episode was scored; the learner logged its
+progress; no process is left behind."""
 from __future__ import annotations
 
 import json
@@ -26,14 +29,14 @@ def library(tmp_path_factory):
     return out
 
 
-def test_learner_node_runs_ipower_episodes_on_the_graph(library, tmp_path):
+def test_algorithm1_on_the_graph_probes_classifies_and_learns_the_chosen_skill(library, tmp_path):
     lib = SkillLibrary.load(library)
-    skill = next(s for s in lib.of_type("hole_search") if s.direction_deg is not None
-                 and f"peg_insertion_{s.skill_id.split('_')[-1]}" in lib.skills)
+    candidates = {s.skill_id for s in lib.of_type("hole_search")
+                  if f"peg_insertion_{s.skill_id.split('_')[-1]}" in lib.skills}
     run = tmp_path / "run"
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     proc = subprocess.run([str(ROOT / ".venv" / "bin" / "peghole"), "learn", "--runner", "graph", "--library",
-                           str(library), "--skill", skill.skill_id, "--iterations", "2", "--rollouts", "1",
+                           str(library), "--process", "auto", "--direction", "30", "--iterations", "2", "--rollouts", "1",
                            "--evaluate-every", "1", "--seed", "4", "--out", str(run), "--json"],
                           capture_output=True, text=True, timeout=900, env=env, cwd=ROOT)
     assert proc.returncode in (0, 1), proc.stderr[-4000:]
@@ -43,11 +46,22 @@ def test_learner_node_runs_ipower_episodes_on_the_graph(library, tmp_path):
     assert SkillLibrary.load(library).version == lib.version + 1
     record = json.loads((run / "run.json").read_text())
     assert record["status"] == "done" and record["runner"] == "graph" and len(record["history"]) == 2
+    # Algorithm 1: the decision is the classifier's, on the probe's search reaction.
+    c = record["classification"]
+    assert c == json.loads((run / "probe.json").read_text())
+    assert c["classifications_in_search"] > 0 and c["skill_id"] in candidates
+    assert c["log_likelihood"] == max(c["log_likelihoods"].values())
+    assert record["decision"] == ("improve" if c["familiar"] else "generalise") == c["process"]
+    assert record["from_skill"] == c["skill_id"] == summary["classification"]["skill_id"]
+    if c["familiar"]:
+        assert record["skill"] == c["skill_id"]
+    else:
+        assert record["skill"].startswith(c["skill_id"] + "_g") and record["skill"] in SkillLibrary.load(library).skills
     for h in record["history"]:  # one evaluation + one exploration episode per iteration, each scored
         assert h["expected_return"] is not None and 0.0 < h["expected_return"] <= 1.0
         assert 0.0 < h["rollout_return_mean"] <= 1.0
     assert (run / "checkpoint" / "state.json").exists()
     # The learner logged every iteration (its progress topic carries the same metrics).
-    assert "iteration 0" in proc.stderr and "iteration 1" in proc.stderr
+    assert "iteration 0" in proc.stderr and "iteration 1" in proc.stderr and "Algorithm 1" in proc.stderr
     leftover = subprocess.run(["pgrep", "-f", f"learner.*{run}"], capture_output=True, text=True)
     assert leftover.stdout.strip() == "", leftover.stdout

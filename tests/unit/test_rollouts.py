@@ -120,7 +120,7 @@ def test_failed_rollouts_are_flagged(library):
 
 
 def _fake_run(returns, converged, initial=0.5, final=0.8):
-    history = [{"return_rows": r, "execution_steps": 100 - i, "success": True} for i, r in enumerate(returns)]
+    history = [{"return_report": r, "return_rows": r, "execution_steps": 100 - i, "success": True} for i, r in enumerate(returns)]
     return {"history": history, "iterations_run": len(returns), "converged": converged,
             "iterations_to_converge": len(returns) if converged else None,
             "initial_eval": {"return": initial, "steps": 100.0, "success_rate": 1.0},

@@ -123,6 +123,26 @@ def test_ipower_shortens_the_length_when_the_target_is_reached_early():
     assert history[-1].expected_return > history[0].expected_return
 
 
+def test_ipower_hold_returns_pad_to_the_initial_length():
+    # With q_normalisation "hold" every return is on the horizon T_0 = 60 (the held last reward
+    # fills the rest), however short T_k has become: reaching the target sooner is worth more.
+    config = LearnerConfig(sigma0=0.3, sigma0_scale="absolute", rollouts_per_iteration=4,
+                           power=PoWERConfig(q_normalisation="hold"))
+    learner = IPoWER(speed_fn, np.full((1, 6), 0.9), [1.0], 60, seed=0, config=config)
+    learner.run(6)
+    assert learner.length_ < 60
+    for entry in learner.power_.pool_:
+        assert entry.length < 60
+    request = RolloutRequest(weights=learner.weights_, exploration=None, length=learner.length_,
+                             target=np.array([1.0]), seed=0, stop_at_target=True, stop_tolerance=0.0,
+                             iteration=0, index=0)
+    outcome = speed_fn(request)
+    r = outcome.rewards
+    held = (r[1:].sum() + (60 - len(r)) * r[-1]) / 59
+    assert learner._return(outcome, learner.length_) == pytest.approx(held, rel=1e-12)
+    assert held > r[1:].mean()  # the last reward (at the target) is the best
+
+
 def test_ipower_length_update_iteration_follows_this_iterations_stop_steps():
     # Algorithm 2 line 16, T_{k+1} = T~: with one rollout per iteration T jumps to where that
     # rollout stopped, faster than the pool's return-weighted mean over all iterations.

@@ -218,6 +218,8 @@ def run_client(duration: float, skill_id: str = "auto", discovery_timeout: float
     from rclpy.qos import QoSProfile
     from std_msgs.msg import Float64MultiArray
 
+    from peghole_learner.graph_rollout import in_executor
+
     from peghole_interfaces.action import ExecuteSkill
     from peghole_interfaces.msg import Classification
     from peghole_interfaces.srv import ResetEpisode
@@ -314,12 +316,15 @@ def run_client(duration: float, skill_id: str = "auto", discovery_timeout: float
             direction = DIRECTIONS_DEG[k % len(DIRECTIONS_DEG)]
             request = ResetEpisode.Request(shape="rect", seed=100 + k, use_start_offset=True,
                                            start_azimuth=math.radians(direction), start_radius=0.0075)
-            wait_future(reset.call_async(request), 10.0)
+            # Requests are sent from the executor's thread (ros2/rclpy#1123: a response handled
+            # between sending and registering the future is lost).
+            wait_future(in_executor(executor, lambda: reset.call_async(request)), 10.0)
             goal_id = f"pair:d{int(direction):03d}" if skill_id == "pair:auto" else skill_id
-            handle = wait_future(action.send_goal_async(ExecuteSkill.Goal(skill_id=goal_id)), 10.0)
+            goal = ExecuteSkill.Goal(skill_id=goal_id)
+            handle = wait_future(in_executor(executor, lambda: action.send_goal_async(goal)), 10.0)
             if not handle.accepted:
                 raise RuntimeError(f"goal {goal_id!r} rejected")
-            outcome = wait_future(handle.get_result_async(), 120.0)
+            outcome = wait_future(in_executor(executor, handle.get_result_async), 120.0)
             goals.append({"goal": goal_id, "direction_deg": direction, "success": bool(outcome.result.success),
                           "steps": int(outcome.result.steps), "reason": outcome.result.reason})
             k += 1

@@ -20,10 +20,11 @@ from pathlib import Path
 __all__ = ["add_parser", "learn"]
 
 
-def _spec(args):
+def _spec(args, skill_id: str | None = None, process: str | None = None):
     from peghole_learner.learning_run import LearningSpec
 
-    return LearningSpec(library=str(Path(args.library).resolve()), skill_id=args.skill, process=args.process,
+    return LearningSpec(library=str(Path(args.library).resolve()), skill_id=skill_id or args.skill,
+                        process=process or args.process,
                         shape=args.shape, seed=args.seed, out=str(Path(args.out).resolve()),
                         iterations=args.iterations, rollouts_per_iteration=args.rollouts,
                         evaluate_every=args.evaluate_every, length_update=args.length_update or "",
@@ -46,14 +47,32 @@ def _summary(record: dict) -> dict:
         "hmm_retrained": record.get("hmm_retrained"), "hmm_states": record.get("hmm_states"),
         "library_version": record.get("library_version"), "wall_time_s": record.get("wall_time_s"),
         "notes": record.get("notes", []),
+        "classification": ({k: c.get(k) for k in ("familiar", "skill_id", "log_likelihood", "tm_log_likelihood",
+                                                  "margin", "probe_success", "probe_reason")}
+                           if (c := record.get("classification")) else None),
     }
 
 
 def learn(args) -> dict:
-    spec = _spec(args)
+    if args.process == "auto":
+        if args.runner != "graph":
+            raise ValueError("--process auto takes Algorithm 1's decision from the classifier node: use --runner graph")
+        if args.skill:
+            raise ValueError("--process auto chooses the skill from the classification: leave out --skill")
+        # A placeholder skill for the spec's checks; the learner node replaces it with its decision.
+        from peghole_learner.library import SkillLibrary
+
+        placeholder = SkillLibrary.load(args.library).of_type("hole_search")
+        if not placeholder:
+            raise ValueError(f"{args.library}: no hole-search skill to probe with")
+        spec = _spec(args, placeholder[0].skill_id, "improve")
+    elif not args.skill:
+        raise ValueError("--skill is required (or --process auto with --runner graph)")
+    else:
+        spec = _spec(args)
     say = (lambda _m: None) if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
     if args.runner == "graph":
-        record = _learn_on_graph(spec, say, args.goal_timeout)
+        record = _learn_on_graph(spec, say, args.goal_timeout, auto=args.process == "auto")
     else:
         record = _learn_in_process(spec, say, args.workers)
     summary = _summary(record)
@@ -79,11 +98,11 @@ def _learn_in_process(spec, say, workers: int) -> dict:
                            runner="inprocess")
 
 
-def _learn_on_graph(spec, say, goal_timeout_s: float, realtime_priority: int = 10) -> dict:
+def _learn_on_graph(spec, say, goal_timeout_s: float, realtime_priority: int = 10, auto: bool = False) -> dict:
     from peghole_sim_bridge.ros_processes import CONFIG_DIR, clean_fastdds_shm, lease_domain_id, start_node
 
     config = spec.config()
-    budget = config.max_iterations * (config.rollouts_per_iteration + 1 + 1) * goal_timeout_s + 600
+    budget = (config.max_iterations * (config.rollouts_per_iteration + 1 + 1) + int(auto)) * goal_timeout_s + 600
     lease = lease_domain_id()
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     os.environ["ROS_DOMAIN_ID"] = str(lease.domain_id)
@@ -96,11 +115,17 @@ def _learn_on_graph(spec, say, goal_timeout_s: float, realtime_priority: int = 1
                                 CONFIG_DIR / "skill_executor.yaml",
                                 parameters={"library": spec.library, "realtime_priority": realtime_priority},
                                 max_lifetime_s=budget))
-        params = {"library": spec.library, "skill_id": spec.skill_id, "process": spec.process, "shape": spec.shape,
+        if auto:  # Algorithm 1's decision: the classifier node scores the probe's reaction
+            procs.append(start_node("classifier", "classifier", lease.domain_id, log_dir,
+                                    CONFIG_DIR / "classifier.yaml", parameters={"library": spec.library},
+                                    max_lifetime_s=budget))
+        params = {"library": spec.library, "process": "auto" if auto else spec.process, "shape": spec.shape,
                   "seed": int(spec.seed), "out_dir": spec.out, "iterations": int(spec.iterations),
                   "rollouts_per_iteration": int(spec.rollouts_per_iteration),
                   "evaluate_every": int(spec.evaluate_every), "retrain_hmm": bool(spec.retrain_hmm),
                   "goal_timeout_s": float(goal_timeout_s)}
+        if not auto:  # auto: the learner chooses (the YAML's "" stays: -p x:= does not parse)
+            params["skill_id"] = spec.skill_id
         if spec.length_update:
             params["length_update"] = spec.length_update
         if spec.direction_deg is not None:
@@ -111,11 +136,11 @@ def _learn_on_graph(spec, say, goal_timeout_s: float, realtime_priority: int = 1
         say(f"node graph up (domain {lease.domain_id}, logs {log_dir}); learning in real time ...")
         seen = 0
         while learner.alive():
-            for other in procs[:2]:
+            for other in procs[:-1]:
                 if not other.alive():
                     raise RuntimeError(f"{other.name} died; its log:\n{other.log_text()[-3000:]}")
             text = learner.log_text()
-            lines = [ln for ln in text.splitlines() if "iteration " in ln or "done:" in ln]
+            lines = [ln for ln in text.splitlines() if "iteration " in ln or "done:" in ln or "Algorithm 1" in ln]
             for line in lines[seen:]:
                 say("  " + line.split("]: ", 1)[-1])
             seen = len(lines)
@@ -143,8 +168,10 @@ def add_parser(sub) -> None:
         "through the node graph (--runner graph: sim bridge + skill executor + learner node, real time). "
         "Writes RUN/run.json and RUN/checkpoint/ (resumes from it), and a new library version.")
     p.add_argument("--library", required=True, help="skill library (written: a new version)")
-    p.add_argument("--skill", required=True, help="skill id, e.g. hole_search_d030 or peg_insertion_d030")
-    p.add_argument("--process", choices=["improve", "generalise"], default="improve")
+    p.add_argument("--skill", default=None, help="skill id, e.g. hole_search_d030 or peg_insertion_d030")
+    p.add_argument("--process", choices=["improve", "generalise", "auto"], default="improve",
+                   help="auto (--runner graph): Algorithm 1 decides from the classifier node's view of a probe "
+                   "episode's search reaction: improve the familiar skill or generalise from the most likely one")
     p.add_argument("--shape", default="rect")
     p.add_argument("--direction", type=float, default=None, help="start direction (deg); default the skill's")
     p.add_argument("--seed", type=int, default=0)

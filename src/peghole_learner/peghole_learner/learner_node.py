@@ -8,8 +8,14 @@ run is :func:`peghole_learner.learning_run.learn_skill` with the episodes of
 :class:`peghole_learner.graph_rollout.GraphRollout` (reset service + ExecuteSkill goals with the
 learner's policy); it exits when the run is done (0) or failed (1).
 
+With ``process: auto`` the node makes Algorithm 1's choice itself (:mod:`peghole_learner.reaction_probe`):
+one probe episode (an "auto" goal: the classifier names the hole search at first contact), the
+classifier node's decision on the search reaction (familiar: improve that skill; unfamiliar:
+generalise from it), written to RUN/probe.json and recorded in run.json; a resume reuses it.
+
 Interfaces:
 
+- subscribes to ``/peghole/classification`` (process auto; peghole_interfaces/msg/Classification);
 - client of ``/peghole/reset_episode`` (peghole_interfaces/srv/ResetEpisode) and of the
   ``/peghole/execute_skill`` action;
 - publishes ``/peghole/episode`` (peghole_interfaces/msg/EpisodeStatus) at every phase change of
@@ -29,6 +35,7 @@ import math
 import signal
 import threading
 import traceback
+from pathlib import Path
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
@@ -45,8 +52,9 @@ PROGRESS_TOPIC = "/peghole/learner/progress"
 #: Parameters: name -> (default, description). config/learner.yaml documents the same.
 PARAMETERS: dict[str, tuple[object, str]] = {
     "library": ("", "skill-library directory (the skill_executor's): read, then a new version written"),
-    "skill_id": ("", "the skill to improve, or to generalise from"),
-    "process": ("improve", "improve (iPoWER) or generalise (gPoWER)"),
+    "skill_id": ("", "the skill to improve, or to generalise from ('' with process auto)"),
+    "process": ("improve", "improve (iPoWER), generalise (gPoWER) or auto (Algorithm 1: a probe episode, "
+                           "the classifier's decision on its search reaction)"),
     "shape": ("rect", "peg/hole shape the bridge resets to (config/shapes.yaml)"),
     "direction_deg": (-1.0, "start direction in the hole frame (deg); negative: the skill's"),
     "seed": (0, "seed of the run (exploration, starts, vision error)"),
@@ -60,6 +68,7 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "verify_depth_mm": (5.0, "hole-search verification: insertion depth below the surface (mm)"),
     "goal_timeout_s": (120.0, "longest wait for one execute_skill result (s)"),
     "server_timeout_s": (60.0, "wait this long for the reset service and the action server (s)"),
+    "classification_topic": ("/peghole/classification", "process auto: the classifier node's decisions"),
 }
 
 
@@ -75,20 +84,62 @@ class LearnerNode(Node):
         self.skill_id = ""
         self.decision = ""
 
-    def spec(self):
+    def direction(self) -> float | None:
+        direction = float(self.params["direction_deg"])
+        return None if (math.isnan(direction) or direction < 0.0) else direction
+
+    def spec(self, skill_id: str | None = None, process: str | None = None):
         from peghole_learner.learning_run import LearningSpec
 
         p = self.params
-        if not p["library"] or not p["skill_id"] or not p["out_dir"]:
-            raise ValueError("parameters library, skill_id and out_dir must be set")
-        direction = float(p["direction_deg"])
-        return LearningSpec(library=p["library"], skill_id=p["skill_id"], process=p["process"], shape=p["shape"],
+        skill_id = skill_id or p["skill_id"]
+        process = process or p["process"]
+        if not p["library"] or not skill_id or not p["out_dir"]:
+            raise ValueError("parameters library, skill_id (or process auto) and out_dir must be set")
+        return LearningSpec(library=p["library"], skill_id=skill_id, process=process, shape=p["shape"],
                             seed=int(p["seed"]), out=p["out_dir"], iterations=int(p["iterations"]),
                             rollouts_per_iteration=int(p["rollouts_per_iteration"]),
                             evaluate_every=int(p["evaluate_every"]), length_update=p["length_update"],
-                            direction_deg=None if (math.isnan(direction) or direction < 0.0) else direction,
+                            direction_deg=self.direction(),
                             learning_yaml=p["learning_yaml"] or None, retrain_hmm=bool(p["retrain_hmm"]),
                             verify_depth_mm=float(p["verify_depth_mm"]))
+
+    def decide(self, client) -> dict:
+        """Algorithm 1 from the live classifier (process auto): a probe episode, its decision.
+        Written to out_dir/probe.json; a resumed run takes the decision from there."""
+        from peghole_learner.learning_run import write_json
+        from peghole_learner.library import SkillLibrary
+        from peghole_learner.reaction_probe import ReactionProbe, probe_start
+
+        p = self.params
+        if not p["library"] or not p["out_dir"]:
+            raise ValueError("parameters library and out_dir must be set")
+        path = Path(p["out_dir"]) / "probe.json"
+        if path.exists():
+            decision = json.loads(path.read_text())
+            self.get_logger().info(f"decision of the earlier probe ({path}): {decision['process']} "
+                                   f"{decision['skill_id']}")
+            return decision
+        library = SkillLibrary.load(p["library"])
+        candidates = {s.skill_id for s in library.of_type("hole_search")
+                      if f"peg_insertion_{s.skill_id.split('_')[-1]}" in library.skills}
+        seed, azimuth, radius = probe_start(int(p["seed"]), self.direction())
+        self.skill_id, self.decision = "auto", "probe"
+        self.publish_episode({"phase": "reset", "seed": seed})
+        decision = ReactionProbe(self, client, p["classification_topic"]).run(
+            p["shape"], seed, azimuth, radius, candidates, float(p["goal_timeout_s"]))
+        decision.update(probe_seed=seed, probe_azimuth_deg=round(azimuth, 3), probe_offset_mm=round(radius, 3),
+                        shape=p["shape"])
+        self.publish_episode({"phase": "done" if decision["probe_success"] else "failed", "seed": seed,
+                              "steps": decision["probe_steps"], "success": decision["probe_success"],
+                              "reason": decision["probe_reason"]})
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_json(path, decision)
+        self.get_logger().info(
+            f"Algorithm 1: the {p['shape']} search reaction is {'familiar' if decision['familiar'] else 'unfamiliar'} "
+            f"(best {decision['skill_id']}, log-likelihood {decision['log_likelihood']:.1f} vs TM "
+            f"{decision['tm_log_likelihood']:.1f}): {decision['process']} {decision['skill_id']}")
+        return decision
 
     def publish_episode(self, event: dict) -> None:
         msg = EpisodeStatus()
@@ -144,7 +195,13 @@ def main(args: list[str] | None = None) -> int:
 
     def work():
         try:
-            spec = node.spec()
+            classification = None
+            if node.params["process"] == "auto":
+                client.wait_ready(float(node.params["server_timeout_s"]))
+                classification = node.decide(client)
+                spec = node.spec(classification["skill_id"], classification["process"])
+            else:
+                spec = node.spec()
             node.run_id = f"{spec.skill_id}-{spec.process}-seed{spec.seed}"
             node.skill_id, node.decision = spec.skill_id, spec.process
             client.wait_ready(float(node.params["server_timeout_s"]))
@@ -156,7 +213,8 @@ def main(args: list[str] | None = None) -> int:
                 node.get_logger().info(f"iteration {metrics.iteration}: T {metrics.length}, rollout return "
                                        f"{metrics.rollout_return_mean:.3f}, reached {metrics.rollout_reached}")
 
-            record = learn_skill(spec, rollout, on_iteration=on_iteration, runner="graph")
+            record = learn_skill(spec, rollout, on_iteration=on_iteration, runner="graph",
+                                 classification=classification)
             node.get_logger().info(f"done: {record['skill']} after {record['iterations']} iterations, T "
                                    f"{record['initial_length']} -> {record['final_length']}, library version "
                                    f"{record['library_version']}")

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["LearningSpec", "learn_skill", "hmm_retrainer"]
+__all__ = ["LearningSpec", "learn_skill", "hmm_retrainer", "write_json"]
 
 PROCESSES = ("improve", "generalise")
 
@@ -137,7 +137,7 @@ def hmm_retrainer(skill_id: str, seed: int, notes: list | None = None) -> Callab
     return retrain
 
 
-def _write_json(path: Path, doc: dict) -> None:
+def write_json(path: Path, doc: dict) -> None:
     from peghole_classifier.library_io import atomic_write_bytes
 
     atomic_write_bytes(path, json.dumps(doc, indent=2, default=_default).encode())
@@ -160,9 +160,12 @@ def next_generalised_id(library, skill_id: str) -> str:
 
 
 def learn_skill(spec: LearningSpec, rollout_fn, *, map_fn=None, on_iteration: Callable | None = None,
-                runner: str = "inprocess") -> dict:
+                runner: str = "inprocess", classification: dict | None = None) -> dict:
     """Run iPoWER or gPoWER for ``spec`` with ``rollout_fn``; returns the run record (also in
-    RUN/run.json). ``on_iteration(metrics)`` is called after every iteration (and checkpoint)."""
+    RUN/run.json). ``on_iteration(metrics)`` is called after every iteration (and checkpoint).
+    ``classification``: the reaction's classification that chose ``spec``'s skill and process
+    (Algorithm 1; :func:`peghole_learner.reaction_probe.decision_from_classification`), recorded
+    with the run; None when the caller chose them."""
     from peghole_learner.library import SkillLibrary
     from peghole_learner.self_learning import Decision, algorithm1
 
@@ -180,11 +183,17 @@ def learn_skill(spec: LearningSpec, rollout_fn, *, map_fn=None, on_iteration: Ca
         old = json.loads(previous.read_text()) if previous.exists() else {}
         new_id = old.get("new_skill_id") or next_generalised_id(library, spec.skill_id)
     record = {"status": "running", "runner": runner, "spec": spec.to_dict(), "config": config.to_dict(),
-              "seed": int(spec.seed), "library_version_before": library.version, "new_skill_id": new_id}
-    _write_json(previous, record)
+              "seed": int(spec.seed), "library_version_before": library.version, "new_skill_id": new_id,
+              "classification": classification}
+    write_json(previous, record)
     notes: list = []
-    decision = Decision(process=spec.process, skill_id=spec.skill_id, log_likelihood=float("nan"),
-                        threshold_log_likelihood=float("nan"))
+    if classification is not None and (classification.get("skill_id"), classification.get("process")) != (
+            spec.skill_id, spec.process):
+        raise ValueError(f"the classification chose {classification.get('process')} {classification.get('skill_id')}, "
+                         f"the spec says {spec.process} {spec.skill_id}")
+    decision = Decision(process=spec.process, skill_id=spec.skill_id,
+                        log_likelihood=float((classification or {}).get("log_likelihood", float("nan"))),
+                        threshold_log_likelihood=float((classification or {}).get("tm_log_likelihood", float("nan"))))
     retrain = hmm_retrainer(new_id or spec.skill_id, spec.seed, notes) if spec.retrain_hmm else None
     result = algorithm1(library, {}, float("nan"), rollout_fn, seed=int(spec.seed), config=config,
                         new_skill_id=new_id, map_fn=map_fn, retrain_hmm=retrain,
@@ -202,5 +211,5 @@ def learn_skill(spec: LearningSpec, rollout_fn, *, map_fn=None, on_iteration: Ca
         "history": [m.to_dict() for m in learner.history_],
         "notes": notes, "wall_time_s": round(time.monotonic() - started, 1),
     })
-    _write_json(previous, record)
+    write_json(previous, record)
     return record

@@ -23,8 +23,9 @@ Choices where the sources are silent or differ:
   divides by the number of actions n - 1, so the return J = Q_0 is the mean reward per step, in
   (0, 1] for the eq. 7-9 rewards, whatever the length (Table 2's expected returns, 0.62-0.96, are
   on this scale). ``"hold"`` instead pads an episode that stopped early to a fixed horizon H
-  (the planned length) with its last reward (the robot stays at the target) and divides by
-  H - 1, so stopping early with a good reward is worth more than a slow approach.
+  (the caller's; iPoWER passes the skill's initial length T_0) with its last reward (the robot
+  stays at the target) and divides by H - 1, so stopping early with a good reward is worth more
+  than a slow approach (config/learning.yaml uses it; the class default stays "mean").
 - **Exploration** (``exploration``): ``"per_step"`` draws eps_t for every step (the paper's
   Algorithm 2, [eps_t]_ij ~ N(0, sigma_ij^2)); ``"per_rollout"`` (default) keeps one eps for the
   whole rollout (Kober's original). Default per rollout because white per-step noise on the

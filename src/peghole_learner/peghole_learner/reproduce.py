@@ -43,6 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
+from peghole_learner.power import reward_to_go
 from peghole_learner.rollouts import CellRollout, RolloutContext, RolloutPool
 from peghole_learner.self_learning import GPoWER, IPoWER, LearnerConfig, RolloutRequest
 
@@ -72,7 +73,10 @@ DEFINITIONS = """\
 - **Expected return** of a policy (table rows, "final" values): its noise-free rollouts from
   `eval_starts` starts fixed by the seed (the same starts for the initial and the final
   policy and for every case of that seed), mean over the starts of the mean eq. 8 / eq. 9
-  reward per 50 Hz execution step after the start. A hole search that fails verification
+  reward per 50 Hz execution step after the start (with `--q-normalisation hold`: the learner's
+  own return, the rewards per DMP sample padded with the last one to the skill's initial
+  length T_0, so a policy that reaches the target sooner holds the target's reward longer;
+  the report's header says which). A hole search that fails verification
   keeps its rewards times 0.001 (the paper: zero). **Execution time steps**: the same
   rollouts' 50 Hz steps of the learned skill (for the insertion including the push to the
   bottom after T).
@@ -183,12 +187,23 @@ class RunSpec:
         return "hole_search" if self.skill_id.startswith("hole_search") else "peg_insertion"
 
 
+def _reported_return(outcome, hold_horizon: int | None) -> float:
+    """The return the reports give for one rollout: the mean reward per 50 Hz execution row, or
+    with ``hold_horizon`` (q_normalisation "hold") the learner's return padded to T_0 with the
+    last reward (:func:`peghole_learner.power.reward_to_go`)."""
+    if hold_horizon is None:
+        return float(outcome.info.get("return_rows", 0.0))
+    r = np.asarray(outcome.rewards, dtype=float)
+    return float(reward_to_go(r, "hold", max(int(hold_horizon), r.shape[0]))[0])
+
+
 class _EvalRecorder:
     """map_fn wrapper that keeps the info of every noise-free evaluation (index 0) and a summary
     of each iteration's exploration rollouts (the per-iteration curves)."""
 
-    def __init__(self, map_fn):
+    def __init__(self, map_fn, hold_horizon: int | None = None):
         self.map_fn = map_fn
+        self.hold_horizon = hold_horizon
         self.evals: dict[int, dict] = {}
         self.explore: dict[int, dict] = {}
 
@@ -197,12 +212,14 @@ class _EvalRecorder:
         rollouts = []
         for request, outcome in zip(requests, outcomes):
             if request.index == 0:
-                self.evals[request.iteration] = dict(outcome.info, reached_target=bool(outcome.reached_target))
+                self.evals[request.iteration] = dict(outcome.info, reached_target=bool(outcome.reached_target),
+                                                     return_report=_reported_return(outcome, self.hold_horizon))
             else:
                 rollouts.append((request.iteration, outcome))
         if rollouts:
             k = rollouts[0][0]
             self.explore[k] = {
+                "rollout_return_report": float(np.mean([_reported_return(o, self.hold_horizon) for _, o in rollouts])),
                 "rollout_return_rows": float(np.mean([o.info.get("return_rows", 0.0) for _, o in rollouts])),
                 "rollout_execution_steps": float(np.mean([o.info.get("steps", 0) for _, o in rollouts])),
                 "rollout_success": float(np.mean([bool(o.reached_target) for _, o in rollouts]))}
@@ -229,7 +246,7 @@ class Runner:
         self.cache_dir = Path(cache_dir) if cache_dir is not None else None
         self.fingerprint = hashlib.sha256(json.dumps(
             {"learner": self.config.to_dict(), "iterations": settings.iterations, "eval_starts": settings.eval_starts,
-             "learning_yaml": settings.learning_yaml, "format": 3}, sort_keys=True, default=str).encode()).hexdigest()[:16]
+             "learning_yaml": settings.learning_yaml, "format": 4}, sort_keys=True, default=str).encode()).hexdigest()[:16]
         if self.cache_dir is not None and self.cache_dir.is_dir():
             for path in sorted(self.cache_dir.glob("*.json")):
                 try:
@@ -279,7 +296,8 @@ class Runner:
         weights, target, length = self._initial(spec)
         context = RolloutContext(spec.library, spec.skill_id, shape=spec.shape, direction_deg=spec.direction_deg,
                                  partner_id=spec.partner_id, learning_yaml=self.settings.learning_yaml)
-        recorder = _EvalRecorder(self.pool.map)
+        hold = length if self.config.power.q_normalisation == "hold" else None
+        recorder = _EvalRecorder(self.pool.map, hold_horizon=hold)
         learner = ALGORITHMS[spec.algorithm](CellRollout(context), weights, target, length, seed=spec.seed,
                                              config=self.config, map_fn=recorder)
         # Policies at the paper's table rows (Theta_{row-1}), evaluated from eval_starts starts.
@@ -299,12 +317,13 @@ class Runner:
             row["execution_steps"] = ev.get("steps")
             row["success"] = ev.get("success")
             row["return_rows"] = ev.get("return_rows")
+            row["return_report"] = ev.get("return_report")
             row.update(recorder.explore.get(m.iteration, {}))
             history.append(row)
         stop = type(learner).stop_at_target
-        initial_eval = self.evaluate(spec, context, weights, target, length, stop)
-        final_eval = self.evaluate(spec, context, learner.weights_, learner.target_, learner.length_, stop)
-        row_evals = {str(row): self.evaluate(spec, context, w, x, T, stop) for row, (w, x, T) in snapshots.items()}
+        initial_eval = self.evaluate(spec, context, weights, target, length, stop, hold)
+        final_eval = self.evaluate(spec, context, learner.weights_, learner.target_, learner.length_, stop, hold)
+        row_evals = {str(row): self.evaluate(spec, context, w, x, T, stop, hold) for row, (w, x, T) in snapshots.items()}
         result = {
             "key": spec.key, "case": spec.case, "algorithm": spec.algorithm, "skill_id": spec.skill_id,
             "skill_type": spec.skill_type, "shape": spec.shape, "direction_deg": spec.direction_deg,
@@ -328,9 +347,10 @@ class Runner:
         return result
 
     def evaluate(self, spec: RunSpec, context: RolloutContext, weights, target, length: int,
-                 stop_at_target: bool) -> dict:
+                 stop_at_target: bool, hold_horizon: int | None = None) -> dict:
         """The noise-free policy from ``eval_starts`` starts fixed by the run's seed (the same
-        starts for the initial and the final policy and for every case of that seed)."""
+        starts for the initial and the final policy and for every case of that seed). "return" is
+        the reported return (:func:`_reported_return`), "return_rows_mean" always the mean per row."""
         seeds = [int(np.random.SeedSequence([spec.seed, 0xE7A1, j]).generate_state(1, np.uint32)[0])
                  for j in range(self.settings.eval_starts)]
         requests = [RolloutRequest(weights=np.asarray(weights, dtype=float), exploration=None, length=int(length),
@@ -340,7 +360,8 @@ class Runner:
         outcomes = self.pool.map(CellRollout(context), requests)
         infos = [o.info for o in outcomes]
         ok_steps = [i.get("steps", 0) for i, o in zip(infos, outcomes) if o.reached_target]
-        return {"return": float(np.mean([i["return_rows"] for i in infos])),
+        return {"return": float(np.mean([_reported_return(o, hold_horizon) for o in outcomes])),
+                "return_rows_mean": float(np.mean([i["return_rows"] for i in infos])),
                 "steps_success": float(np.mean(ok_steps)) if ok_steps else None,
                 "per_start": [{"seed": i.get("seed"), "success": bool(o.reached_target), "steps": i.get("steps"),
                                "return": i.get("return_rows"), "status": i.get("status"),
@@ -382,7 +403,7 @@ class Runner:
 
 
 # ============================================================================ summaries
-_HISTORY_NAME = {"return": "return_rows", "steps": "execution_steps", "success_rate": "success"}
+_HISTORY_NAME = {"return": "return_report", "steps": "execution_steps", "success_rate": "success"}
 
 
 def _value_at(result: dict, paper_iteration: int, name: str):
@@ -465,6 +486,7 @@ def _iteration_rows(results: list[dict]) -> list[dict]:
                          "reached_target": h["reached_target"], "rollout_return_mean": h["rollout_return_mean"],
                          "rollout_return_max": h["rollout_return_max"], "n_collected": h["n_collected"],
                          "rollout_return_rows": h.get("rollout_return_rows"),
+                         "rollout_return_report": h.get("rollout_return_report"),
                          "rollout_execution_steps": h.get("rollout_execution_steps"),
                          "rollout_success": h.get("rollout_success"),
                          "weight_change": h["weight_change"], "length_change": h["length_change"],
@@ -649,7 +671,7 @@ class Table2(Experiment):
         fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
         for j, t in enumerate(SKILL_TYPES):
             rs = [r for r in results if r["skill_type"] == t]
-            _band(axes[0, j], _curves(rs, "rollout_return_rows", budget), "tab:red", "iPoWER (exploration rollouts)")
+            _band(axes[0, j], _curves(rs, "rollout_return_report", budget), "tab:red", "iPoWER (exploration rollouts)")
             _band(axes[1, j], _curves(rs, "rollout_execution_steps", budget), "tab:red", "iPoWER")
             _evals(axes[0, j], rs, "return", "tab:red", budget)
             _evals(axes[1, j], rs, "steps", "tab:red", budget)
@@ -729,7 +751,7 @@ class Fig8(Experiment):
         for j, t in enumerate(SKILL_TYPES):
             for case, color, label in (("ipower", "tab:red", "iPoWER"), ("power", "tab:blue", "PoWER")):
                 rs = [r for r in results if r["skill_type"] == t and r["case"] == case]
-                _band(axes[0, j], _curves(rs, "rollout_return_rows", budget), color, label)
+                _band(axes[0, j], _curves(rs, "rollout_return_report", budget), color, label)
                 _band(axes[1, j], _curves(rs, "rollout_execution_steps", budget), color, label)
                 _evals(axes[0, j], rs, "return", color, budget)
                 _evals(axes[1, j], rs, "steps", color, budget)
@@ -810,7 +832,7 @@ class Fig9(Experiment):
         for j, t in enumerate(SKILL_TYPES):
             for case, color, label in self.CASES:
                 rs = [r for r in results if r["skill_type"] == t and case_of(r) == case]
-                _band(axes[j], _curves(rs, "rollout_return_rows", budget), color, label)
+                _band(axes[j], _curves(rs, "rollout_return_report", budget), color, label)
                 _evals(axes[j], rs, "return", color, budget)
             axes[j].set_title(t.replace("_", " "), fontsize=10)
             axes[j].set_xlabel("iteration")

@@ -31,6 +31,10 @@ Definitions the paper leaves open, as chosen here (state them with any reported 
   ``"pool"`` the return-weighted mean over the rollouts PoWER uses (the best ``n_best`` of all
   iterations: a slower, smoothed shortening, anchored by the old long rollouts of the pool).
   Never above T_k (iPoWER only shortens) nor below ``min_length``.
+- **Returns with** ``q_normalisation="hold"``: iPoWER pads every rollout to the initial length
+  T_0 with its last reward (the robot holds at the target), one horizon for the whole run, so
+  that a rollout reaching the target earlier is worth more; ``"mean"`` (mean reward per executed
+  step) is indifferent to speed when the reward along the way does not depend on it.
 - **gPoWER**: r_max starts as r(T_0), the last reward of the initial noise-free rollout. Each
   exploration rollout runs T_k + eps_T samples, eps_T uniform integer in [1, max(1, T_k // 4)];
   one whose best per-step reward (after the start sample) is >= r_max *as it was at the start of
@@ -553,9 +557,13 @@ class SelfLearner:
             raise ValueError(f"map_fn returned {len(outcomes)} outcomes for {len(requests)} requests")
         return [o.validated(r, self.n_weights) for r, o in zip(requests, outcomes)]
 
+    def _horizon(self, planned: int) -> int:
+        """H of ``q_normalisation="hold"`` for a rollout planned ``planned`` samples long."""
+        return int(planned)
+
     def _return(self, outcome: RolloutOutcome, horizon: int) -> float:
         return float(reward_to_go(outcome.rewards, self.config.power.q_normalisation,
-                                  max(horizon, outcome.n_steps))[0])
+                                  max(self._horizon(horizon), outcome.n_steps))[0])
 
     def evaluate(self) -> RolloutOutcome:
         """One noise-free rollout of the current policy (not recorded; seed of the next iteration)."""
@@ -738,6 +746,12 @@ class IPoWER(SelfLearner):
     algorithm = "ipower"
     stop_at_target = True
 
+    def _horizon(self, planned: int) -> int:
+        # One horizon for the whole run, the initial T_0: a rollout that stops at the target early
+        # holds its last reward for the rest of the original skill's duration, so that reaching
+        # the target sooner is worth more (with H = T_k, a stop a sample before T_k gains nothing).
+        return max(int(planned), int(self.initial_length))
+
     def _collect(self, requests, outcomes, evaluation):
         n = 0
         collected = []
@@ -746,7 +760,8 @@ class IPoWER(SelfLearner):
                 continue
             # T~ = the step the stop signal fired (or T_k when it fired only at the end).
             self.power_.add_rollout(request.exploration, outcome.activations, outcome.rewards,
-                                    horizon=request.length, length=outcome.n_steps)
+                                    horizon=max(self._horizon(request.length), outcome.n_steps),
+                                    length=outcome.n_steps)
             collected.append((self._return(outcome, request.length), outcome.n_steps))
             n += 1
         return n, {"collected": collected}

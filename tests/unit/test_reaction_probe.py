@@ -1,0 +1,51 @@
+"""Algorithm 1's decision from a classification message (the learner node's process auto)."""
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from peghole_learner.reaction_probe import decision_from_classification, probe_start
+
+IDS = ["hole_search_d030", "hole_search_d120", "peg_insertion_d030", "hole_search_x"]
+CANDIDATES = {"hole_search_d030", "hole_search_d120"}
+
+
+def test_familiar_improves_the_best_candidate_and_ignores_other_skills():
+    # The insertion and the partnerless search score higher, but cannot be chosen.
+    d = decision_from_classification(IDS, [-50.0, -40.0, -10.0, -5.0], -60.0, True, CANDIDATES)
+    assert (d["process"], d["skill_id"]) == ("improve", "hole_search_d120")
+    assert d["log_likelihood"] == -40.0 and d["tm_log_likelihood"] == -60.0
+    assert set(d["log_likelihoods"]) == CANDIDATES
+
+
+def test_unfamiliar_generalises_from_the_most_likely_skill():
+    d = decision_from_classification(IDS, [-30.0, -40.0, -10.0, -5.0], -20.0, False, CANDIDATES)
+    assert (d["process"], d["skill_id"], d["familiar"]) == ("generalise", "hole_search_d030", False)
+
+
+def test_ties_go_to_the_smallest_id_and_non_finite_scores_do_not_count():
+    d = decision_from_classification(IDS, [-30.0, -30.0, 0.0, 0.0], -50.0, True, CANDIDATES)
+    assert d["skill_id"] == "hole_search_d030"
+    d = decision_from_classification(IDS, [math.nan, -30.0, 0.0, 0.0], -50.0, True, CANDIDATES)
+    assert d["skill_id"] == "hole_search_d120"
+
+
+@pytest.mark.parametrize("ids, values, tm, match", [
+    (IDS, [-1.0, -2.0], -3.0, "shape"),
+    (["peg_insertion_d030"], [-1.0], -3.0, "none of the candidate"),
+    (IDS, [-1.0, -2.0, -3.0, -4.0], math.inf, "TM log-likelihood"),
+])
+def test_bad_messages_are_refused_with_a_reason(ids, values, tm, match):
+    with pytest.raises(ValueError, match=match):
+        decision_from_classification(ids, values, tm, True, CANDIDATES)
+
+
+def test_the_probe_start_is_seeded_and_in_the_vision_error_band():
+    assert probe_start(4, 30.0) == probe_start(4, 30.0)
+    assert probe_start(4, 30.0)[0] != probe_start(5, 30.0)[0]
+    for seed in range(20):
+        _, azimuth, radius = probe_start(seed, 120.0)
+        assert abs(azimuth - 120.0) <= 8.0 and 5.0 <= radius <= 10.0
+        _, azimuth, radius = probe_start(seed, None)
+        assert 0.0 <= azimuth < 360.0 and 5.0 <= radius <= 10.0
