@@ -17,7 +17,8 @@ def run(*args: str, timeout: float = 300.0) -> subprocess.CompletedProcess:
 
 @pytest.mark.parametrize("args", [["--help"], ["sim", "--help"], ["sim", "teach", "--help"], ["bench", "--help"],
                                   ["bench", "sim", "--help"], ["bench", "bridge", "--help"], ["demo", "--help"],
-                                  ["graph", "up", "--help"], ["bench", "classifier", "--help"], ["demos", "--help"]])
+                                  ["graph", "up", "--help"], ["bench", "classifier", "--help"], ["demos", "--help"],
+                                  ["learn", "--help"]])
 def test_every_command_has_help(args):
     out = run(*args)
     assert out.returncode == 0, out.stderr
@@ -40,6 +41,10 @@ def test_sim_teach_prints_the_issue_figures_as_json():
     (["sim", "teach", "--shape", "octagon", "--trials", "1"], "unknown shape"),
     (["sim", "teach", "--trials", "0"], "--trials"),
     (["sim", "teach", "--seed", "-3", "--trials", "1"], "--seed"),
+    (["learn", "--library", "LIB", "--process", "auto", "--out", "RUN"], "--runner graph"),
+    (["learn", "--library", "LIB", "--process", "auto", "--runner", "graph", "--skill", "hole_search_d030",
+      "--out", "RUN"], "leave out --skill"),
+    (["learn", "--library", "LIB", "--out", "RUN"], "--skill is required"),
 ])
 def test_bad_arguments_give_a_clear_error(args, needle):
     out = run(*args)

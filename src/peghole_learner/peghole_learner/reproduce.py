@@ -20,8 +20,9 @@ iterations does the averaging) and, every ``--evaluate-every 10`` iterations, on
 rollout of the current policy; T_{k+1} = that iteration's T~ (Algorithm 2 line 16,
 ``length_update: iteration``). The initial policy, the policies at the paper's rows 50, 150 and
 300 (when the run got there) and the final policy are evaluated from ``--eval-starts 4`` starts
-fixed by the seed. ``reproduce table2 --seeds 5 --iterations 300`` runs the paper's budget (~30
-min on 2 cores); ``reproduce all`` defaults to ``--iterations 60`` so that all five experiments
+fixed by the seed. ``reproduce table2 --seeds 5 --iterations 300`` runs the paper's budget (50
+min on 2 cores, measured); returns follow config/learning.yaml's ``q_normalisation`` (``hold``:
+the learner's return over the initial length T_0, see DEFINITIONS); ``reproduce all`` defaults to ``--iterations 60`` so that all five experiments
 fit in about an hour, and then reports Table 2's rows 150 and 300 at the last iteration run; every
 report states which (``carried`` = the run had converged, so the value is the converged one;
 ``last run`` = it had not, so the value is the last iteration run).
