@@ -65,3 +65,23 @@ def ros_graph_module(tmp_path_factory: pytest.TempPathFactory, request: pytest.F
 
     yield from _graph_with_logs_on_failure(graph, _ModuleFlag)
 # ======================================= end of the ROS topic-test harness block =========
+
+
+# ============================================================================================
+# A small rectangle skill library (owner: the self-learning and node-graph tests)
+# --------------------------------------------------------------------------------------------
+#   tiny_rect_library   session-scoped: 2 demonstrations per direction taught in process
+#                       (seed 6), the 8 initial skills learned from them without
+#                       self-reproduction (seed 0). Read-only: a test that writes a library
+#                       version copies it first (shutil.copytree).
+# ============================================================================================
+@pytest.fixture(scope="session")
+def tiny_rect_library(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from peghole_learner.skills import learn_initial_skills
+    from peghole_learner.skills_cli import teach_demonstrations
+
+    demos = teach_demonstrations("rect", 2, seed=6, quiet=True)
+    out = tmp_path_factory.mktemp("tiny_rect_library")
+    learn_initial_skills(demos, out, seed=0, self_reproductions=0)  # HMMs from the demonstrations
+    return out
+# ================================== end of the small rectangle skill library block ==========

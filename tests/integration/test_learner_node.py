@@ -9,24 +9,20 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 from pathlib import Path
 
 import pytest
 
 from peghole_learner.library import SkillLibrary
-from peghole_learner.skills import learn_initial_skills
-from peghole_learner.skills_cli import teach_demonstrations
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
-@pytest.fixture(scope="module")
-def library(tmp_path_factory):
-    demos = teach_demonstrations("rect", 2, seed=6, quiet=True)
-    out = tmp_path_factory.mktemp("learnlib")
-    learn_initial_skills(demos, out, seed=0, self_reproductions=0)
-    return out
+@pytest.fixture
+def library(tiny_rect_library, tmp_path):
+    return Path(shutil.copytree(tiny_rect_library, tmp_path / "library"))  # the run writes a new version
 
 
 def test_algorithm1_on_the_graph_probes_classifies_and_learns_the_chosen_skill(library, tmp_path):

@@ -205,6 +205,8 @@ class Graph:
     def assert_at_rest_and_silent(self, result_ns: int) -> dict:
         """... and the TCP no longer moves."""
         status = self.assert_stream_silent()
+        self.tcp.wait_for(lambda m: _stamp_ns(m) > result_ns + 600_000_000, timeout=10.0,
+                          what="TCP poses 0.6 s after the goal ended")  # waited for: a loaded client lags
         positions = self.tcp_positions(result_ns + 300_000_000)
         assert len(positions) >= 20
         assert np.ptp(positions, axis=0).max() < 2e-4, "the TCP still moves after the goal ended"
@@ -249,11 +251,14 @@ def test_unknown_skills_and_a_second_goal_are_rejected_and_cancel_stops_the_arm(
         assert wrapped.result.reason.startswith("canceled") and not wrapped.result.success
         stop = [e for e in graph.stop_events(t0) if e["reason"] == "canceled"]
         assert stop, "no stop event for the cancel"
-        # The ruckig stop: joint velocities reach ~0 within a short time of the cancel ...
-        time.sleep(0.5)
+        # The ruckig stop: joint velocities reach ~0 within a short time of the cancel ... (judged on
+        # the bridge's stamps up to 0.7 s after it, waited for: a loaded client delivers them late).
+        joint_states.wait_for(lambda m: _stamp_ns(m) > t_cancel + 700_000_000, timeout=10.0,
+                              what="joint states 0.7 s after the cancel")
         states = [m for m in joint_states.snapshot() if _stamp_ns(m) > t_cancel]
         at_rest = [_stamp_ns(m) for m in states if np.abs(m.velocity).max() < 1e-3]
-        assert at_rest, "the joints never came to rest"
+        assert at_rest, (f"the joints never came to rest: {len(states)} joint states after the cancel, smallest "
+                         f"max |velocity| {min((np.abs(m.velocity).max() for m in states), default=None)}")
         assert (at_rest[0] - t_cancel) * 1e-9 < 0.5
         later = [m for m in states if _stamp_ns(m) > at_rest[0] + 100_000_000]
         assert later and max(np.abs(m.velocity).max() for m in later) < 2e-3

@@ -12,18 +12,13 @@ from pathlib import Path
 
 import pytest
 
-from peghole_learner.skills import learn_initial_skills
-from peghole_learner.skills_cli import teach_demonstrations
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
-def library(tmp_path_factory):
-    demos = teach_demonstrations("rect", 2, seed=6, quiet=True)
-    out = tmp_path_factory.mktemp("graphlib")
-    learn_initial_skills(demos, out, seed=0, self_reproductions=0)  # HMMs from the demonstrations
-    return out
+def library(tiny_rect_library):
+    return tiny_rect_library  # read only: skills run writes nothing into the library
 
 
 def test_trials_on_the_node_graph_report_every_result(library):
