@@ -266,3 +266,23 @@ def test_learn_skill_in_process_writes_the_run_and_a_new_library_version(library
             assert new.hmm.skill_id == record["skill"]
     with pytest.raises(ValueError, match="process must be"):
         LearningSpec(library=str(lib), skill_id=search.skill_id, process="both", shape="rect", seed=0, out="x")
+
+
+def test_a_skill_gets_its_horizon_and_overrun_before_a_timeout():
+    from peghole_learner.rollouts import skill_time_limit
+    from peghole_learner.skills import execution_config
+
+    config = execution_config()
+    # An initial insertion of 686 samples plus the 250-sample overrun: 18.7 s, longer than 12 s.
+    limit = skill_time_limit(686, config, 12.0)
+    assert limit >= (686 + config.insertion_overrun_steps) * 0.02 + config.approach_timeout
+    assert skill_time_limit(10, config, 20.0) == 20.0  # the floor for short skills
+
+
+def test_a_fixed_length_insertion_is_judged_by_depth_not_cut_by_a_timeout(library):
+    # Figure 8's PoWER runs the insertion to its horizon (no stop at the target). Run to T, the
+    # rollout must end by its horizon and overrun, never by the rollout's time bound.
+    path, search, insertion = library
+    long = insertion.length + 150  # past the old fixed 12 s bound even without the overrun
+    outcome = CellRollout(RolloutContext(path, insertion.skill_id))(_request(insertion, 5, length=long, stop=False))
+    assert outcome.info["status"] != "timeout", outcome.info["reason"]

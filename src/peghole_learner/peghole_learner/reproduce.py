@@ -247,7 +247,7 @@ class Runner:
         self.cache_dir = Path(cache_dir) if cache_dir is not None else None
         self.fingerprint = hashlib.sha256(json.dumps(
             {"learner": self.config.to_dict(), "iterations": settings.iterations, "eval_starts": settings.eval_starts,
-             "learning_yaml": settings.learning_yaml, "format": 4}, sort_keys=True, default=str).encode()).hexdigest()[:16]
+             "learning_yaml": settings.learning_yaml, "format": 5}, sort_keys=True, default=str).encode()).hexdigest()[:16]
         if self.cache_dir is not None and self.cache_dir.is_dir():
             for path in sorted(self.cache_dir.glob("*.json")):
                 try:

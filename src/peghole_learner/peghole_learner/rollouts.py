@@ -110,7 +110,9 @@ class RolloutContext:
     learning_yaml : str or None
         Reward weights (config/learning.yaml by default).
     max_time : float
-        Simulated seconds per skill before a timeout stop.
+        Simulated seconds per skill before a timeout stop, at least: a skill always gets its
+        horizon, the insertion's overrun and the approach (:func:`skill_time_limit`), so a long
+        insertion is never cut short by this bound.
     offset_mm : (float, float)
         Start offset range from the hole (the paper's 5-10 mm vision error).
     verification_penalty : float
@@ -312,7 +314,7 @@ def run_rollout(context: RolloutContext, request: RolloutRequest, cell=None) -> 
             new_start(attempt)
             hs = SkillExecutor("hole_search", search.dmp, tcp, n_steps=search.length, goal=search.target,
                                config=config)
-            r1 = run_skill_in_process(cell, hs, context.max_time)
+            r1 = run_skill_in_process(cell, hs, skill_time_limit(search.length, config, context.max_time))
             if r1.success:
                 break
         if not r1.success:
@@ -325,7 +327,7 @@ def run_rollout(context: RolloutContext, request: RolloutRequest, cell=None) -> 
                            exploration=request.exploration, initial_command=cell.last_command,
                            rotation_reference=vertical, surface_height=surface)
         early = bool(request.stop_at_target)
-        r2 = run_skill_in_process(cell, pi, context.max_time,
+        r2 = run_skill_in_process(cell, pi, skill_time_limit(length, config, context.max_time),
                                   stop_condition=lambda c, e: depth_goal_reached(c, e, early))
         reached = bool(r2.success and cell.peg_in_hole())
         info.update(status=r2.status, reason=r2.reason, success=reached, steps=int(r2.n_steps),
@@ -347,7 +349,8 @@ def run_rollout(context: RolloutContext, request: RolloutRequest, cell=None) -> 
 
     hs = SkillExecutor("hole_search", dmp, tcp, n_steps=length, goal=target, config=config,
                        exploration=request.exploration)
-    r1 = run_skill_in_process(cell, hs, context.max_time, stop_condition=setpoint_at_target)
+    r1 = run_skill_in_process(cell, hs, skill_time_limit(length, config, context.max_time),
+                              stop_condition=setpoint_at_target)
     info.update(status=r1.status, reason=r1.reason, steps=int(r1.n_steps),
                 dmp_samples=int(r1.rollout.n_steps) if r1.rollout is not None else 0)
     if not r1.success or r1.rollout is None or r1.rollout.n_steps < 2:
@@ -365,12 +368,24 @@ def run_rollout(context: RolloutContext, request: RolloutRequest, cell=None) -> 
                        surface_height=float(r1.log.tcp_position[0][2]))
     full = cell.spec.depth - 0.0005
     verify_depth = min(full, float(context.verify_depth_mm) * 1e-3) if context.verify_depth_mm > 0 else full
-    r2 = run_skill_in_process(cell, pi, context.max_time,
+    r2 = run_skill_in_process(cell, pi, skill_time_limit(partner.length, config, context.max_time),
                               stop_condition=lambda c, _e: c.insertion_depth_m() >= verify_depth)
     verified = bool(r2.success and cell.insertion_depth_m() >= verify_depth)
     info.update(success=verified, verified=verified, insertion_steps=int(r2.n_steps),
                 insertion_status=r2.status, depth_mm=round(cell.insertion_depth_m() * 1e3, 3))
     return skill_outcome(r1, rows, request, verified, 1.0 if verified else context.verification_penalty, info)
+
+
+def skill_time_limit(n_steps: int, config, floor_s: float, dt: float = 0.02) -> float:
+    """Simulated seconds a skill of ``n_steps`` DMP samples may run before a timeout stop: its
+    horizon, the insertion's overrun (``config.insertion_overrun_steps``), the approach
+    (``config.approach_timeout``) and 2 s for the stop, and never less than ``floor_s``.
+
+    An insertion of the initial library is 650-690 samples (13-14 s at 50 Hz); a fixed 12 s
+    bound cut every rollout that ran its horizon (the fixed-length PoWER of Figure 8, gPoWER)
+    as a "timeout", so none of them could count as a success."""
+    horizon = (int(n_steps) + int(config.insertion_overrun_steps)) * float(dt)
+    return max(float(floor_s), horizon + float(config.approach_timeout) + 2.0)
 
 
 @dataclass(frozen=True)
