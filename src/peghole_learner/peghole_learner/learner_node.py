@@ -107,8 +107,9 @@ class LearnerNode(Node):
     def decide(self, client) -> dict:
         """Algorithm 1 from the live classifier (process auto): a probe episode, its decision.
         Written to out_dir/probe.json; a resumed run takes the decision from there."""
+        from peghole_dmp.skill_library import load_skill_library
+
         from peghole_learner.learning_run import write_json
-        from peghole_learner.library import SkillLibrary
         from peghole_learner.reaction_probe import ReactionProbe, probe_start
 
         p = self.params
@@ -120,9 +121,9 @@ class LearnerNode(Node):
             self.get_logger().info(f"decision of the earlier probe ({path}): {decision['process']} "
                                    f"{decision['skill_id']}")
             return decision
-        library = SkillLibrary.load(p["library"])
-        candidates = {s.skill_id for s in library.of_type("hole_search")
-                      if f"peg_insertion_{s.skill_id.split('_')[-1]}" in library.skills}
+        # The hole searches an "auto" goal can run (the skill executor's rule: an insertion partner).
+        view = load_skill_library(p["library"])
+        candidates = {s for s in view.ids_of_type("hole_search") if view.partner(s) is not None}
         seed, azimuth, radius = probe_start(int(p["seed"]), self.direction())
         self.skill_id, self.decision = "auto", "probe"
         self.publish_episode({"phase": "reset", "seed": seed})
@@ -196,15 +197,14 @@ def main(args: list[str] | None = None) -> int:
     def work():
         try:
             classification = None
+            if node.params["process"] != "auto":
+                spec = node.spec()  # bad parameters fail before waiting for the servers
+            client.wait_ready(float(node.params["server_timeout_s"]))
             if node.params["process"] == "auto":
-                client.wait_ready(float(node.params["server_timeout_s"]))
                 classification = node.decide(client)
                 spec = node.spec(classification["skill_id"], classification["process"])
-            else:
-                spec = node.spec()
             node.run_id = f"{spec.skill_id}-{spec.process}-seed{spec.seed}"
             node.skill_id, node.decision = spec.skill_id, spec.process
-            client.wait_ready(float(node.params["server_timeout_s"]))
             rollout = GraphRollout(client, spec.context(), on_episode=node.publish_episode,
                                    goal_timeout_s=float(node.params["goal_timeout_s"]), stop_requested=stop.is_set)
 

@@ -169,6 +169,10 @@ def learn_skill(spec: LearningSpec, rollout_fn, *, map_fn=None, on_iteration: Ca
     from peghole_learner.library import SkillLibrary
     from peghole_learner.self_learning import Decision, algorithm1
 
+    if classification is not None and (classification.get("skill_id"), classification.get("process")) != (
+            spec.skill_id, spec.process):
+        raise ValueError(f"the classification chose {classification.get('process')} {classification.get('skill_id')}, "
+                         f"the spec says {spec.process} {spec.skill_id}")
     out = Path(spec.out)
     out.mkdir(parents=True, exist_ok=True)
     library = SkillLibrary.load(spec.library)
@@ -187,10 +191,6 @@ def learn_skill(spec: LearningSpec, rollout_fn, *, map_fn=None, on_iteration: Ca
               "classification": classification}
     write_json(previous, record)
     notes: list = []
-    if classification is not None and (classification.get("skill_id"), classification.get("process")) != (
-            spec.skill_id, spec.process):
-        raise ValueError(f"the classification chose {classification.get('process')} {classification.get('skill_id')}, "
-                         f"the spec says {spec.process} {spec.skill_id}")
     decision = Decision(process=spec.process, skill_id=spec.skill_id,
                         log_likelihood=float((classification or {}).get("log_likelihood", float("nan"))),
                         threshold_log_likelihood=float((classification or {}).get("tm_log_likelihood", float("nan"))))

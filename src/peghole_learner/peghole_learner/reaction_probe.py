@@ -54,7 +54,8 @@ def decision_from_classification(skill_ids, log_likelihoods, tm_log_likelihood: 
     values = np.asarray(log_likelihoods, dtype=float)
     if values.shape != (len(ids),):
         raise ValueError(f"log_likelihoods has shape {values.shape}, expected ({len(ids)},) for the skill ids")
-    scored = {s: float(v) for s, v in zip(ids, values) if s in set(candidates) and math.isfinite(float(v))}
+    allowed = set(candidates)
+    scored = {s: float(v) for s, v in zip(ids, values) if s in allowed and math.isfinite(float(v))}
     if not scored:
         raise ValueError(f"the classification scores none of the candidate skills {sorted(candidates)} "
                          f"(it has {ids})")
