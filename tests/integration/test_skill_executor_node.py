@@ -161,6 +161,10 @@ class Graph:
         msgs = [m for m in self.tcp.snapshot() if _stamp_ns(m) > since_ns]
         return np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z] for m in msgs])
 
+    def wait_for_classification_after(self, since_ns: int, timeout: float = 5.0) -> None:
+        self.classifications.wait_for(lambda m: _stamp_ns(m) > since_ns, timeout=timeout,
+                                      what="a classification stamped after the goal")
+
     def stop_events(self, since_ns: int) -> list[dict]:
         out = []
         for msg in self.stops.snapshot():
@@ -330,22 +334,26 @@ def test_pair_and_auto_goals_run_to_a_result_and_leave_the_arm_at_rest(graph, di
 
 def test_killing_the_classifier_during_auto_leaves_the_arm_at_rest(graph):
     graph.reset(210)
-    # A gentle approach: this test is about the classifier dying, and an impact over the force
-    # limit (seen once at 8 mm/s in CI) would end the goal on another path.
-    graph.set_parameters(classification_timeout_s=1.0, approach_speed_m_s=0.005)
+    # The classifier dies while the arm approaches the plate (30 mm at 8 mm/s: ~3.7 s): the
+    # executor sees its stream go silent and stops before touching the part.
+    graph.set_parameters(classification_timeout_s=1.0)
     try:
         t0 = time.time_ns()
         handle, _ = graph.send("auto")
         assert handle.accepted
-        time.sleep(0.5)  # approaching the plate: no contact yet, no decision taken
+        # Wait for a classification of this goal's time, so the kill is what silences the stream.
+        graph.wait_for_classification_after(t0)
         os.killpg(graph.classifier.pid, signal.SIGKILL)  # a crash: no clean shutdown
         wrapped, t_result = graph.result(handle, timeout=30.0)
     finally:
-        graph.set_parameters(classification_timeout_s=3.0, approach_speed_m_s=0.008)
+        graph.set_parameters(classification_timeout_s=3.0)
     assert wrapped.status == GoalStatus.STATUS_ABORTED
     assert wrapped.result.reason.startswith("no_classification"), wrapped.result.reason
-    assert any(e["reason"] == "no_classification" for e in graph.stop_events(t0))
+    events = [e for e in graph.stop_events(t0) if e["reason"] == "no_classification"]
+    assert events and "before contact" in events[-1]["detail"], graph.stop_events(t0)
     graph.assert_at_rest_and_silent(t_result)
+    # Stopped in the air: the TCP stayed above the plate (the episode starts 30 mm above it).
+    assert graph.tcp_positions(t0)[:, 2].min() > 0.002
     graph.classifier = graph.start_classifier()  # for later tests
 
 

@@ -191,14 +191,40 @@ def test_auto_takes_the_classifier_choice_after_contact_and_dwell(cell, library)
     assert r.steps == r.stages[1][1].n_steps + r.stages[2][1].n_steps  # the approach is not counted
 
 
-def test_auto_without_classification_stops_the_arm(cell, library):
+def test_auto_without_a_usable_classification_after_contact_stops_the_arm(cell, library):
     _reset(cell)
     settings = replace(_settings(cell), classification_timeout_s=0.3)
-    old = Classification(-1.0, "hole_search_d030", ("hole_search_d030",), (0.0,))  # before the contact
-    seq = SkillSequence(plan_goal("auto", library), library, settings, lambda: old)
-    commands = run(cell, seq)
+    seen = {}
+
+    def unusable():  # a live classifier, but it names no hole search
+        return Classification(cell.time - 0.002, "peg_insertion_d030", ("peg_insertion_d030",), (0.0,))
+
+    def watch(c, s, k):
+        seen["contact"] = s._contact
+
+    seq = SkillSequence(plan_goal("auto", library), library, settings, unusable)
+    commands = run(cell, seq, before_tick=watch)
     r = seq.result()
     assert not r.success and r.reason == "no_classification"
+    assert seen["contact"] is not None and "after" in r.detail  # it waited at the plate
+    assert r.stop.code == "no_classification" and np.allclose(commands[-1][1], 0.0)
+
+
+def test_auto_with_a_silent_classifier_stops_before_contact(cell, library):
+    _reset(cell)
+    settings = replace(_settings(cell), classification_timeout_s=0.3)
+    old = Classification(-1.0, "hole_search_d030", ("hole_search_d030",), (0.0,))  # it went silent
+    seen = {"max_fz": 0.0}
+
+    def watch(c, s, k):
+        seen["contact"] = s._contact
+        seen["max_fz"] = max(seen["max_fz"], abs(float(c.wrench()[2])))
+
+    seq = SkillSequence(plan_goal("auto", library), library, settings, lambda: old)
+    commands = run(cell, seq, before_tick=watch)
+    r = seq.result()
+    assert not r.success and r.reason == "no_classification" and "silent" in r.detail
+    assert seen["contact"] is None and seen["max_fz"] < settings.config.contact_force
     assert r.stop.code == "no_classification" and np.allclose(commands[-1][1], 0.0)
 
 

@@ -22,8 +22,10 @@ Goals (:func:`plan_goal`):
     ``dwell_s`` after the contact (only hole-search ids that have an insertion partner count:
     the best of them by log-likelihood), stop the approach (at rest within a few ticks: the
     arm barely moves while pressing), then run that skill and the insertion of its tag. No
-    such classification within ``classification_timeout_s`` after the dwell: the arm stops
-    (reason "no_classification").
+    such classification within ``classification_timeout_s`` after the dwell, or a classifier
+    whose newest classification is older than ``classification_timeout_s`` while the arm is
+    still approaching: the arm stops (reason "no_classification"; in the second case before it
+    touches the part).
 
 A :class:`LearningOverride` (a self-learning rollout, ``peghole_learner``'s graph runner) replaces
 the weights (plus exploration), target X^g and length T of one stage of a single-skill or pair
@@ -567,7 +569,18 @@ class SkillSequence:
             self._own_stop = ("timeout", f"{self.stage} ran longer than {limit:.1f} s")
             ex.request_stop(self._own_stop[1], STATUS_TIMEOUT)
             return
-        if self.stage == STAGE_AUTO_APPROACH and self._contact is not None:
+        if self.stage == STAGE_AUTO_APPROACH and self._contact is None:
+            # A classifier that was publishing and went silent (crashed, hung): stop before
+            # touching the part rather than press on it waiting for a decision that will not come.
+            c = self._latest_classification()
+            if c is not None and t - self._stage_start > s.classification_timeout_s:
+                age = sensor_stamp - c.stamp
+                if not age <= s.classification_timeout_s:
+                    self._own_stop = ("no_classification",
+                                      f"the classifier is silent (newest classification {age:.1f} s old) "
+                                      f"while approaching: stopped before contact")
+                    ex.request_stop(self._own_stop[1], STATUS_STOP_REQUESTED)
+        elif self.stage == STAGE_AUTO_APPROACH:
             t_contact, stamp_contact = self._contact
             chosen = self._pick_classification(stamp_contact + s.dwell_s)
             if chosen is not None:
