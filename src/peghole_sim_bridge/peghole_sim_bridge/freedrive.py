@@ -38,7 +38,12 @@ class AdmittanceGains:
     # inertia about its own axis is ~0.001, and a large virtual yaw inertia coasts into walls.
     inertia: np.ndarray = field(default_factory=lambda: np.array([0.1, 0.1, 0.005]))
     k_lin: np.ndarray = field(default_factory=lambda: np.array([2000.0, 2000.0, 2000.0]))
-    d_lin: np.ndarray = field(default_factory=lambda: np.array([800.0, 800.0, 800.0]))
+    # Vertical: firmer than sideways. The hand over topics feels the wrench a few ms late (10 ms
+    # on a loaded machine), and at 800 N s/m the peg bounces on the plate (fz 0.5 <-> 30 N at
+    # 4 Hz) and never drops in. Measured in process, five shapes, wrench 10 ms late: 1600
+    # inserts 13/15 (800: 5/10, 2500: 10/10 but a penetration on time); on time 15/15 with
+    # lower peak forces (13-27 N against 12-35 N).
+    d_lin: np.ndarray = field(default_factory=lambda: np.array([800.0, 800.0, 1600.0]))
     k_rot: np.ndarray = field(default_factory=lambda: np.array([6.0, 6.0, 2.0]))
     d_rot: np.ndarray = field(default_factory=lambda: np.array([0.6, 0.6, 0.3]))  # yaw: damping ratio ~0.5 against a peg in its slot
     v_max: float = 0.05

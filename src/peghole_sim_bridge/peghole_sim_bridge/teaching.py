@@ -1,6 +1,7 @@
 """Run the teaching stand-in in process against a :class:`~peghole_sim_bridge.cell.Cell`."""
 from __future__ import annotations
 
+import collections
 import math
 import time
 from dataclasses import dataclass, field, replace
@@ -39,7 +40,8 @@ SUCCESS_CRITERION = (
 
 
 def run_teaching_episode(cell: Cell, shape: str, seed: int, record: bool = False,
-                         direction_deg: float | None = None, offset_mm: tuple[float, float] | None = None) -> EpisodeResult:
+                         direction_deg: float | None = None, offset_mm: tuple[float, float] | None = None,
+                         sensor_delay_ticks: int = 0) -> EpisodeResult:
     """One demonstration episode on ``cell``.
 
     Parameters
@@ -50,7 +52,12 @@ def run_teaching_episode(cell: Cell, shape: str, seed: int, record: bool = False
         This is how demonstrations "from the four directions" are staged.
     record : bool
         Keep a 500 Hz trace (time, phase, q, wrench, tcp position) for recording.
+    sensor_delay_ticks : int
+        The hand sees the joint positions and the wrench this many control ticks (2 ms) late,
+        as it does over topics (the graph's teacher client): a robustness check in process.
     """
+    if not (isinstance(sensor_delay_ticks, int) and sensor_delay_ticks >= 0):
+        raise ValueError(f"sensor_delay_ticks must be a non-negative int, got {sensor_delay_ticks!r}")
     rng = np.random.default_rng([seed, 0x7EAC])
     if direction_deg is None:
         cell.reset(shape=shape, seed=seed)
@@ -69,10 +76,12 @@ def run_teaching_episode(cell: Cell, shape: str, seed: int, record: bool = False
     physics_wall = 0.0
     clock = time.perf_counter
     t_wall = clock()
+    seen = collections.deque(maxlen=sensor_delay_ticks + 1)
     try:
         while not teacher.done:
             w = cell.wrench()
             q = cell.joint_positions()
+            seen.append((q, w))
             f = cell.true_wrench_cached()
             max_force = max(max_force, math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2]))
             if record:
@@ -81,7 +90,8 @@ def run_teaching_episode(cell: Cell, shape: str, seed: int, record: bool = False
                 trace["q"].append(q)
                 trace["wrench"].append(w)
                 trace["tcp"].append(cell.tcp_position())
-            q_cmd, qd_cmd = teacher.tick(Observation(cell.time, q, w))
+            q_seen, w_seen = seen[0]
+            q_cmd, qd_cmd = teacher.tick(Observation(cell.time, q_seen, w_seen))
             cell.command_joint_positions(q_cmd, qd_cmd)
             t_phys = clock()
             cell.step(steps_per_tick)
