@@ -45,6 +45,7 @@ def test_sim_teach_prints_the_issue_figures_as_json():
     (["learn", "--library", "LIB", "--process", "auto", "--runner", "graph", "--skill", "hole_search_d030",
       "--out", "RUN"], "leave out --skill"),
     (["learn", "--library", "LIB", "--out", "RUN"], "--skill is required"),
+    (["skills", "learn", "--teach", "1", "--out", "LIB", "--insertion-weights", "1"], "--insertion-weights must be"),
 ])
 def test_bad_arguments_give_a_clear_error(args, needle):
     out = run(*args)

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from peghole_learner.classify_eval import EvalConfig, evaluate
+from peghole_learner.imitation import N_WEIGHTS
 from peghole_learner.library import SkillLibrary
 from peghole_learner.skills import learn_initial_skills
 from peghole_learner.skills_cli import pair_for_direction, run_trials, teach_demonstrations
@@ -48,11 +49,26 @@ def test_report_figures_are_in_range(learned):
     json.dumps(report)
 
 
-def test_search_dmps_reproduce_their_average_within_one_percent(learned):
-    _demos, _out, report = learned
+def test_every_dmp_reproduces_its_average_within_one_percent(learned):
+    # Issue 3's goal for both skill types; the insertions need N_WEIGHTS' 80 basis functions
+    # (with the searches' 30 their force axes stay at 2-3 %).
+    _demos, out, report = learned
+    assert report["dmp_weights"] == N_WEIGHTS
+    library = SkillLibrary.load(out)
     for sid, entry in report["skills"].items():
-        if sid.startswith("hole_search"):
-            assert entry["dmp_reproduction_max_percent"] < 1.0, (sid, entry)
+        assert library[sid].dmp.n_weights == N_WEIGHTS[library[sid].skill_type]
+        assert entry["dmp_reproduction_max_percent"] < 1.0, (sid, entry)
+
+
+@pytest.mark.parametrize("n_weights, message", [
+    ({"peg_insertion": 80, "tilt": 30}, "unknown skill types"),
+    ({"peg_insertion": 1}, r"n_weights\['peg_insertion'\] must be an integer >= 2"),
+    (2.5, r"must be an integer >= 2, got 2.5"),
+])
+def test_impossible_basis_counts_are_refused_before_any_work(n_weights, message, tmp_path):
+    with pytest.raises(ValueError, match=message):
+        learn_initial_skills([], tmp_path, n_weights=n_weights)
+    assert not any(tmp_path.iterdir())
 
 
 def test_run_trials_reports_every_trial_and_stays_within_the_gap(learned):

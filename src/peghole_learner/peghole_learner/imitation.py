@@ -89,6 +89,14 @@ def cluster_initial_reactions(reactions: np.ndarray, n_clusters: int = 4, seed: 
 SMOOTHING_HZ = 2.0
 
 
+#: DMP basis functions per dimension, per skill type. A hole search is a smooth tilt (30 fit
+#: its average to 0.04-0.18 % of the range); an insertion's force profile over 8-14 s has
+#: features down to the 2 Hz smoothing (the two-point contact, the turn upright), and 30
+#: Gaussians leave 2.3-3.0 % RMSE on its force axes. Measured on 48 demonstrations (seed 3),
+#: worst axis per direction: 30 -> 2.3-3.0 %, 50 -> 1.0-1.3 %, 80 -> 0.5-0.6 %, 120 -> 0.3 %.
+N_WEIGHTS = {"hole_search": 30, "peg_insertion": 80}
+
+
 def smooth_trajectory(trajectory: np.ndarray, cutoff_hz: float = SMOOTHING_HZ, dt: float = 0.02) -> np.ndarray:
     """Zero-phase 2nd-order Butterworth low-pass of a (T, n_dims) trajectory (no lag)."""
     from scipy.signal import butter, filtfilt

@@ -23,7 +23,7 @@ import numpy as np
 
 from peghole_dmp.execution import ExecutionConfig, SkillExecutor, measured_dmp_state, run_skill_in_process
 from peghole_dmp.kinematics import flange_transform
-from peghole_learner.imitation import SMOOTHING_HZ, cluster_initial_reactions, fit_skill_dmp
+from peghole_learner.imitation import N_WEIGHTS, SMOOTHING_HZ, cluster_initial_reactions, fit_skill_dmp
 from peghole_learner.library import MotorSkill, SkillLibrary
 
 SKILL_OF_PHASE = {"press": "hole_search", "tilt": "hole_search", "slide": "hole_search",
@@ -224,7 +224,7 @@ def random_start(cell, shape: str, direction_deg: float, rng: np.random.Generato
     return {"azimuth_deg": azimuth, "offset_mm": radius * 1e3, "seed": seed}
 
 
-def learn_initial_skills(demos: list[Demonstration], out_dir, seed: int = 0, n_weights: int = 30,
+def learn_initial_skills(demos: list[Demonstration], out_dir, seed: int = 0, n_weights: int | dict | None = None,
                          self_reproductions: int = 5, cell=None, progress=None, hmm_config=None,
                          insertion_slowdown: float = INSERTION_SLOWDOWN, hmm_training: str = "both") -> dict:
     """Cluster, fit, self-reproduce, train the HMMs and write the library (the 8 initial skills).
@@ -239,6 +239,9 @@ def learn_initial_skills(demos: list[Demonstration], out_dir, seed: int = 0, n_w
     are kept under ``training/`` with the library. The DMPs stay fitted to the demonstrations
     (the robot's runs include the executor's in-hole regime, which is not the skill's motion).
 
+    ``n_weights`` is the DMPs' basis functions per dimension: one number for both skill types,
+    or a mapping by skill type; default :data:`N_WEIGHTS`.
+
     Returns
     -------
     dict
@@ -251,6 +254,17 @@ def learn_initial_skills(demos: list[Demonstration], out_dir, seed: int = 0, n_w
     if hmm_training not in ("self", "both", "demonstrations"):
         raise ValueError(f"hmm_training must be 'self', 'both' or 'demonstrations', got {hmm_training!r}")
 
+    weights_per_type = dict(N_WEIGHTS)
+    if isinstance(n_weights, dict):
+        unknown = set(n_weights) - set(weights_per_type)
+        if unknown:
+            raise ValueError(f"n_weights has unknown skill types {sorted(unknown)}; known: {sorted(weights_per_type)}")
+        weights_per_type.update(n_weights)
+    elif n_weights is not None:
+        weights_per_type = {k: n_weights for k in weights_per_type}
+    for k, v in weights_per_type.items():
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 2:
+            raise ValueError(f"n_weights[{k!r}] must be an integer >= 2, got {v!r}")
     usable = [d for d in demos if d.success and not d.retried]
     if len(usable) < 4:
         raise ValueError(f"need at least 4 successful demonstrations without a retry, got {len(usable)} of {len(demos)}")
@@ -268,6 +282,7 @@ def learn_initial_skills(demos: list[Demonstration], out_dir, seed: int = 0, n_w
               "cluster_purity": clustering.purity,
               "clustering_feature": "fx, fy, mx, my, mz over the last 0.1 s of the hole search (tilted contact)",
               "dmp_fit": f"trajectory least squares to the time-aligned average, low-passed at {SMOOTHING_HZ} Hz",
+              "dmp_weights": {k: int(v) for k, v in weights_per_type.items()},
               "insertion_slowdown": insertion_slowdown, "skills": {}}
     hmm_config = hmm_config or TrainingConfig(seed=seed)
     config = execution_config()
@@ -280,7 +295,7 @@ def learn_initial_skills(demos: list[Demonstration], out_dir, seed: int = 0, n_w
         fitted = {}
         for skill_type in ("hole_search", "peg_insertion"):
             trajectories = [dmp_states(d, tcp, skill_type) for d in members]
-            dmp, _average, err = fit_skill_dmp(trajectories, n_weights=n_weights)
+            dmp, _average, err = fit_skill_dmp(trajectories, n_weights=int(weights_per_type[skill_type]))
             length = dmp.n_steps_ if skill_type == "hole_search" else int(round(insertion_slowdown * dmp.n_steps_))
             fitted[skill_type] = MotorSkill(f"{skill_type}_{tag}", skill_type, dmp, dmp.goal_, length,
                                             direction_deg=direction,

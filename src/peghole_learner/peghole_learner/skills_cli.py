@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from peghole_learner.imitation import DIRECTIONS_DEG
+from peghole_learner.imitation import DIRECTIONS_DEG, N_WEIGHTS
 
 
 def _progress(total: int, desc: str, quiet: bool):
@@ -75,11 +75,15 @@ def learn(args: argparse.Namespace) -> dict:
         raise ValueError(f"{out} already holds a library (use --force to replace it)")
     if args.demos is None and args.teach is None:
         raise ValueError("give --demos DIR (recorded bags) or --teach N (teach N per direction in process)")
+    for flag, value in (("--weights", args.weights), ("--insertion-weights", args.insertion_weights)):
+        if value < 2:
+            raise ValueError(f"{flag} must be at least 2 basis functions, got {value}")
     started = time.perf_counter()
     demos = demonstrations_from_bags(args.demos) if args.demos else teach_demonstrations(
         args.shape, args.teach, args.seed, args.quiet)
     bar = _progress(4 * args.self_reproductions, "self-reproduction", args.quiet)
-    report = learn_initial_skills(demos, out, seed=args.seed, n_weights=args.weights,
+    weights = {"hole_search": args.weights, "peg_insertion": args.insertion_weights}
+    report = learn_initial_skills(demos, out, seed=args.seed, n_weights=weights,
                                   self_reproductions=args.self_reproductions, progress=bar.update,
                                   hmm_training=args.hmm_training)
     bar.close()
@@ -190,7 +194,11 @@ def add_parser(sub) -> None:
     lp.add_argument("--shape", default="rect", help="shape for --teach (default rect, as the paper)")
     lp.add_argument("--out", required=True, help="library directory to write")
     lp.add_argument("--seed", type=int, default=0, help="seed of k-means, self-reproduction starts, HMM restarts")
-    lp.add_argument("--weights", type=int, default=30, help="DMP basis functions per dimension")
+    lp.add_argument("--weights", type=int, default=N_WEIGHTS["hole_search"],
+                    help="DMP basis functions per dimension of the hole searches (default %(default)s)")
+    lp.add_argument("--insertion-weights", type=int, default=N_WEIGHTS["peg_insertion"],
+                    help="DMP basis functions per dimension of the insertions (default %(default)s: their force "
+                    "profiles need more than a tilt for 1 %% reproduction error)")
     lp.add_argument("--self-reproductions", type=int, default=5, help="robot executions per cluster")
     lp.add_argument("--hmm-training", choices=["both", "self", "demonstrations"], default="both",
                     help="HMM data: the robot's own successful runs and the demonstrations (default), "
