@@ -235,3 +235,61 @@ def test_insertion_settings_reject_impossible_values(field):
         ExecutionConfig(**{field: -1.0})
     with pytest.raises(ValueError, match="deep_rotational_stiffness"):
         ExecutionConfig(deep_rotational_stiffness=np.array([1.0, np.nan, 0.0]))
+
+
+def _tilt_deg(log_quaternion) -> float:
+    from peghole_dmp.rotations import matrix_from_quaternion
+
+    z = matrix_from_quaternion(np.asarray(log_quaternion))[:, 2]
+    return float(np.degrees(np.arccos(np.clip(-z[2], -1.0, 1.0))))
+
+
+def test_contact_settle_presses_the_peg_flat_before_the_dmp_starts(cell, tilt_dmp):
+    from dataclasses import replace
+
+    # Beside the hole, so the whole face can touch: flat means many contact points.
+    config = replace(ExecutionConfig(), contact_settle=0.3)
+    executor, result = _search(cell, tilt_dmp, config=config)
+    assert result.success, result.reason
+    log = result.log
+    # The approach and the settle are logged at 50 Hz up to the DMP's first sample ...
+    assert log.approach_wrench.shape == (log.approach_time.shape[0], 6) and log.approach_time.shape[0] > 15
+    assert np.all(np.diff(log.approach_time) > 0.019) and log.approach_time[-1] < log.time[0]
+    # ... and the DMP starts a settle after the first contact, pressing with the press force.
+    assert log.time[0] - executor.contact_time == pytest.approx(0.3, abs=0.003)
+    assert abs(log.approach_wrench[-5:, 2].mean() - 10.0) < 1.5
+    # Held flat against the servo's deflection (without the hold: 0.01-0.1 deg, one corner).
+    assert _tilt_deg(log.tcp_quaternion[0]) < 0.005
+
+
+def test_without_a_settle_the_dmp_starts_at_first_contact(cell, tilt_dmp):
+    executor, result = _search(cell, tilt_dmp)
+    assert result.success
+    assert result.log.time[0] == executor.contact_time
+    assert result.log.approach_time.shape[0] >= 1  # the approach is logged either way
+
+
+def test_orientation_hold_removes_a_static_deflection_and_stays_bounded():
+    from peghole_dmp.admittance import OrientationHold, rotation_matrix_from_rotvec, rotvec_from_rotation_matrix
+
+    deflection = rotation_matrix_from_rotvec([np.radians(0.1), -np.radians(0.05), 0.0])
+    desired = rotation_matrix_from_rotvec([0.0, 0.0, 0.3]) @ np.diag([1.0, -1.0, -1.0])
+    hold, measured = OrientationHold(gain=0.1), desired
+    for _ in range(200):  # the servo ends up deflected from whatever it is commanded
+        measured = deflection @ hold.update(desired, measured)
+    residual = np.linalg.norm(rotvec_from_rotation_matrix(desired @ measured.T))
+    assert residual < 1e-8
+    # A wrong measurement (far off) cannot turn the command by more than the limit.
+    hold = OrientationHold(gain=1.0, limit=np.radians(1.0))
+    command = hold.update(desired, rotation_matrix_from_rotvec([0.5, 0.0, 0.0]) @ desired)
+    assert np.degrees(np.linalg.norm(hold.correction_)) == pytest.approx(1.0)
+    assert np.allclose(command, rotation_matrix_from_rotvec(hold.correction_) @ desired)
+    # Non-finite measurements leave the correction as it was.
+    before = hold.correction_.copy()
+    hold.update(desired, np.full((3, 3), np.nan))
+    assert np.array_equal(hold.correction_, before)
+    for bad in ({"gain": 0.0}, {"gain": 1.5}, {"limit": -1.0}, {"limit": np.inf}):
+        with pytest.raises(ValueError, match="gain|limit"):
+            OrientationHold(**bad)
+    with pytest.raises(ValueError, match="contact_settle"):
+        ExecutionConfig(contact_settle=-0.1)

@@ -191,6 +191,36 @@ def test_auto_takes_the_classifier_choice_after_contact_and_dwell(cell, library)
     assert r.steps == r.stages[1][1].n_steps + r.stages[2][1].n_steps  # the approach is not counted
 
 
+def test_auto_with_a_contact_settle_counts_the_dwell_from_the_first_contact(cell, library):
+    # Held flat for 0.5 s: the classification comes while the peg is pressed flat, a dwell after
+    # the first contact, not a dwell after the (constant) DMP starts at the settle's end.
+    _reset(cell)
+    settings = _settings(cell)
+    settings = replace(settings, config=replace(settings.config, contact_settle=0.5))
+    seen = {}
+
+    def latest():
+        return Classification(cell.time - 0.002, "hole_search_d120", ("hole_search_d030", "hole_search_d120"),
+                              (-50.0, -20.0))
+
+    def watch(c, s, k):
+        ex = s.executor
+        if ex is not None and s.stage == "auto_approach":
+            if ex.contact_time is not None and "contact" not in seen:
+                seen["contact"] = ex.contact_time
+            seen["running"] = seen.get("running") or ex.running
+        if s.chosen_skill and "chosen_at" not in seen:
+            seen["chosen_at"] = c.time
+
+    seq = SkillSequence(plan_goal("auto", library), library, settings, latest)
+    run(cell, seq, before_tick=watch)
+    r = seq.result()
+    assert r.chosen_skill == "hole_search_d120"
+    dwell = seq.settings.dwell_s
+    assert dwell <= seen["chosen_at"] - seen["contact"] < dwell + 0.05
+    assert not seen["running"]  # chosen while still settling: the constant DMP never ran
+
+
 def test_auto_without_a_usable_classification_after_contact_stops_the_arm(cell, library):
     _reset(cell)
     settings = replace(_settings(cell), classification_timeout_s=0.3)

@@ -48,6 +48,7 @@ from peghole_dmp.kinematics import cross3
 __all__ = [
     "AdmittanceGains",
     "CartesianAdmittance",
+    "OrientationHold",
     "contact_wrench_at_tcp",
     "rotation_matrix_from_rotvec",
     "rotvec_from_rotation_matrix",
@@ -360,6 +361,49 @@ class CartesianAdmittance:
         self.position = np.array([xi + vi * dt for xi, vi in zip(position, v)])
         self.rotation = rotation_matrix_from_rotvec((w[0] * dt, w[1] * dt, w[2] * dt)) @ self.rotation
         return self.position, self.rotation
+
+
+class OrientationHold:
+    """Integral correction of a commanded orientation against the servo's static deflection.
+
+    The joint servo is stiff but not rigid: a peg pressed on the plate with 10 N, or an arm
+    lowering at 5 mm/s, sits 0.07-0.1 degrees off its commanded orientation (measured on the
+    cell). Across a 30 mm peg face that is 0.05 mm, more than the contact's give, so the face
+    meets the plate at one corner, the same corner whatever the hole's direction. Holding the
+    peg flat needs the measured orientation (forward kinematics of the measured joints) in the
+    loop: each update turns the command by ``gain`` times the remaining error, the correction
+    bounded by ``limit`` (rad) so that a wrong measurement cannot turn the tool far.
+
+    Parameters
+    ----------
+    gain : float
+        Fraction of the measured error added to the correction per update, in (0, 1].
+    limit : float
+        Largest correction (rad).
+
+    Attributes
+    ----------
+    correction_ : ndarray, shape (3,)
+        Current correction (rotation vector, world frame), applied on the left.
+    """
+
+    def __init__(self, gain: float = 0.1, limit: float = math.radians(1.0)):
+        if not (0.0 < float(gain) <= 1.0):
+            raise ValueError(f"gain must be in (0, 1], got {gain!r}")
+        if not (math.isfinite(float(limit)) and float(limit) > 0.0):
+            raise ValueError(f"limit must be a positive angle in rad, got {limit!r}")
+        self.gain = float(gain)
+        self.limit = float(limit)
+        self.correction_ = np.zeros(3)
+
+    def update(self, desired, measured) -> np.ndarray:
+        """The command (3, 3) that brings the ``measured`` orientation (3, 3) to ``desired`` (3, 3)."""
+        error = rotvec_from_rotation_matrix(np.asarray(desired) @ np.asarray(measured).T)
+        if np.all(np.isfinite(error)):
+            c = self.correction_ + self.gain * error
+            norm = float(np.linalg.norm(c))
+            self.correction_ = c if norm <= self.limit else c * (self.limit / norm)
+        return rotation_matrix_from_rotvec(self.correction_) @ desired
 
 
 def _as_list3(value):

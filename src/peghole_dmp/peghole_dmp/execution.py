@@ -63,6 +63,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from peghole_dmp.admittance import (
+    OrientationHold,
     AdmittanceGains,
     CartesianAdmittance,
     contact_wrench_at_tcp,
@@ -140,6 +141,16 @@ class ExecutionConfig:
         Hole search: the push-back (N) that counts as contact.
     approach_speed : float
         Hole search: speed cap (m/s) while approaching (a soft first contact).
+    contact_settle : float
+        Hole search with ``start_on_contact``: after the first contact, press ``press_force``
+        with the peg held flat for this long (s) before the DMP starts (0 = start at once).
+        While approaching and settling the orientation is held against the servo's deflection
+        (:class:`~peghole_dmp.admittance.OrientationHold`, measured joints in the loop) and does
+        not yield to the contact moment, so the face lands flat and the plate pushes back on the
+        part of the face beside the hole: the reaction then tells the hole's direction (measured
+        on the cell, 40 starts: LDA of the wrench 0.95 held flat, 0.65 when the deflection tilts
+        the peg onto one corner, the same corner for every direction). This is the contact
+        the classifier names the skill from.
     approach_timeout : float
         Hole search: give up (status "no_contact") after this long without contact (s).
     wrench_filter : float
@@ -209,6 +220,7 @@ class ExecutionConfig:
     start_on_contact: bool = True
     contact_force: float = 3.0
     approach_speed: float = 0.005
+    contact_settle: float = 0.0
     approach_timeout: float = 5.0
     wrench_filter: float = 0.5
     phase_coupling: float = 0.0
@@ -235,7 +247,8 @@ class ExecutionConfig:
                                   ("deep_stiffness_xy", True), ("deep_max_speed", False), ("deep_push_force", True),
                                   ("friction_compensation", True),
                                   ("search_stiffness_xy", True), ("contact_force", False),
-                                  ("approach_speed", False), ("approach_timeout", False)):
+                                  ("approach_speed", False), ("approach_timeout", False),
+                                  ("contact_settle", True)):
             value = float(getattr(self, name))
             if not math.isfinite(value) or value < 0.0 or (value == 0.0 and not may_be_zero):
                 raise ValueError(f"ExecutionConfig.{name} must be a finite number > 0"
@@ -282,6 +295,11 @@ class ExecutionLog:
     dmp_index : ndarray of int, shape (n,)
         The DMP sample each row executed (the insertion's overrun rows past T repeat the last
         index; otherwise 0, 1, ..., n-1). PoWER maps rows to basis activations with it.
+    approach_time : ndarray, shape (m,)
+        Hole search with ``start_on_contact``: tick times of the 50 Hz samples before the DMP
+        started (approach and contact settle).
+    approach_wrench : ndarray, shape (m, 6)
+        Their FT readings: the reaction the classifier sees before the skill moves.
     """
 
     skill_type: str
@@ -293,6 +311,8 @@ class ExecutionLog:
     dmp_setpoint: np.ndarray
     dmp_measured: np.ndarray
     dmp_index: np.ndarray | None = None
+    approach_time: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    approach_wrench: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
 
     def __post_init__(self):
         if self.dmp_index is None:
@@ -323,6 +343,7 @@ class ExecutionLog:
             "time": self.time, "q": self.q, "wrench": self.wrench, "tcp_position": self.tcp_position,
             "tcp_quaternion": self.tcp_quaternion, "dmp_setpoint": self.dmp_setpoint,
             "dmp_measured": self.dmp_measured, "dmp_index": self.dmp_index, "rl_state": self.rl_state,
+            "approach_time": self.approach_time, "approach_wrench": self.approach_wrench,
         }
 
 
@@ -536,6 +557,10 @@ class SkillExecutor:
         self._log: dict[str, list] = {k: [] for k in ("time", "q", "wrench", "tcp_position", "tcp_rotation",
                                                           "dmp_setpoint", "dmp_measured", "dmp_index")}
         self._filtered_wrench: np.ndarray | None = None
+        self._approach_log: tuple[list, list] = ([], [])
+        self._approach_ticks = 0
+        self._contact_time: float | None = None
+        self._orientation_hold = OrientationHold()
         self._previous_command: np.ndarray | None = None
         self._ik_reference: np.ndarray | None = None
         self.tick_seconds = 0.0  # wall time spent in tick() (for the per-tick cost)
@@ -559,6 +584,11 @@ class SkillExecutor:
     @property
     def done(self) -> bool:
         return self.state == _DONE
+
+    @property
+    def contact_time(self) -> float | None:
+        """Tick time of the first contact of a hole search's approach (None before it)."""
+        return self._contact_time
 
     @property
     def stopping(self) -> bool:
@@ -641,6 +671,8 @@ class SkillExecutor:
             dmp_setpoint=np.array(log["dmp_setpoint"]).reshape(n, n_dims),
             dmp_measured=np.array(log["dmp_measured"]).reshape(n, n_dims),
             dmp_index=np.array(log["dmp_index"], dtype=int).reshape(n),
+            approach_time=np.array(self._approach_log[0], dtype=float),
+            approach_wrench=np.array(self._approach_log[1], dtype=float).reshape(-1, 6),
         )
         rollout = None
         if self.runner is not None:
@@ -681,6 +713,10 @@ class SkillExecutor:
     def _start_dmp(self, T_tcp: np.ndarray) -> None:
         """Start the DMP at the current (commanded) pose."""
         adm = self.admittance
+        if self.config.contact_settle > 0.0 and self.state == _APPROACH:
+            # Keep the command continuous: the flat hold's correction becomes part of the pose.
+            adm.reset(adm.position, self._orientation_hold.update(adm.rotation, T_tcp[:3, :3]),
+                      adm.velocity, adm.angular_velocity)
         # Hold the position and orientation the DMP starts from (the commanded pose, which
         # the stiff servo tracks to within its small error).
         self._hold_position = adm.position.copy()
@@ -812,10 +848,16 @@ class SkillExecutor:
         max_speed = None
         max_angular_speed = None
         if self.state == _APPROACH:
+            if self._approach_ticks % self._ticks_per_sample == 0:
+                self._approach_log[0].append(float(t))
+                self._approach_log[1].append(np.array(wrench, dtype=float))
+            self._approach_ticks += 1
             # The plate pushes back up (world +z) with the force the peg presses with.
-            if contact_force[2] >= cfg.contact_force:
+            if self._contact_time is None and contact_force[2] >= cfg.contact_force:
+                self._contact_time = t
+            if self._contact_time is not None and t - self._contact_time >= cfg.contact_settle:
                 self._start_dmp(T_tcp)
-            elif t - self._approach_start > cfg.approach_timeout:
+            elif self._contact_time is None and t - self._approach_start > cfg.approach_timeout:
                 self._begin_stop(t, STATUS_NO_CONTACT,
                                  f"no contact within {cfg.approach_timeout:.1f} s of approach")
                 return self._stop_command(t)
@@ -823,6 +865,10 @@ class SkillExecutor:
                 max_speed = cfg.approach_speed
                 reference_rotation = self._hold_rotation
                 exerted = self._press
+                if cfg.contact_settle > 0.0:
+                    # Held flat (see ExecutionConfig.contact_settle): no yielding to the contact
+                    # moment here, the measured orientation in the loop after the admittance.
+                    contact_moment = np.zeros(3)
         if self.state == _RUNNING:
             phase_tick = self._run_tick % self._ticks_per_sample
             if phase_tick == 0 and not self._advance_dmp(t, q, wrench, T_flange, T_tcp, sensor_rotation):
@@ -867,8 +913,13 @@ class SkillExecutor:
         adm.update(cfg.command_period, self._hold_position, reference_rotation, contact_force, contact_moment,
                    exerted, None, stiffness=self._stiffness, rotational_stiffness=self._rotational_stiffness,
                    damping=self._damping, max_speed=max_speed, max_angular_speed=max_angular_speed)
+        pose = adm.pose_matrix()
+        if self.state == _APPROACH and cfg.contact_settle > 0.0:
+            # After the admittance, so the loop sees only the servo (the admittance's own
+            # rotational dynamics, 0.1 s, made it oscillate).
+            pose[:3, :3] = self._orientation_hold.update(adm.rotation, T_tcp[:3, :3])
         try:
-            q_target = inverse_kinematics(adm.pose_matrix(), self._ik_reference, self.tcp, guard=cfg.ik_guard)
+            q_target = inverse_kinematics(pose, self._ik_reference, self.tcp, guard=cfg.ik_guard)
         except IKError as error:
             self.safety.trip(f"IK: {error}", t)
             self._begin_stop(t, STATUS_SAFETY, f"IK: {error}")

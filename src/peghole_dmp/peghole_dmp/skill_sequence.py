@@ -17,7 +17,8 @@ Goals (:func:`plan_goal`):
     ``hole_search_<tag>`` then ``peg_insertion_<tag>``.
 ``"auto"``
     Approach to first contact (a hole-search executor with a constant DMP: lower under force
-    control, then press with the vertical peg), wait ``dwell_s`` of contact, take the hole-search
+    control, then press with the vertical peg, held flat for ``contact_settle`` when the
+    execution settings give one), wait ``dwell_s`` of contact (counted from the first contact), take the hole-search
     skill the classifier names in the newest classification whose stamp is at least
     ``dwell_s`` after the contact (only hole-search ids that have an insertion partner count:
     the best of them by log-likelihood), stop the approach (at rest within a few ticks: the
@@ -500,6 +501,9 @@ class SkillSequence:
         elif not ex.stopping:
             self._supervise(t, q, sensor_stamp)
         command = ex.tick(t, q, wrench, q_stamp, wrench_stamp)
+        if self.stage == STAGE_AUTO_APPROACH and self._contact is None and ex.contact_time is not None:
+            # The contact, not the DMP start: with a contact settle the DMP starts later.
+            self._contact = (t, sensor_stamp)
         if ex.running and not self._was_running:
             self._on_dmp_start(t, q, sensor_stamp)
         if ex.stopping and not self._was_stopping:
@@ -648,10 +652,7 @@ class SkillSequence:
         return c.best_skill_id if c.best_skill_id in allowed else None
 
     def _on_dmp_start(self, t: float, q: np.ndarray, sensor_stamp: float) -> None:
-        if self.stage == STAGE_AUTO_APPROACH:
-            if self._contact is None:
-                self._contact = (t, sensor_stamp)
-        elif self.stage == STAGE_HOLE_SEARCH:
+        if self.stage == STAGE_HOLE_SEARCH:
             # As run_skill_pair: the insertion's rotation reference is the measured orientation at
             # the first sample of the hole search (the vertical peg).
             T = flange_transform(q) @ self.settings.tcp
