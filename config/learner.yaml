@@ -27,4 +27,5 @@ learner:
     retrain_hmm: true           # Algorithm 2/3 line 15: the HMM from the learned policy's reactions
     verify_depth_mm: 5.0        # a learned hole search is verified with the peg this deep in the hole
     goal_timeout_s: 120.0       # longest wait for one execute_skill result
+    probe_attempts: 2           # process auto: a probe stopped before its search is run again, up to this many
     server_timeout_s: 60.0      # wait for the reset service and the action server

@@ -73,6 +73,7 @@ skill_executor:
       deep_rotational_stiffness: [6.0, 6.0, 0.05]   # in the hole: gentle upright (N m/rad)
       deep_push_force: 8.0                # in the hole: push floor (N)
       insertion_overrun_steps: 250        # samples allowed past the DMP horizon to reach the bottom
+      contact_settle: 0.4                 # hole search: press the peg flat this long after contact (s)
 
     # Safety limits (peghole_dmp.safety.SafetyLimits); any violation stops the arm through ruckig,
     # a force or moment violation within one command period of the sample's arrival.

@@ -98,6 +98,29 @@ def test_classify_eval_figures_are_fractions(learned):
     assert all(r["latency_samples"] >= 0 for r in result["rows"])
 
 
+def test_the_robot_presses_flat_and_its_hole_search_hmms_learned_that_contact(learned):
+    # The skills press the peg flat for contact_settle after contact; the HMMs' training
+    # reactions start PRE_CONTACT_SAMPLES before that contact (the window the classifier sees).
+    from peghole_learner.classify_eval import evaluate_robot, robot_first_contacts
+    from peghole_learner.skills import PRE_CONTACT_SAMPLES, execution_config
+
+    _demos, out, _report = learned
+    settle = int(round(execution_config().contact_settle / 0.02))
+    assert settle >= 15
+    with np.load(out / "training" / "hole_search_d030" / "reactions.npz") as z:
+        first = z[z.files[0]]
+    assert np.all(np.abs(first[:PRE_CONTACT_SAMPLES - 1, 2]) < 3.0)  # free air ...
+    assert first[PRE_CONTACT_SAMPLES, 2] >= 3.0  # ... then the contact
+    contacts = robot_first_contacts("rect", 2, seed=11)
+    assert [c["direction_deg"] for c in contacts] == [30.0, 120.0]
+    for c in contacts:
+        pressed = c["wrench"][c["contact"] + settle - 5:c["contact"] + settle, 2]
+        assert abs(pressed.mean() - 10.0) < 1.5  # the press force, held through the settle
+    result = evaluate_robot(SkillLibrary.load(out), contacts, contacts[:1], dwell_samples=15)
+    assert result["contacts"] == 2 and result["unfamiliar_contacts"] == 1
+    assert 0.0 <= result["direction_accuracy"] <= 1.0 and 0.0 <= result["unfamiliar_rate"] <= 1.0
+
+
 def test_demo_self_learning_part_classifies_learns_and_versions_the_library(learned, tmp_path):
     # The last part of `peghole demo` on this library, with tiny budgets: it must classify the
     # two reactions, run Algorithm 1 twice, and save each change as a new library version.

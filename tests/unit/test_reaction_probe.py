@@ -49,3 +49,38 @@ def test_the_probe_start_is_seeded_and_in_the_vision_error_band():
         assert abs(azimuth - 120.0) <= 8.0 and 5.0 <= radius <= 10.0
         _, azimuth, radius = probe_start(seed, None)
         assert 0.0 <= azimuth < 360.0 and 5.0 <= radius <= 10.0
+
+
+def test_a_probe_stopped_before_its_search_is_run_again_up_to_the_attempts():
+    from peghole_learner.reaction_probe import ProbeStopped, run_probe
+
+    reasons = iter(["stale_joint_states: 101 ms", "no_classification: none within 3 s"])
+    calls, retries = [], []
+
+    def flaky():
+        calls.append(1)
+        if len(calls) <= 2:
+            raise ProbeStopped("stopped", next(reasons))
+        return {"skill_id": "hole_search_d030"}
+
+    decision = run_probe(flaky, 3, lambda k, r: retries.append((k, r)))
+    assert len(calls) == 3 and decision["probe_attempts"] == 3
+    assert decision["probe_stopped"] == ["stale_joint_states: 101 ms", "no_classification: none within 3 s"]
+    assert [k for k, _ in retries] == [1, 2]
+    # Out of attempts: the last stop propagates, with its reason.
+    calls.clear()
+    reasons = iter(["a", "b"])
+    with pytest.raises(ProbeStopped) as info:
+        run_probe(flaky, 2)
+    assert info.value.reason == "b" and len(calls) == 2
+    # Anything else (a bug, a missing classifier) is not retried.
+    def broken():
+        calls.append(1)
+        raise RuntimeError("no classification arrived")
+    calls.clear()
+    with pytest.raises(RuntimeError, match="no classification arrived"):
+        run_probe(broken, 5)
+    assert len(calls) == 1
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ValueError, match="attempts"):
+            run_probe(flaky, bad)

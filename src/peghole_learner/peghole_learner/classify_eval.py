@@ -26,6 +26,12 @@ Definitions (stated in the output):
   cell, the vertical peg pressed on the rim reacts alike from all four directions (the robot's
   own first 10 samples: fx 0.3-0.7 N, my 0.08-0.19 N m whatever the direction), so only the
   tilted contact tells them apart; both are reported.
+* ``robot_first_contact`` (``--robot N``): the robot's own approaches (in process, the skills'
+  execution settings: the peg pressed flat for ``contact_settle`` after contact, as the "auto"
+  goal presses before it asks the classifier), decided ``--dwell-s`` after the first contact, on
+  rectangle starts (direction, familiar) and on the ``--unfamiliar-shapes`` (unfamiliar). The
+  demonstrations' hand re-aims the peg so that only a corner overhangs the hole and presses
+  while ramping its force, so its first contact carries less of the direction than the robot's.
 """
 from __future__ import annotations
 
@@ -155,6 +161,68 @@ def evaluate(library, familiar_demos: list, unfamiliar_demos: list, config: Eval
     }
 
 
+def robot_first_contacts(shape: str, trials: int, seed: int, progress=None) -> list[dict]:
+    """The robot's own first contacts: ``trials`` approaches in process (direction i % 4, 5-10 mm
+    from the hole with the vision error, as ``skills run``), each pressing the peg flat for the
+    skills' ``contact_settle`` and then holding it (the "auto" goal's approach and dwell).
+
+    Returns a list of dicts: ``direction_deg``, ``wrench`` (n, 6) at 50 Hz from the start of
+    the approach, ``contact`` (index of the first sample pressing with 3 N or more).
+    """
+    from peghole_dmp.execution import SkillExecutor, run_skill_in_process
+    from peghole_dmp.skill_sequence import constant_dmp
+    from peghole_learner.imitation import DIRECTIONS_DEG
+    from peghole_learner.skills import execution_config, random_start
+    from peghole_sim_bridge.cell import Cell
+
+    config = execution_config()
+    cell = Cell()
+    hold = int(round(config.contact_settle / 0.02)) + 5
+    out = []
+    for i in range(trials):
+        direction = DIRECTIONS_DEG[i % 4]
+        random_start(cell, shape, direction, np.random.default_rng([seed, i]), seed=seed * 1000 + i)
+        executor = SkillExecutor("hole_search", constant_dmp(3, hold), cell.tcp_transform, n_steps=hold, config=config)
+        log = run_skill_in_process(cell, executor, config.approach_timeout + 2.0).log
+        wrench = np.vstack([log.approach_wrench, log.wrench])
+        touching = np.flatnonzero(wrench[:, 2] >= config.contact_force)
+        if len(touching):
+            out.append({"shape": shape, "direction_deg": float(direction), "wrench": wrench, "contact": int(touching[0])})
+        if progress is not None:
+            progress()
+    return out
+
+
+def evaluate_robot(library, familiar: list[dict], unfamiliar: list[dict], dwell_samples: int,
+                   config: EvalConfig | None = None) -> dict:
+    """Classify the robot's first contacts as the "auto" goal does: the decision is the online
+    scorer's output ``dwell_samples`` after the first contact (the node's ``dwell_s``)."""
+    config = config or EvalConfig()
+    scorer, directions, _floor = _scorer(library, config)
+
+    def decide_contact(c):
+        scorer.reset()
+        result = None
+        for w in c["wrench"][:c["contact"] + dwell_samples + 1]:
+            result = scorer.update(w)
+        return result
+
+    def true_skill(direction):
+        return min(directions, key=lambda sid: abs((directions[sid] - direction + 180.0) % 360.0 - 180.0))
+
+    rows = [(c, decide_contact(c)) for c in familiar]
+    others = [decide_contact(c) for c in unfamiliar]
+    n, m = len(rows), len(others)
+    return {
+        "contacts": n, "unfamiliar_contacts": m, "decision_latency_samples": dwell_samples,
+        "direction_accuracy": round(sum(r.best_skill == true_skill(c["direction_deg"]) for c, r in rows) / n, 4) if n else None,
+        "familiar_rate": round(sum(r.decision == "familiar" for _c, r in rows) / n, 4) if n else None,
+        "unfamiliar_rate": round(sum(r.decision != "familiar" for r in others) / m, 4) if m else None,
+        "definition": "the robot's own approach (executor, peg pressed flat for the skills' contact_settle), "
+                      f"decided {dwell_samples} samples after the first 3 N contact as the 'auto' goal does",
+    }
+
+
 def _load(paths: list[str], teach: int | None, shapes: list[str], seed: int, quiet: bool) -> list:
     from peghole_learner.skills_cli import demonstrations_from_bags, teach_demonstrations
 
@@ -170,6 +238,8 @@ def _load(paths: list[str], teach: int | None, shapes: list[str], seed: int, qui
 def cmd_eval(args: argparse.Namespace) -> dict:
     from peghole_learner.library import SkillLibrary
 
+    if args.robot < 0 or not (0.0 < args.dwell_s <= 5.0):
+        raise ValueError(f"--robot must be >= 0 and --dwell-s in (0, 5] s, got {args.robot} and {args.dwell_s}")
     library = SkillLibrary.load(args.library)
     familiar = _load(args.demos, args.teach, ["rect"], args.seed, args.quiet)
     unfamiliar = _load(args.unfamiliar_demos, args.teach, args.unfamiliar_shapes.split(","), args.seed, args.quiet)
@@ -180,6 +250,16 @@ def cmd_eval(args: argparse.Namespace) -> dict:
     config = EvalConfig(window=args.window, loglik_gate=not args.no_loglik_gate)
     result = evaluate(library, familiar, unfamiliar, config)
     result["library"] = str(args.library)
+    if args.robot:
+        from peghole_learner.skills_cli import _progress
+
+        shapes = ["rect"] + args.unfamiliar_shapes.split(",")
+        bar = _progress(args.robot * len(shapes), "robot contacts", args.quiet)
+        contacts = {shape: robot_first_contacts(shape, args.robot, args.seed, bar.update) for shape in shapes}
+        bar.close()
+        dwell = int(round(args.dwell_s / 0.02))
+        result["robot_first_contact"] = evaluate_robot(library, contacts["rect"],
+                                                       [c for s in shapes[1:] for c in contacts[s]], dwell, config)
     if not args.verbose_rows:
         result.pop("rows")
         result.pop("unfamiliar_rows")
@@ -188,6 +268,11 @@ def cmd_eval(args: argparse.Namespace) -> dict:
               f"demonstrations, familiar rate {result['familiar_rate']}, unfamiliar rate {result['unfamiliar_rate']} "
               f"on {result['unfamiliar_demonstrations']} others {result['unfamiliar_rate_per_shape']}, decision "
               f"latency median {result['decision_latency_samples_median']} samples")
+        if "robot_first_contact" in result:
+            r = result["robot_first_contact"]
+            print(f"robot's own first contacts: direction accuracy {r['direction_accuracy']} on {r['contacts']}, "
+                  f"familiar rate {r['familiar_rate']}, unfamiliar rate {r['unfamiliar_rate']} on "
+                  f"{r['unfamiliar_contacts']} others, decided {r['decision_latency_samples']} samples after contact")
     return result
 
 
@@ -203,6 +288,10 @@ def add_parser(sub) -> None:
                     help="also teach N demonstrations per direction in process: rect + --unfamiliar-shapes")
     ev.add_argument("--unfamiliar-shapes", default="triangle,star", help="shapes taught with --teach (default triangle,star)")
     ev.add_argument("--seed", type=int, default=21, help="seed of taught demonstrations (use another than the library's)")
+    ev.add_argument("--robot", type=int, default=0, metavar="N",
+                    help="also classify N of the robot's own first contacts per shape (in process, as the "
+                    "'auto' goal decides: --dwell-s after contact; --seed seeds the starts)")
+    ev.add_argument("--dwell-s", type=float, default=0.3, help="'auto' dwell after contact for --robot (s)")
     ev.add_argument("--window", type=int, default=50)
     ev.add_argument("--no-loglik-gate", action="store_true", help="the paper's TM decision only (no likelihood floor)")
     ev.add_argument("--verbose-rows", action="store_true", help="include every demonstration's decision")

@@ -67,6 +67,7 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "retrain_hmm": (True, "retrain the skill's HMM from the learned policy's reactions"),
     "verify_depth_mm": (5.0, "hole-search verification: insertion depth below the surface (mm)"),
     "goal_timeout_s": (120.0, "longest wait for one execute_skill result (s)"),
+    "probe_attempts": (2, "process auto: probe episodes tried before giving up (a stopped probe is rerun)"),
     "server_timeout_s": (60.0, "wait this long for the reset service and the action server (s)"),
     "classification_topic": ("/peghole/classification", "process auto: the classifier node's decisions"),
 }
@@ -110,7 +111,7 @@ class LearnerNode(Node):
         from peghole_dmp.skill_library import load_skill_library
 
         from peghole_learner.learning_run import write_json
-        from peghole_learner.reaction_probe import ReactionProbe, probe_start
+        from peghole_learner.reaction_probe import ReactionProbe, probe_start, run_probe
 
         p = self.params
         if not p["library"] or not p["out_dir"]:
@@ -127,8 +128,16 @@ class LearnerNode(Node):
         seed, azimuth, radius = probe_start(int(p["seed"]), self.direction())
         self.skill_id, self.decision = "auto", "probe"
         self.publish_episode({"phase": "reset", "seed": seed})
-        decision = ReactionProbe(self, client, p["classification_topic"]).run(
-            p["shape"], seed, azimuth, radius, candidates, float(p["goal_timeout_s"]))
+        probe = ReactionProbe(self, client, p["classification_topic"])
+        probe.wait_for_classifications(float(p["server_timeout_s"]))
+
+        def retry(k: int, reason: str) -> None:
+            self.get_logger().warning(f"probe episode {k} of {p['probe_attempts']} stopped before its search "
+                                      f"({reason}); running it again from the same start")
+
+        # The same start every time (the reset restores it).
+        decision = run_probe(lambda: probe.run(p["shape"], seed, azimuth, radius, candidates,
+                                               float(p["goal_timeout_s"])), int(p["probe_attempts"]), retry)
         decision.update(probe_seed=seed, probe_azimuth_deg=round(azimuth, 3), probe_offset_mm=round(radius, 3),
                         shape=p["shape"])
         self.publish_episode({"phase": "done" if decision["probe_success"] else "failed", "seed": seed,

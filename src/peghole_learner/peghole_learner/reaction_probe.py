@@ -22,10 +22,12 @@ import math
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 
 import numpy as np
 
-__all__ = ["CLASSIFICATION_TOPIC", "decision_from_classification", "ReactionProbe", "probe_start"]
+__all__ = ["CLASSIFICATION_TOPIC", "ProbeStopped", "decision_from_classification", "ReactionProbe", "probe_start",
+           "run_probe"]
 
 CLASSIFICATION_TOPIC = "/peghole/classification"
 
@@ -81,6 +83,40 @@ def probe_start(seed: int, direction_deg: float | None, offset_mm: tuple = (5.0,
     return episode_seed, azimuth, radius
 
 
+class ProbeStopped(RuntimeError):
+    """The probe episode ended before its search phase; ``reason`` is the goal's result reason
+    (a safety stop such as ``stale_joint_states``, ``no_classification``, ``no_contact``)."""
+
+    def __init__(self, message: str, reason: str):
+        super().__init__(message)
+        self.reason = reason
+
+
+def run_probe(run: Callable[[], dict], attempts: int, on_retry: Callable[[int, str], None] | None = None) -> dict:
+    """``run()`` until it returns a decision, at most ``attempts`` times.
+
+    Only a :class:`ProbeStopped` (the episode ended before its search: a safety stop such as a
+    late joint state says nothing about the reaction) is retried, with ``on_retry(k, reason)``
+    before attempt k + 1; the last one propagates. The decision gains ``probe_attempts`` and
+    ``probe_stopped`` (the reasons of the stopped attempts).
+    """
+    if isinstance(attempts, bool) or not isinstance(attempts, int) or attempts < 1:
+        raise ValueError(f"probe attempts must be an integer >= 1, got {attempts!r}")
+    stopped: list[str] = []
+    while True:
+        try:
+            decision = run()
+        except ProbeStopped as exc:
+            stopped.append(exc.reason)
+            if len(stopped) >= attempts:
+                raise
+            if on_retry is not None:
+                on_retry(len(stopped), exc.reason)
+            continue
+        decision.update(probe_attempts=len(stopped) + 1, probe_stopped=stopped)
+        return decision
+
+
 class ReactionProbe:
     """One "auto" episode with the classifier's messages collected; :meth:`run` returns the decision.
 
@@ -98,11 +134,26 @@ class ReactionProbe:
         self._lock = threading.Lock()
         self._messages: deque = deque(maxlen=5000)  # (monotonic receive time, message)
         self._phases: list = []  # (monotonic time, phase)
+        self.topic = topic
         self.subscription = node.create_subscription(Classification, topic, self._on_classification, 50)
 
     def _on_classification(self, msg) -> None:
         with self._lock:
             self._messages.append((time.monotonic(), msg))
+
+    def wait_for_classifications(self, timeout_s: float) -> None:
+        """Block until a classification arrives: the classifier node loads its library and builds
+        its models after the executor is up, and a probe started before it publishes ends with
+        "no_classification" (seen on the graph: the classifier's first message 7 s after the
+        executor's). Raises RuntimeError after ``timeout_s``."""
+        deadline = time.monotonic() + float(timeout_s)
+        while time.monotonic() < deadline:
+            with self._lock:
+                if self._messages:
+                    return
+            time.sleep(0.05)
+        raise RuntimeError(f"no classification on {self.topic} within {timeout_s:.0f} s: is the classifier node "
+                           "running with the same library?")
 
     def _on_feedback(self, msg) -> None:
         phase = msg.feedback.phase
@@ -125,8 +176,8 @@ class ReactionProbe:
             messages = list(self._messages)
         windows = [(t0, t1) for (t0, p), (t1, _) in zip(phases, phases[1:]) if p == "search"]
         if not windows:
-            raise RuntimeError(f"the probe episode never reached its search phase (result: {result.reason!r}); "
-                               "no reaction to classify")
+            raise ProbeStopped(f"the probe episode never reached its search phase (result: {result.reason!r}); "
+                               "no reaction to classify", str(result.reason))
         t0, t1 = windows[0]
         during = [m for t, m in messages if t0 <= t <= t1]
         if not during:

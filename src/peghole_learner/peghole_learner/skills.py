@@ -131,6 +131,27 @@ def tilted_contact_reaction(demo: Demonstration, window_s: float = 0.1) -> np.nd
     return demo.wrench[seg][-n:].mean(axis=0)
 
 
+#: Free-air samples (50 Hz) before the first contact that start each hole-search reaction the
+#: HMMs learn: the classifier's sliding window at the first contact still holds the approach,
+#: and a model that never saw free air explains it by whichever state is least unlike it.
+PRE_CONTACT_SAMPLES = 10
+
+
+def search_reaction_of_run(log, contact_force: float = 3.0, pre: int = PRE_CONTACT_SAMPLES) -> np.ndarray:
+    """The hole-search reaction (n, 6) of one robot execution: the last ``pre`` samples of the
+    approach before the first contact, the contact settle (the peg pressed flat) and the search."""
+    approach = np.asarray(log.approach_wrench, dtype=float).reshape(-1, 6)
+    touching = np.flatnonzero(approach[:, 2] >= contact_force)
+    first = int(touching[0]) if len(touching) else len(approach)
+    return np.vstack([approach[max(0, first - pre):], np.asarray(log.wrench, dtype=float)])
+
+
+def search_reaction_of_demo(demo: Demonstration, pre: int = PRE_CONTACT_SAMPLES) -> np.ndarray:
+    """The hole-search reaction (n, 6) of a demonstration, with ``pre`` samples before contact."""
+    seg = demo.segment("hole_search")
+    return demo.wrench[max(0, seg.start - pre):seg.stop]
+
+
 def execution_config() -> ExecutionConfig:
     """Executor settings of the skills (each measured on the cell, see ExecutionConfig):
 
@@ -138,7 +159,9 @@ def execution_config() -> ExecutionConfig:
     error; a stiff yaw jams it); friction compensation 0.2 (the cell's friction) and a light
     lateral damping, so the force the demonstrations recorded while sliding (just friction)
     slides the robot's peg too; in the hole, a gentle upright, an 8 N push floor and the
-    overrun that lets it reach the bottom after the DMP's horizon. The moment limit is 6 N m:
+    overrun that lets it reach the bottom after the DMP's horizon. A hole search first presses
+    the peg flat for 0.4 s (``contact_settle``): the reaction the classifier names the direction
+    from (the teaching hand presses as long before it tilts). The moment limit is 6 N m:
     the FT300 sits 0.22 m above the peg tip, so the default 3 N m stops the arm at 14 N of side
     force at the tip, far below the 40 N force limit (two-point contact presses the corner
     into the wall with that much); 6 N m is 27 N at the tip.
@@ -148,7 +171,7 @@ def execution_config() -> ExecutionConfig:
     return replace(cfg, gains=gains, insertion_rotational_stiffness=np.array([8.0, 8.0, 0.05]),
                    friction_compensation=0.2, insertion_lateral_damping=300.0,
                    deep_rotational_stiffness=np.array([6.0, 6.0, 0.05]), deep_push_force=8.0,
-                   insertion_overrun_steps=250, safety=replace(cfg.safety, max_moment=6.0))
+                   insertion_overrun_steps=250, contact_settle=0.4, safety=replace(cfg.safety, max_moment=6.0))
 
 
 @dataclass
@@ -319,8 +342,12 @@ def learn_initial_skills(demos: list[Demonstration], out_dir, seed: int = 0, n_w
         for skill_type in ("hole_search", "peg_insertion"):
             entry = report["skills"][f"{skill_type}_{tag}"]
             entry["self_reproduction_successes"] = f"{len(ok)}/{len(runs)}"
-            own = [np.asarray(x.logs[skill_type].log.wrench) for x in ok]
-            shown = [d.wrench[d.segment(skill_type)] for d in members]
+            if skill_type == "hole_search":
+                own = [search_reaction_of_run(x.logs[skill_type].log, config.contact_force) for x in ok]
+                shown = [search_reaction_of_demo(d) for d in members]
+            else:
+                own = [np.asarray(x.logs[skill_type].log.wrench) for x in ok]
+                shown = [d.wrench[d.segment(skill_type)] for d in members]
             if hmm_training == "self" and own:
                 sequences, source = own, "self-reproduction"
             elif hmm_training == "both" and own:
