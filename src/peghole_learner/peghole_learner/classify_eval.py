@@ -22,10 +22,11 @@ Definitions (stated in the output):
   2 nats), unless ``--no-loglik-gate``: the TM compares patterns, and a reaction unlike any
   state (another peg's) can still be explained best by one tolerant state of one skill.
 * ``at_search_end``: the same figures for the window that ends with the hole search (the peg
-  tilted, its corner in the hole), the latency then being the search's length. Measured on this
-  cell, the vertical peg pressed on the rim reacts alike from all four directions (the robot's
-  own first 10 samples: fx 0.3-0.7 N, my 0.08-0.19 N m whatever the direction), so only the
-  tilted contact tells them apart; both are reported.
+  tilted, its corner in the hole), the latency then being the search's length. The first contact
+  carries the direction only while the peg is pressed flat (the skills' ``contact_settle``: the
+  plate then pushes back beside the hole); a peg landing on one corner, as the servo's deflection
+  tilts it, reacts alike from all four directions. The tilted contact tells them apart more
+  surely; both are reported.
 * ``robot_first_contact`` (``--robot N``): the robot's own approaches (in process, the skills'
   execution settings: the peg pressed flat for ``contact_settle`` after contact, as the "auto"
   goal presses before it asks the classifier), decided ``--dwell-s`` after the first contact, on
