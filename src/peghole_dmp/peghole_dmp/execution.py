@@ -148,9 +148,10 @@ class ExecutionConfig:
         (:class:`~peghole_dmp.admittance.OrientationHold`, measured joints in the loop) and does
         not yield to the contact moment, so the face lands flat and the plate pushes back on the
         part of the face beside the hole: the reaction then tells the hole's direction (measured
-        on the cell, 40 starts: LDA of the wrench 0.95 held flat, 0.65 when the deflection tilts
-        the peg onto one corner, the same corner for every direction). This is the contact
-        the classifier names the skill from.
+        on the cell, 80 starts, LDA of the wrench 5 samples before the DMP: 0.64 without a
+        settle, when the deflection has the peg on one corner, the same for every direction;
+        0.81 after 0.3 s, 0.86 after 0.4 s). This is the contact the classifier names the
+        skill from.
     approach_timeout : float
         Hole search: give up (status "no_contact") after this long without contact (s).
     wrench_filter : float

@@ -88,6 +88,11 @@ def _scorer(library, config: EvalConfig):
     return scorer, directions, floor
 
 
+def nearest_skill(directions: dict, direction_deg: float) -> str:
+    """The skill id (of ``{skill_id: direction_deg}``) whose direction is nearest on the circle."""
+    return min(directions, key=lambda sid: abs((directions[sid] - direction_deg + 180.0) % 360.0 - 180.0))
+
+
 def decide(scorer, demo, config: EvalConfig) -> dict:
     """Stream one demonstration's reaction and return its decision (see the module docstring)."""
     seg = demo.segment("hole_search")
@@ -119,7 +124,7 @@ def evaluate(library, familiar_demos: list, unfamiliar_demos: list, config: Eval
     scorer, directions, floor = _scorer(library, config)
 
     def true_skill(demo):
-        return min(directions, key=lambda sid: abs((directions[sid] - demo.direction_deg + 180.0) % 360.0 - 180.0))
+        return nearest_skill(directions, demo.direction_deg)
 
     rows = []
     for demo in familiar_demos:
@@ -173,7 +178,7 @@ def robot_first_contacts(shape: str, trials: int, seed: int, progress=None) -> l
     from peghole_dmp.execution import SkillExecutor, run_skill_in_process
     from peghole_dmp.skill_sequence import constant_dmp
     from peghole_learner.imitation import DIRECTIONS_DEG
-    from peghole_learner.skills import execution_config, random_start
+    from peghole_learner.skills import execution_config, first_contact_index, random_start
     from peghole_sim_bridge.cell import Cell
 
     config = execution_config()
@@ -186,9 +191,9 @@ def robot_first_contacts(shape: str, trials: int, seed: int, progress=None) -> l
         executor = SkillExecutor("hole_search", constant_dmp(3, hold), cell.tcp_transform, n_steps=hold, config=config)
         log = run_skill_in_process(cell, executor, config.approach_timeout + 2.0).log
         wrench = np.vstack([log.approach_wrench, log.wrench])
-        touching = np.flatnonzero(wrench[:, 2] >= config.contact_force)
-        if len(touching):
-            out.append({"shape": shape, "direction_deg": float(direction), "wrench": wrench, "contact": int(touching[0])})
+        contact = first_contact_index(wrench, config.contact_force)
+        if contact < len(wrench):
+            out.append({"shape": shape, "direction_deg": float(direction), "wrench": wrench, "contact": contact})
         if progress is not None:
             progress()
     return out
@@ -209,7 +214,7 @@ def evaluate_robot(library, familiar: list[dict], unfamiliar: list[dict], dwell_
         return result
 
     def true_skill(direction):
-        return min(directions, key=lambda sid: abs((directions[sid] - direction + 180.0) % 360.0 - 180.0))
+        return nearest_skill(directions, direction)
 
     rows = [(c, decide_contact(c)) for c in familiar]
     others = [decide_contact(c) for c in unfamiliar]

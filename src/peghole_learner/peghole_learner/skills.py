@@ -137,12 +137,18 @@ def tilted_contact_reaction(demo: Demonstration, window_s: float = 0.1) -> np.nd
 PRE_CONTACT_SAMPLES = 10
 
 
+def first_contact_index(wrench: np.ndarray, contact_force: float = 3.0) -> int:
+    """Index of the first FT reading (rows of (n, 6)) pressing with ``contact_force`` (N) or
+    more (+Fz: the plate pushes back); n when none does."""
+    touching = np.flatnonzero(np.asarray(wrench)[:, 2] >= contact_force)
+    return int(touching[0]) if len(touching) else len(wrench)
+
+
 def search_reaction_of_run(log, contact_force: float = 3.0, pre: int = PRE_CONTACT_SAMPLES) -> np.ndarray:
     """The hole-search reaction (n, 6) of one robot execution: the last ``pre`` samples of the
     approach before the first contact, the contact settle (the peg pressed flat) and the search."""
     approach = np.asarray(log.approach_wrench, dtype=float).reshape(-1, 6)
-    touching = np.flatnonzero(approach[:, 2] >= contact_force)
-    first = int(touching[0]) if len(touching) else len(approach)
+    first = first_contact_index(approach, contact_force)
     return np.vstack([approach[max(0, first - pre):], np.asarray(log.wrench, dtype=float)])
 
 
