@@ -74,6 +74,9 @@ skill_executor:
       deep_push_force: 8.0                # in the hole: push floor (N)
       insertion_overrun_steps: 250        # samples allowed past the DMP horizon to reach the bottom
       contact_settle: 0.4                 # hole search: press the peg flat this long after contact (s)
+      rim_yaw_stiffness: 2.0              # insertion: yaw held while sliding over the rim (N m/rad)
+      rim_rock_deg: 3.5                   # insertion: rock the stuck upright peg +- this about its axis (deg)
+      deep_upright_first_deg: 2.0         # in the hole: push lightly while more than this off vertical (deg)
 
     # Safety limits (peghole_dmp.safety.SafetyLimits); any violation stops the arm through ruckig,
     # a force or moment violation within one command period of the sample's arrival.

@@ -32,6 +32,8 @@ def test_trials_on_the_node_graph_report_every_result(library):
     assert 0 <= result["successes"] <= 4 and len(result["failures"]) == 4 - result["successes"]
     assert all(f["reason"] and f["reason"] != "done" for f in result["failures"])
     assert set(result["per_direction"]) == {"30", "120", "210", "300"}
+    # The FT topic was read during the goals: every hole search presses with 10 N.
+    assert result["max_force_n"] > 5.0
     # Every node process ended (stopped by PID by the CLI itself).
     leftover = subprocess.run(["pgrep", "-f", f"skill_executor.*{library}"], capture_output=True, text=True)
     assert leftover.stdout.strip() == "", leftover.stdout

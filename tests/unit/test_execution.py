@@ -227,7 +227,9 @@ def test_insertion_force_state_is_in_the_estimated_hole_frame():
 
 
 @pytest.mark.parametrize("field", ["friction_compensation", "deep_push_force", "deep_max_speed",
-                                   "insertion_lateral_damping", "insertion_max_speed"])
+                                   "insertion_lateral_damping", "insertion_max_speed", "rim_yaw_stiffness",
+                                   "rim_stall_speed", "rim_rock_deg", "deep_upright_first_deg",
+                                   "deep_upright_press"])
 def test_insertion_settings_reject_impossible_values(field):
     from peghole_dmp.execution import ExecutionConfig
 
@@ -235,6 +237,39 @@ def test_insertion_settings_reject_impossible_values(field):
         ExecutionConfig(**{field: -1.0})
     with pytest.raises(ValueError, match="deep_rotational_stiffness"):
         ExecutionConfig(deep_rotational_stiffness=np.array([1.0, np.nan, 0.0]))
+    with pytest.raises(ValueError, match="rim_rock_stiffness"):
+        ExecutionConfig(rim_rock_stiffness=np.array([4.0, 4.0]))
+
+
+@pytest.mark.parametrize("seed", [4, 5])
+def test_rim_rock_drops_an_upright_peg_the_yaw_error_holds_on_the_rim(cell, seed):
+    """Right over the hole, upright, at the vision's 2-3 degree yaw error: the push alone leaves
+    the peg on the rim; rocking it about its axis (rim_rock_deg) drops it in."""
+    from dataclasses import replace
+
+    flat = DMP(3, 10).fit(np.zeros((20, 3)))
+    push = np.zeros((100, 6))
+    push[:, 2] = -8.0
+    push_dmp = DMP(6, 10).fit(push)
+    depth = {}
+    for rock in (0.0, 3.5):
+        cell.reset_offset_from_hole("rect", seed, 0.0, 0.0, start_height_m=0.003)
+        assert 2.0 <= abs(np.degrees(cell.hole_yaw_estimate - cell.hole_yaw)) <= 3.0
+        config = replace(ExecutionConfig(), rim_rock_deg=rock, insertion_overrun_steps=250,
+                         insertion_rotational_stiffness=np.array([8.0, 8.0, 2.0]))
+        search = run_skill_in_process(cell, SkillExecutor("hole_search", flat, cell.tcp_transform, n_steps=10,
+                                                          config=config), 3.0)
+        assert search.status == "completed", search.reason
+        insertion = SkillExecutor("peg_insertion", push_dmp, cell.tcp_transform, config=config,
+                                  initial_command=cell.last_command,
+                                  surface_height=float(search.log.tcp_position[0][2]))
+        result = run_skill_in_process(cell, insertion, 8.0,
+                                      stop_condition=lambda c, ex: c.insertion_depth_m() > 0.015)
+        depth[rock] = cell.insertion_depth_m()
+        if rock == 0.0:  # the DMP's horizon, no overrun: the peg never got into the hole
+            assert result.status == "completed" and result.n_steps == 100
+    assert depth[0.0] < 0.0005
+    assert depth[3.5] > 0.015
 
 
 def _tilt_deg(log_quaternion) -> float:

@@ -202,6 +202,32 @@ class ExecutionConfig:
         therefore lengthened by mu times the measured normal force, along its own direction:
         the classic friction compensation of force control. 0.2 on the cell (its friction);
         calibrate on a real cell by sliding the peg on the plate.
+    rim_yaw_stiffness : float
+        Peg insertion: yaw stiffness (N m/rad) toward the reference while the tilted peg slides
+        over the rim (0 = use ``insertion_rotational_stiffness`` throughout). Rim friction
+        twists a nearly free yaw the same way in every start (measured on the 30-degree
+        rectangle skill: a further 2-3 degrees on top of the vision error, so the peg uprights
+        5-6 degrees off and sits on the rim); held, the yaw stays at the vision error, which
+        the rock (``rim_rock_deg``) brackets. Released once the slide stalls (the corner is at
+        the far wall): the TCP's commanded lateral speed below ``rim_stall_speed`` (m/s) after
+        the first 0.6 s, or the peg in the hole.
+    rim_stall_speed : float
+    rim_rock_deg : float
+        Peg insertion: when the upright peg (within 1.5 degrees of vertical) is stuck on the rim
+        (no 0.3 mm of progress for 0.3 s) and not yet in the hole, rock it about its axis through
+        +- this many degrees at 0.5 Hz about the reference yaw, with rotational stiffness
+        ``rim_rock_stiffness`` and half the DMP's push (rim friction would hold the yaw): the
+        teaching hand's wiggle, which is how its demonstrations end when the vision's yaw error
+        is not aligned away. The DMP's lateral force stays on (measured: dropping it and
+        holding x and y, as the hand does, 49/60 against 56/60). Rocking earns the overrun
+        (``insertion_overrun_steps``) as being in the hole does. 0 = off.
+    rim_rock_stiffness : ndarray, shape (3,)
+    deep_upright_first_deg : float
+        In the hole, while the peg is more than this many degrees off vertical, push with only
+        ``deep_upright_press`` (N): a peg that dropped in early, still at the slide's 7-8 degree
+        tilt, jams when pushed on at full force (measured: a 40 N force-limit stop at 1-3 mm
+        depth). 0 = off.
+    deep_upright_press : float
     sensor_in_flange : ndarray, shape (4, 4)
         FT sensor frame in the flange frame (identity: the FT300 frame as tool0_controller).
     safety : SafetyLimits
@@ -235,6 +261,12 @@ class ExecutionConfig:
     deep_push_force: float = 0.0
     deep_rotational_stiffness: np.ndarray = field(default_factory=lambda: np.array([1.5, 1.5, 0.05]))
     friction_compensation: float = 0.0
+    rim_yaw_stiffness: float = 0.0
+    rim_stall_speed: float = 0.002
+    rim_rock_deg: float = 0.0
+    rim_rock_stiffness: np.ndarray = field(default_factory=lambda: np.array([4.0, 4.0, 6.0]))
+    deep_upright_first_deg: float = 0.0
+    deep_upright_press: float = 2.0
     sensor_in_flange: np.ndarray = field(default_factory=lambda: np.eye(4))
     safety: SafetyLimits = field(default_factory=SafetyLimits)
     joint_limits: JointLimits = field(default_factory=lambda: UR3_LIMITS)
@@ -249,7 +281,9 @@ class ExecutionConfig:
                                   ("friction_compensation", True),
                                   ("search_stiffness_xy", True), ("contact_force", False),
                                   ("approach_speed", False), ("approach_timeout", False),
-                                  ("contact_settle", True)):
+                                  ("contact_settle", True), ("rim_yaw_stiffness", True),
+                                  ("rim_stall_speed", False), ("rim_rock_deg", True),
+                                  ("deep_upright_first_deg", True), ("deep_upright_press", True)):
             value = float(getattr(self, name))
             if not math.isfinite(value) or value < 0.0 or (value == 0.0 and not may_be_zero):
                 raise ValueError(f"ExecutionConfig.{name} must be a finite number > 0"
@@ -260,6 +294,8 @@ class ExecutionConfig:
         object.__setattr__(self, "insertion_rotational_stiffness",
                            _triple(self.insertion_rotational_stiffness,
                                    "ExecutionConfig.insertion_rotational_stiffness"))
+        object.__setattr__(self, "rim_rock_stiffness",
+                           _triple(self.rim_rock_stiffness, "ExecutionConfig.rim_rock_stiffness"))
         object.__setattr__(self, "deep_rotational_stiffness",
                            _triple(self.deep_rotational_stiffness, "ExecutionConfig.deep_rotational_stiffness"))
         alpha = float(self.wrench_filter)
@@ -742,6 +778,14 @@ class SkillExecutor:
         self._overrun_steps = 0
         self._deep = False
         self._deep_upright = None
+        self._best_depth = -np.inf
+        self._stuck_since = None
+        self._rock_start = None
+        self._rocked = False
+        self._rim_yaw_held = self.skill_type == "peg_insertion" and self.config.rim_yaw_stiffness > 0.0
+        if self._rim_yaw_held:
+            self._rotational_stiffness = self.config.insertion_rotational_stiffness.copy()
+            self._rotational_stiffness[2] = self.config.rim_yaw_stiffness
         self.state = _RUNNING
 
     def _begin_stop(self, t: float, status: str, reason: str) -> None:
@@ -774,10 +818,11 @@ class SkillExecutor:
         log["dmp_index"].append(runner.step_index)
         cfg = self.config
         if runner.done:
-            if self.skill_type == "peg_insertion" and self._deep and self._overrun_steps < cfg.insertion_overrun_steps:
+            if self.skill_type == "peg_insertion" and (self._deep or self._rocked) and \
+                    self._overrun_steps < cfg.insertion_overrun_steps:
                 # Past T the transformation system settles on the goal (a constant set-point):
-                # keep pushing with the goal force until the caller's stop condition (the
-                # bottom of the hole) or the overrun budget ends it.
+                # keep pushing with the goal force (or rocking on the rim) until the caller's
+                # stop condition (the bottom of the hole) or the overrun budget ends it.
                 self._overrun_steps += 1
                 self._hermite[:] = 0.0
                 self._hermite[0] = runner.position
@@ -796,6 +841,27 @@ class SkillExecutor:
         c[2] = 3.0 * delta - 2.0 * m0 - m1
         c[3] = -2.0 * delta + m0 + m1
         return True
+
+    def _rim_rock(self, t: float, T_tcp: np.ndarray) -> np.ndarray | None:
+        """The rocking reference rotation while an upright peg is stuck on the rim, else None.
+
+        Stuck: the TCP has not gone 0.3 mm deeper for 0.3 s. The rock turns the peg about its
+        axis through +-``rim_rock_deg`` at 0.5 Hz about the reference yaw (the vision
+        estimate), which brackets the 2-3 degree vision error: the peg drops in when its yaw
+        passes the hole's (see ``ExecutionConfig.rim_rock_deg``).
+        """
+        depth = self._surface_height - T_tcp[2, 3]
+        if depth > self._best_depth + 0.0003:
+            self._best_depth, self._stuck_since = depth, t
+        upright = -T_tcp[2, 2] > math.cos(math.radians(1.5))
+        if not (upright and t - self._stuck_since > 0.3):
+            self._rock_start = None
+            return None
+        if self._rock_start is None:
+            self._rock_start = t
+            self._rocked = True
+        wiggle = math.radians(self.config.rim_rock_deg) * math.sin(math.pi * (t - self._rock_start))
+        return _rot_z(wiggle) @ self._reference
 
     def _tick(self, t, q, wrench, q_stamp, wrench_stamp):
         if self.state == _DONE:
@@ -848,6 +914,7 @@ class SkillExecutor:
         adm = self.admittance
         max_speed = None
         max_angular_speed = None
+        rocking = False
         if self.state == _APPROACH:
             if self._approach_ticks % self._ticks_per_sample == 0:
                 self._approach_log[0].append(float(t))
@@ -893,11 +960,23 @@ class SkillExecutor:
                     self._rotational_stiffness = cfg.deep_rotational_stiffness
                     self._hold_position = adm.position.copy()
                     self._stiffness = np.array([cfg.deep_stiffness_xy, cfg.deep_stiffness_xy, 0.0])
+                if self._rim_yaw_held and (self._deep or (
+                        self._run_tick > 0.6 / cfg.command_period
+                        and math.hypot(adm.velocity[0], adm.velocity[1]) < cfg.rim_stall_speed)):
+                    # The slide has stopped: the corner is against the hole's far wall. From
+                    # here the walls, not the vision estimate, set the yaw (see rim_yaw_stiffness).
+                    self._rim_yaw_held = False
+                    if not self._deep:
+                        self._rotational_stiffness = cfg.insertion_rotational_stiffness
                 lateral = float(math.hypot(exerted[0], exerted[1]))
                 max_speed = cfg.insertion_max_speed
                 max_angular_speed = cfg.insertion_max_angular_speed
                 if self._deep:
                     exerted = np.array([0.0, 0.0, min(exerted[2], -cfg.deep_push_force)])
+                    if cfg.deep_upright_first_deg > 0.0 and \
+                            -T_tcp[2, 2] < math.cos(math.radians(cfg.deep_upright_first_deg)):
+                        # Dropped in still tilted: upright before pushing on (see deep_upright_first_deg).
+                        exerted[2] = -cfg.deep_upright_press
                     max_speed = cfg.deep_max_speed
                     # Upright about the yaw the walls have given the peg: a DMP rotation a
                     # degree off vertical tilts the peg enough to jam it in a 0.1 mm gap
@@ -910,9 +989,16 @@ class SkillExecutor:
                 elif cfg.friction_compensation > 0.0 and lateral > 1e-3:
                     exerted = exerted.copy()
                     exerted[:2] *= 1.0 + cfg.friction_compensation * max(contact_force[2], 0.0) / lateral
+                if cfg.rim_rock_deg > 0.0 and not self._deep and self._surface_height is not None:
+                    rock = self._rim_rock(t, T_tcp)
+                    if rock is not None:
+                        reference_rotation, rocking = rock, True
+                        # Half the push: rim friction would otherwise hold the yaw.
+                        exerted = np.array([exerted[0], exerted[1], 0.5 * exerted[2]])
 
         adm.update(cfg.command_period, self._hold_position, reference_rotation, contact_force, contact_moment,
-                   exerted, None, stiffness=self._stiffness, rotational_stiffness=self._rotational_stiffness,
+                   exerted, None, stiffness=self._stiffness,
+                   rotational_stiffness=cfg.rim_rock_stiffness if rocking else self._rotational_stiffness,
                    damping=self._damping, max_speed=max_speed, max_angular_speed=max_angular_speed)
         pose = adm.pose_matrix()
         if self.state == _APPROACH and cfg.contact_settle > 0.0:

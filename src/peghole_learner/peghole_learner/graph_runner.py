@@ -5,12 +5,14 @@ config/, a leased ROS_DOMAIN_ID, discovery on loopback only, SCHED_FIFO 10 as on
 robot PC); this process is the client: per trial it resets the episode through the bridge's
 reset service (the start 5-10 mm from the hole toward the trial's direction, the vision error
 on), sends an ExecuteSkill goal ``pair:<tag>`` of the true direction and waits for its result,
-in real time. Trial i uses the same direction, azimuth and offset draws as the in-process
+in real time, and records the largest |F| of the FT topic (the FT300's reading, noise
+included) from the goal to its result. Trial i uses the same direction, azimuth and offset draws as the in-process
 runner (``peghole_learner.skills_cli.run_trials``); the bridge draws the vision error from the
 trial's seed.
 """
 from __future__ import annotations
 
+import math
 import os
 import sys
 import tempfile
@@ -21,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from peghole_learner.imitation import DIRECTIONS_DEG
+from peghole_learner.recorder import WRENCH_TOPIC
 
 
 def run_trials_on_graph(library: str | Path, shape: str, trials: int, seed: int, quiet: bool = False,
@@ -61,7 +64,8 @@ def run_trials_on_graph(library: str | Path, shape: str, trials: int, seed: int,
         "per_direction": {f"{int(d)}": f"{sum(r['success'] for r in rows if r['direction_deg'] == d)}/"
                                        f"{sum(r['direction_deg'] == d for r in rows)}" for d in DIRECTIONS_DEG},
         "mean_steps": round(float(np.mean([r["steps"] for r in ok])), 1) if ok else None,
-        "max_force_n": None,  # the node reports steps and reasons; forces are in its stop log
+        "max_force_n": max(r["max_force_n"] for r in rows) if rows else None,
+        "max_force_definition": "largest |F| of the wrench topic (FT reading, noise included) during a goal",
         "wall_time_s": round(time.monotonic() - started, 1),
         "steps_definition": "execution time steps at 50 Hz reported by the execution node (approach excluded)",
         "failures": [r for r in rows if not r["success"]],
@@ -71,7 +75,9 @@ def run_trials_on_graph(library: str | Path, shape: str, trials: int, seed: int,
 
 def _client(lib, shape, trials, seed, quiet, goal_timeout_s, pair_for_direction) -> list:
     import rclpy
+    from geometry_msgs.msg import WrenchStamped
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.qos import qos_profile_sensor_data
 
     from peghole_learner.graph_rollout import EpisodeClient
 
@@ -80,6 +86,13 @@ def _client(lib, shape, trials, seed, quiet, goal_timeout_s, pair_for_direction)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     client = EpisodeClient(node, executor)
+    peak = [0.0]  # written by the spinner thread only
+
+    def on_wrench(msg):
+        f = msg.wrench.force
+        peak[0] = max(peak[0], math.sqrt(f.x * f.x + f.y * f.y + f.z * f.z))
+
+    node.create_subscription(WrenchStamped, WRENCH_TOPIC, on_wrench, qos_profile_sensor_data)
 
     def spin():
         try:
@@ -100,10 +113,12 @@ def _client(lib, shape, trials, seed, quiet, goal_timeout_s, pair_for_direction)
             client.reset(shape, seed * 1000 + i, azimuth, radius)
             search, _insertion = pair_for_direction(lib, direction)
             tag = search.skill_id.split("_")[-1]
+            peak[0] = 0.0
             outcome = client.execute(client.ExecuteSkill.Goal(skill_id=f"pair:{tag}"), goal_timeout_s)
             rows.append({"trial": i, "direction_deg": direction, "azimuth_deg": round(azimuth, 2),
                          "offset_mm": round(radius, 2), "skills": f"pair:{tag}", "success": bool(outcome.success),
-                         "steps": int(outcome.steps), "reason": outcome.reason})
+                         "steps": int(outcome.steps), "reason": outcome.reason,
+                         "max_force_n": round(peak[0], 1)})
             if not quiet:
                 print(f"trial {i}: {direction:.0f} deg {radius:.1f} mm -> {outcome.reason} ({outcome.steps} steps)",
                       file=sys.stderr)

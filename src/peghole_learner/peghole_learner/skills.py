@@ -170,14 +170,20 @@ def execution_config() -> ExecutionConfig:
     from (the teaching hand presses as long before it tilts). The moment limit is 6 N m:
     the FT300 sits 0.22 m above the peg tip, so the default 3 N m stops the arm at 14 N of side
     force at the tip, far below the 40 N force limit (two-point contact presses the corner
-    into the wall with that much); 6 N m is 27 N at the tip.
+    into the wall with that much); 6 N m is 27 N at the tip. On the rim the insertion holds
+    the yaw until the slide stalls, rocks an upright peg that is stuck there about its axis,
+    and a peg that dropped in still tilted is uprighted before it is pushed on
+    (``rim_yaw_stiffness``, ``rim_rock_deg``, ``deep_upright_first_deg``; measured on
+    `skills run` seeds 5, 11, 23 with one library: 41/60 -> 56/60; on seeds 5 and 23 without
+    the held yaw 33/40, without the rock 32/40, without the upright 36/40, all three 37/40).
     """
     cfg = ExecutionConfig()
     gains = replace(cfg.gains, rotational_damping=np.array([1.5, 1.5, 0.3]))
     return replace(cfg, gains=gains, insertion_rotational_stiffness=np.array([8.0, 8.0, 0.05]),
                    friction_compensation=0.2, insertion_lateral_damping=300.0,
                    deep_rotational_stiffness=np.array([6.0, 6.0, 0.05]), deep_push_force=8.0,
-                   insertion_overrun_steps=250, contact_settle=0.4, safety=replace(cfg.safety, max_moment=6.0))
+                   insertion_overrun_steps=250, contact_settle=0.4, rim_yaw_stiffness=2.0, rim_rock_deg=3.5,
+                   deep_upright_first_deg=2.0, safety=replace(cfg.safety, max_moment=6.0))
 
 
 @dataclass
