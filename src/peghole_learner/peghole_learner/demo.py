@@ -74,7 +74,8 @@ def run_demo(args: argparse.Namespace) -> dict:
     # time, as `peghole demos record` does: other load on the machine would otherwise make the
     # hand late (measured: a push timeout and a 97 N spike under two busy workers).
     bridge = start_node("sim_bridge", "sim_bridge", lease.domain_id, out / "logs", params_file="sim_bridge.yaml",
-                        parameters={"realtime_priority": 10})
+                        parameters={"realtime_priority": 10},
+                        max_lifetime_s=len(SHAPES) * args.trials * 60.0 + 300.0)
     from peghole_sim_bridge.ros_processes import apply_realtime_priority
 
     why_not = apply_realtime_priority(10)

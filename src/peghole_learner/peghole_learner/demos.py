@@ -541,13 +541,19 @@ def record_demonstrations(shape: str, per_direction: int, seed: int, out: str | 
     reports = []
     index = {"shape": shape, "per_direction": per_direction, "seed": seed, "directions_deg": directions,
              "rate_hz_loader": DEMO_RATE_HZ, "demos": entries}
+    # The nodes' hard lifetime (their guard should this process die): every episode at its
+    # timeout plus the bag's close and read-back (48 demonstrations take 15-16 min in real time,
+    # more than start_node's default 15 min, which cut the 47th).
+    lifetime = len(plan) * (episode_timeout_s + 30.0) + 300.0
     try:
         # The camera is not recorded: not rendering it leaves the CPU to the 1 kHz physics.
         processes.append(start_node("sim_bridge", "sim_bridge", lease.domain_id, logs, params_file="sim_bridge.yaml",
-                                    parameters={"camera_enabled": False, "realtime_priority": int(realtime_priority)}))
+                                    parameters={"camera_enabled": False, "realtime_priority": int(realtime_priority)},
+                                    max_lifetime_s=lifetime))
         processes.append(start_node("demo_recorder", "demo_recorder", lease.domain_id, logs,
                                     params_file="recorder.yaml",
-                                    parameters={"output_dir": str(out), "realtime_priority": int(realtime_priority)}))
+                                    parameters={"output_dir": str(out), "realtime_priority": int(realtime_priority)},
+                                    max_lifetime_s=lifetime))
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.qos import QoSProfile, ReliabilityPolicy
 

@@ -71,7 +71,8 @@ def bench_bridge(duration: float = 10.0, domain_id: int | None = None, realtime_
     client: NodeProcess | None = None
     try:
         bridge = start_node("sim_bridge", "sim_bridge", domain_id, log_dir, CONFIG_DIR / "sim_bridge.yaml",
-                            parameters={"realtime_priority": int(realtime_priority)})
+                            parameters={"realtime_priority": int(realtime_priority)},
+                            max_lifetime_s=duration + 300.0)
         argv = [sys.executable, "-m", "peghole_sim_bridge.bench_client", "--duration", f"{duration:g}",
                 "--realtime-priority", str(int(realtime_priority))]
         client = NodeProcess("bench_client", argv, ros_environment(domain_id, log_dir / "ros"),
