@@ -515,7 +515,9 @@ class SkillExecutor:
         Peg insertion: TCP height (world z, m) where the hole search met the plate. Once the
         TCP is ``deep_insertion_depth`` below it the peg is in the hole and the tilt stiffness
         drops to ``deep_rotational_stiffness`` (the hole's walls then align the peg, and a
-        stiff tilt would wedge it).
+        stiff tilt would wedge it). Above that depth an upright peg that makes no progress is
+        stuck on the rim, which ``ExecutionConfig.rim_rock_deg`` acts on; without
+        ``surface_height`` neither applies.
 
     Attributes
     ----------

@@ -6,9 +6,9 @@ robot PC); this process is the client: per trial it resets the episode through t
 reset service (the start 5-10 mm from the hole toward the trial's direction, the vision error
 on), sends an ExecuteSkill goal ``pair:<tag>`` of the true direction and waits for its result,
 in real time, and records the largest |F| of the FT topic (the FT300's reading, noise
-included) from the goal to its result. Trial i uses the same direction, azimuth and offset draws as the in-process
-runner (``peghole_learner.skills_cli.run_trials``); the bridge draws the vision error from the
-trial's seed.
+included) from the goal to its result. Trial i uses the same direction, azimuth and offset
+draws as the in-process runner (``peghole_learner.skills_cli.run_trials``); the bridge draws
+the vision error from the trial's seed.
 """
 from __future__ import annotations
 
@@ -86,7 +86,7 @@ def _client(lib, shape, trials, seed, quiet, goal_timeout_s, pair_for_direction)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     client = EpisodeClient(node, executor)
-    peak = [0.0]  # written by the spinner thread only
+    peak = [0.0]  # raised by the spinner thread, zeroed by this one before each goal (a float store)
 
     def on_wrench(msg):
         f = msg.wrench.force
