@@ -80,6 +80,10 @@ def test_run_trials_reports_every_trial_and_stays_within_the_gap(learned):
     assert all(f["reason"] for f in result["failures"])
     assert result["max_penetration_mm"] <= 0.1
     assert set(result["per_direction"]) == {"30", "120", "210", "300"}
+    # The run records how it executed the skills (the execution settings, plain JSON).
+    recorded = json.loads(json.dumps(result["execution_config"]))
+    assert recorded["rim_rock_deg"] == 3.5 and recorded["safety"]["max_moment"] == 6.0
+    assert recorded["deep_rotational_stiffness"] == [6.0, 6.0, 0.05]
 
 
 def test_pair_for_direction_takes_the_nearest_direction(learned):

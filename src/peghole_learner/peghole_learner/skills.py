@@ -186,6 +186,25 @@ def execution_config() -> ExecutionConfig:
                    deep_upright_first_deg=2.0, safety=replace(cfg.safety, max_moment=6.0))
 
 
+def execution_config_dict(config: ExecutionConfig | None = None) -> dict:
+    """``config`` (default :func:`execution_config`) as plain JSON values, nested settings
+    included: what a run records of how it executed the skills."""
+    import dataclasses
+
+    def plain(value):
+        if isinstance(value, dict):
+            return {k: plain(v) for k, v in value.items()}
+        if isinstance(value, (list, tuple)):
+            return [plain(v) for v in value]
+        if isinstance(value, np.ndarray):
+            return value.tolist()
+        if isinstance(value, np.generic):
+            return value.item()
+        return value
+
+    return plain(dataclasses.asdict(config or execution_config()))
+
+
 @dataclass
 class SkillRun:
     success: bool

@@ -116,7 +116,7 @@ def pair_for_direction(library, direction_deg: float):
 
 def run_trials(library, shape: str, trials: int, seed: int, quiet: bool = False, cell=None) -> dict:
     """Execute the library's skills ``trials`` times in process (direction i % 4)."""
-    from peghole_learner.skills import random_start, run_skill_pair
+    from peghole_learner.skills import execution_config_dict, random_start, run_skill_pair
     from peghole_sim_bridge.cell import Cell
 
     if trials < 1:
@@ -156,6 +156,7 @@ def run_trials(library, shape: str, trials: int, seed: int, quiet: bool = False,
                             "hole search + insertion, successful trials",
         "success_criterion": "peg tip within 0.5 mm of the hole's full depth, no safety stop",
         "failures": [r for r in rows if not r["success"]],
+        "execution_config": execution_config_dict(),
     }
 
 
