@@ -213,15 +213,12 @@ def evaluate_robot(library, familiar: list[dict], unfamiliar: list[dict], dwell_
             result = scorer.update(w)
         return result
 
-    def true_skill(direction):
-        return nearest_skill(directions, direction)
-
     rows = [(c, decide_contact(c)) for c in familiar]
     others = [decide_contact(c) for c in unfamiliar]
     n, m = len(rows), len(others)
     return {
         "contacts": n, "unfamiliar_contacts": m, "decision_latency_samples": dwell_samples,
-        "direction_accuracy": round(sum(r.best_skill == true_skill(c["direction_deg"]) for c, r in rows) / n, 4) if n else None,
+        "direction_accuracy": round(sum(r.best_skill == nearest_skill(directions, c["direction_deg"]) for c, r in rows) / n, 4) if n else None,
         "familiar_rate": round(sum(r.decision == "familiar" for _c, r in rows) / n, 4) if n else None,
         "unfamiliar_rate": round(sum(r.decision != "familiar" for r in others) / m, 4) if m else None,
         "definition": "the robot's own approach (executor, peg pressed flat for the skills' contact_settle), "

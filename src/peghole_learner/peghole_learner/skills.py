@@ -190,19 +190,10 @@ def execution_config_dict(config: ExecutionConfig | None = None) -> dict:
     """``config`` (default :func:`execution_config`) as plain JSON values, nested settings
     included: what a run records of how it executed the skills."""
     import dataclasses
+    import json
 
-    def plain(value):
-        if isinstance(value, dict):
-            return {k: plain(v) for k, v in value.items()}
-        if isinstance(value, (list, tuple)):
-            return [plain(v) for v in value]
-        if isinstance(value, np.ndarray):
-            return value.tolist()
-        if isinstance(value, np.generic):
-            return value.item()
-        return value
-
-    return plain(dataclasses.asdict(config or execution_config()))
+    # Every non-JSON leaf of the settings is a numpy array or scalar, and both have tolist().
+    return json.loads(json.dumps(dataclasses.asdict(config or execution_config()), default=lambda v: v.tolist()))
 
 
 @dataclass
