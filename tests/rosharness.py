@@ -49,6 +49,74 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.pop("ROS_STATIC_PEERS", None)
 
 
+# ---------------------------------------------------------------------------- machine stalls
+class StallWatch:
+    """Notices the whole machine stalling while a scenario runs.
+
+    A thread of this process sleeps ``poll_s`` at a time and keeps the longest wake-up delay
+    (``worst_s``). CI machines stall now and then for about a third of a second (measured: the
+    sim bridge "fell 334.6 ms behind real time", the executor stopped on a 334.9 ms old joint
+    state): the real-time premise of a scenario on the simulated cell did not hold then, and
+    a safety stop for stale input is the right answer, not a failure of what is tested.
+    """
+
+    def __init__(self, poll_s: float = 0.005):
+        self.poll_s = poll_s
+        self.worst_s = 0.0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="stall-watch", daemon=True)
+
+    def _run(self) -> None:
+        last = time.monotonic()
+        while not self._stop.wait(self.poll_s):
+            now = time.monotonic()
+            self.worst_s = max(self.worst_s, now - last - self.poll_s)
+            last = now
+
+    def __enter__(self) -> "StallWatch":
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self._stop.set()
+        self._thread.join(1.0)
+
+
+def run_unless_stalled(scenario: Callable[[int], Any], *, attempts: int = 3, stall_s: float = 0.1,
+                       counters: Callable[[], dict] | None = None) -> Any:
+    """Run ``scenario(attempt)``; run it again (up to ``attempts`` times) only if it failed
+    while the machine stalled.
+
+    A stall is evidence, not a guess: a wake-up of :class:`StallWatch` later than ``stall_s``
+    (the nodes' stale-input limit is 0.1 s), or a change of any value ``counters()`` returns
+    (the sim bridge's ``skipped_steps``: physics that fell behind real time). A failure with
+    no stall is raised at once, as is the last attempt's whatever happened.
+    """
+    for attempt in range(1, attempts + 1):
+        before = _read_counters(counters)
+        with StallWatch() as watch:
+            try:
+                return scenario(attempt)
+            except AssertionError as exc:
+                after = _read_counters(counters)
+                changed = {k: (before.get(k), v) for k, v in after.items() if before.get(k) != v}
+                if attempt == attempts or (watch.worst_s <= stall_s and not changed):
+                    raise
+                print(f"attempt {attempt} failed while the machine stalled (longest wake-up delay "
+                      f"{watch.worst_s * 1e3:.0f} ms, counters changed {changed}): run again. "
+                      f"The failure: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}", flush=True)
+    raise AssertionError("unreachable")  # pragma: no cover
+
+
+def _read_counters(counters: Callable[[], dict] | None) -> dict:
+    if counters is None:
+        return {}
+    try:
+        return dict(counters())
+    except Exception as exc:  # noqa: BLE001 - a node that does not answer is a change too
+        return {"unreadable": repr(exc)}
+
+
 # ---------------------------------------------------------------------------- test client
 class Collector:
     """Messages of one subscription, with their receive times, and waiting on them."""

@@ -78,8 +78,13 @@ def test_recorder_node_records_the_bridge_streams_at_their_rates(ros_graph, tmp_
     for topic, rate in ((JOINT_STATES, 500.0), (WRENCH, 500.0), (TCP_POSE, 100.0)):
         stats = report.topics[topic]
         assert stats.count > 2.5 * rate, f"{topic}: only {stats.count} messages in about 3 s"
-        assert abs(stats.header_rate_hz / rate - 1.0) < RATE_TOLERANCE, f"{topic}: {stats.header_rate_hz:.1f} Hz"
-        assert abs(stats.rate_hz / rate - 1.0) < RATE_TOLERANCE, f"{topic}: received at {stats.rate_hz:.1f} Hz"
+        # The stream's rate is judged by its median period: a stall of the machine (CI's measured
+        # 334 ms) is a gap, bounded below, not a different rate ...
+        assert abs(stats.period_rate_hz / rate - 1.0) < RATE_TOLERANCE, f"{topic}: {stats.period_rate_hz:.1f} Hz"
+        assert stats.gap_s < 0.5, f"{topic}: {stats.gap_s:.3f} s missing of about 3 s"
+        # ... and the recorder kept up with it: received over the same span as it was stamped.
+        assert abs(stats.rate_hz / stats.header_rate_hz - 1.0) < RATE_TOLERANCE, \
+            f"{topic}: received at {stats.rate_hz:.1f} Hz, stamped at {stats.header_rate_hz:.1f} Hz"
     # The bag stores the QoS the bridge's publishers offer, as the ROS graph reports it (the
     # graph carries no history depth: rosbag2 records "unknown"/0 the same way).
     (offered,) = report.topics[JOINT_STATES].offered_qos
@@ -112,7 +117,7 @@ def test_peghole_demos_record_one_demonstration_end_to_end(tmp_path):
     assert summary["recorder_exit_codes"]["demo_recorder"] == 0
     rates = summary["recording_rates_hz"]
     for topic, rate in ((JOINT_STATES, 500.0), (WRENCH, 500.0), (TCP_POSE, 100.0)):
-        assert abs(rates[topic]["header_rate_hz_mean"] / rate - 1.0) < RATE_TOLERANCE, (topic, rates[topic])
+        assert abs(rates[topic]["period_rate_hz_mean"] / rate - 1.0) < RATE_TOLERANCE, (topic, rates[topic])
 
     bag = out / "rect_d30_0"
     assert (bag / "metadata.yaml").is_file() and (bag / "rect_d30_0.mcap").is_file()
@@ -120,6 +125,11 @@ def test_peghole_demos_record_one_demonstration_end_to_end(tmp_path):
     (entry,) = index["demos"]
     assert entry["direction_deg"] == 30.0 and entry["seed"] == 3 and entry["path"] == "rect_d30_0"
     assert entry["topics"][JOINT_STATES]["count"] > 500 * 5  # a demonstration takes 8-15 s
+    # The recorder lost nothing the bridge published: what is missing from the 500 Hz streams is
+    # what the bridge skipped to stay in real time (half a message per 1 kHz step).
+    skipped = entry["bridge_skipped_steps"]
+    for topic in (JOINT_STATES, WRENCH):
+        assert entry["topics"][topic]["missing"] <= (skipped or 0) / 2 + 3, (topic, entry["topics"][topic], skipped)
     phases = [p["phase"] for p in entry["phases"]]
     assert phases[0] == "approach" and phases[-1] in ("done", "failed")
 

@@ -40,6 +40,8 @@ from peghole_interfaces.msg import Classification  # noqa: E402
 from peghole_interfaces.srv import ResetEpisode  # noqa: E402
 from peghole_learner.graph_rollout import in_executor  # noqa: E402
 
+import rosharness  # noqa: E402
+
 DIRECTIONS_DEG = (30, 120, 210, 300)
 START_RADIUS_M = 0.0075
 COMMAND_PERIOD_S = 0.002
@@ -86,8 +88,7 @@ class Graph:
         self.bridge = graph.start("sim_bridge", "sim_bridge", "sim_bridge.yaml",
                                   parameters={"camera_enabled": False, **rt})
         self.classifier = self.start_classifier()
-        self.executor = graph.start("skill_executor", "skill_executor", "skill_executor.yaml",
-                                    parameters={"library": str(library), "diagnostics_rate_hz": 4.0, **rt})
+        self.executor = self.start_executor()
         c = graph.client
         self.client = c
         self.tcp = c.collect(PoseStamped, "/tcp_pose_broadcaster/pose", depth=50, keep=3000)
@@ -103,6 +104,11 @@ class Graph:
         c.wait_for_publishers(self.stops, timeout=10.0)
         c.wait_for_publishers(self.classifications, timeout=15.0)
         self.tcp.wait_for(timeout=10.0, what="first TCP pose")
+
+    def start_executor(self):
+        return self.graph.start("skill_executor", "skill_executor", "skill_executor.yaml",
+                                parameters={"library": str(self.library), "diagnostics_rate_hz": 4.0,
+                                            "realtime_priority": 10})
 
     def start_classifier(self):
         return self.graph.start("classifier", "classifier", "classifier.yaml",
@@ -217,6 +223,15 @@ class Graph:
         return status
 
 
+    def stall_counters(self) -> dict:
+        """The bridge's count of physics steps skipped behind real time (a stalled machine)."""
+        return {"bridge_skipped_steps": self.status("sim_bridge")["skipped_steps"]}
+
+    def unless_stalled(self, scenario, attempts: int = 3):
+        """``scenario(attempt)``, run again only when it failed while the machine stalled."""
+        return rosharness.run_unless_stalled(scenario, attempts=attempts, counters=self.stall_counters)
+
+
 def _stamp_ns(msg) -> int:
     return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
@@ -228,12 +243,18 @@ def graph(ros_graph_module, tmp_path_factory):
 
 
 # ---------------------------------------------------------------------------- tests
+# Every scenario runs under ``graph.unless_stalled``: it is run again (at most three times in all)
+# only when it failed while the machine stalled (rosharness.run_unless_stalled says how that is
+# known); any other failure fails the test at once.
 def test_unknown_skills_and_a_second_goal_are_rejected_and_cancel_stops_the_arm(graph):
     handle, _ = graph.send("no_such_skill")
     assert not handle.accepted
     handle, _ = graph.send("pair:d999")
     assert not handle.accepted
+    graph.unless_stalled(lambda _attempt: _cancel_stops_the_arm(graph))
 
+
+def _cancel_stops_the_arm(graph):
     graph.reset(30)
     joint_states = graph.client.collect(JointState, "/joint_states", depth=500, keep=5000)
     graph.client.wait_for_publishers(joint_states, timeout=10.0)
@@ -252,7 +273,7 @@ def test_unknown_skills_and_a_second_goal_are_rejected_and_cancel_stops_the_arm(
         assert len(response.goals_canceling) == 1
         wrapped, t_result = graph.result(handle)
         assert wrapped.status == GoalStatus.STATUS_CANCELED
-        assert wrapped.result.reason.startswith("canceled") and not wrapped.result.success
+        assert wrapped.result.reason.startswith("canceled") and not wrapped.result.success, wrapped.result.reason
         stop = [e for e in graph.stop_events(t0) if e["reason"] == "canceled"]
         assert stop, "no stop event for the cancel"
         # The ruckig stop: joint velocities reach ~0 within a short time of the cancel ... (judged on
@@ -274,131 +295,155 @@ def test_unknown_skills_and_a_second_goal_are_rejected_and_cancel_stops_the_arm(
 
 
 def test_force_limit_stops_within_one_command_period(graph):
-    graph.reset(120)
-    graph.set_parameters(max_force_n=5.0)  # first contact presses with 3-10 N: the limit trips
-    try:
-        t0 = time.time_ns()
-        handle, _ = graph.send("pair:d120")
-        assert handle.accepted
-        wrapped, t_result = graph.result(handle, timeout=30.0)
-    finally:
-        graph.set_parameters(max_force_n=40.0)
-    assert wrapped.status == GoalStatus.STATUS_ABORTED
-    assert wrapped.result.reason.startswith("force_limit"), wrapped.result.reason
-    events = [e for e in graph.stop_events(t0) if e["reason"] == "force_limit"]
-    assert len(events) == 1
-    event = events[0]
-    assert event["force_n"] > 5.0
-    # From the offending sample (its stamp: when the sensor measured it) to the publication of the
-    # first stopping setpoint, and from its arrival at the node.
-    print(f"force-limit stop latency: {event['latency_from_stamp_ms']:.3f} ms from the sample's stamp, "
-          f"{event['latency_from_receive_ms']:.3f} ms from its arrival (command period 2 ms)")
-    # The node's own reaction: within one command period of the sample's arrival.
-    assert event["latency_from_receive_ms"] < COMMAND_PERIOD_S * 1e3
-    # Sensor to stop includes the middleware's delivery, which a loaded 2-core machine delays
-    # (measured 0.6-0.8 ms when quiet, 20 ms with two busy workers beside the test): bounded by
-    # the stale-input timeout, past which the node would stop for staleness anyway.
-    assert event["latency_from_stamp_ms"] < 50.0
-    graph.assert_at_rest_and_silent(t_result)
+    def scenario(_attempt):
+        graph.reset(120)
+        graph.set_parameters(max_force_n=5.0)  # first contact presses with 3-10 N: the limit trips
+        try:
+            t0 = time.time_ns()
+            handle, _ = graph.send("pair:d120")
+            assert handle.accepted
+            wrapped, t_result = graph.result(handle, timeout=30.0)
+        finally:
+            graph.set_parameters(max_force_n=40.0)
+        assert wrapped.status == GoalStatus.STATUS_ABORTED
+        assert wrapped.result.reason.startswith("force_limit"), wrapped.result.reason
+        events = [e for e in graph.stop_events(t0) if e["reason"] == "force_limit"]
+        assert len(events) == 1
+        event = events[0]
+        assert event["force_n"] > 5.0
+        # From the offending sample (its stamp: when the sensor measured it) to the publication of the
+        # first stopping setpoint, and from its arrival at the node.
+        print(f"force-limit stop latency: {event['latency_from_stamp_ms']:.3f} ms from the sample's stamp, "
+              f"{event['latency_from_receive_ms']:.3f} ms from its arrival (command period 2 ms)")
+        # The node's own reaction: within one command period of the sample's arrival.
+        assert event["latency_from_receive_ms"] < COMMAND_PERIOD_S * 1e3
+        # Sensor to stop includes the middleware's delivery, which a loaded 2-core machine delays
+        # (measured 0.6-0.8 ms when quiet, 20 ms with two busy workers beside the test): bounded by
+        # the stale-input timeout, past which the node would stop for staleness anyway.
+        assert event["latency_from_stamp_ms"] < 50.0
+        graph.assert_at_rest_and_silent(t_result)
+
+    graph.unless_stalled(scenario)
 
 
 @pytest.mark.parametrize("mode", ["pair", "auto"])
 @pytest.mark.parametrize("direction", DIRECTIONS_DEG)
 def test_pair_and_auto_goals_run_to_a_result_and_leave_the_arm_at_rest(graph, direction, mode):
     tag = f"d{direction:03d}"
-    graph.reset(direction, seed=20 + direction)
-    start = graph.tcp_positions(time.time_ns() - 300_000_000)[-1]
-    assert start[2] > 0.02  # the episode starts 30 mm above the plate
-    t0 = time.time_ns()
-    handle, feedback = graph.send(f"pair:{tag}" if mode == "pair" else "auto")
-    assert handle.accepted
-    wrapped, t_result = graph.result(handle, timeout=45.0)
-    result = wrapped.result
-    assert wrapped.status in (GoalStatus.STATUS_SUCCEEDED, GoalStatus.STATUS_ABORTED)
-    # The arm moved: down to the plate at least (the approach), and more.
-    positions = graph.tcp_positions(t0)
-    assert start[2] - positions[:, 2].min() > 0.02, "the peg did not reach the plate"
-    assert result.steps > 0 and feedback
-    status = graph.assert_at_rest_and_silent(t_result)
-    print(f"{mode} {tag}: {result.reason}, {result.steps} steps; stream {status['stream_rate_hz']} Hz, "
-          f"jitter p99 {status['stream_jitter_ms_p99']} ms, max {status['stream_jitter_ms_max']} ms, "
-          f"overruns {status['stream_overruns']}, dropped {status['dropped']}; {status['last_result']}")
-    # The stream runs at the command rate, not some other rate: a sanity bound, not the figure
-    # (`peghole bench graph` measures rate and jitter; this shared 2-core VM sees stalls of the
-    # whole machine of up to ~0.1 s, measured 468.6 Hz over the last 1000 ticks once).
-    assert float(status["stream_rate_hz"]) == pytest.approx(500.0, rel=0.2)
-    if mode == "auto":
-        assert "classifier chose hole_search_" in status["last_result"]
-    assert result.reason and (result.success == (result.reason == "done")), result.reason
+
+    def scenario(_attempt):
+        graph.reset(direction, seed=20 + direction)
+        start = graph.tcp_positions(time.time_ns() - 300_000_000)[-1]
+        assert start[2] > 0.02  # the episode starts 30 mm above the plate
+        t0 = time.time_ns()
+        handle, feedback = graph.send(f"pair:{tag}" if mode == "pair" else "auto")
+        assert handle.accepted
+        wrapped, t_result = graph.result(handle, timeout=45.0)
+        result = wrapped.result
+        assert wrapped.status in (GoalStatus.STATUS_SUCCEEDED, GoalStatus.STATUS_ABORTED)
+        # The arm moved: down to the plate at least (the approach), and more.
+        positions = graph.tcp_positions(t0)
+        assert start[2] - positions[:, 2].min() > 0.02, "the peg did not reach the plate"
+        assert result.steps > 0 and feedback, result.reason
+        status = graph.assert_at_rest_and_silent(t_result)
+        print(f"{mode} {tag}: {result.reason}, {result.steps} steps; stream {status['stream_rate_hz']} Hz, "
+              f"jitter p99 {status['stream_jitter_ms_p99']} ms, max {status['stream_jitter_ms_max']} ms, "
+              f"overruns {status['stream_overruns']}, dropped {status['dropped']}; {status['last_result']}")
+        # The stream runs at the command rate, not some other rate: a sanity bound, not the figure
+        # (`peghole bench graph` measures rate and jitter; this shared 2-core VM sees stalls of the
+        # whole machine of up to ~0.1 s, measured 468.6 Hz over the last 1000 ticks once).
+        assert float(status["stream_rate_hz"]) == pytest.approx(500.0, rel=0.2)
+        if mode == "auto":
+            assert "classifier chose hole_search_" in status["last_result"]
+        assert result.reason and (result.success == (result.reason == "done")), result.reason
+
+    graph.unless_stalled(scenario)
 
 
 def test_killing_the_classifier_during_auto_leaves_the_arm_at_rest(graph):
-    graph.reset(210)
-    # The classifier dies while the arm approaches the plate (30 mm at 8 mm/s: ~3.7 s): the
-    # executor sees its stream go silent and stops before touching the part.
-    graph.set_parameters(classification_timeout_s=1.0)
-    try:
-        t0 = time.time_ns()
-        handle, _ = graph.send("auto")
-        assert handle.accepted
-        # Wait for a classification of this goal's time, so the kill is what silences the stream.
-        graph.wait_for_classification_after(t0)
-        os.killpg(graph.classifier.pid, signal.SIGKILL)  # a crash: no clean shutdown
-        wrapped, t_result = graph.result(handle, timeout=30.0)
-    finally:
-        graph.set_parameters(classification_timeout_s=3.0)
-    assert wrapped.status == GoalStatus.STATUS_ABORTED
-    assert wrapped.result.reason.startswith("no_classification"), wrapped.result.reason
-    events = [e for e in graph.stop_events(t0) if e["reason"] == "no_classification"]
-    assert events and "before contact" in events[-1]["detail"], graph.stop_events(t0)
-    graph.assert_at_rest_and_silent(t_result)
-    # Stopped in the air: the TCP stayed above the plate (the episode starts 30 mm above it).
-    assert graph.tcp_positions(t0)[:, 2].min() > 0.002
+    def scenario(_attempt):
+        if not graph.classifier.alive():  # killed by a stalled attempt
+            graph.classifier = graph.start_classifier()
+            graph.wait_for_classification_after(time.time_ns(), timeout=20.0)
+        graph.reset(210)
+        # The classifier dies while the arm approaches the plate (30 mm at 8 mm/s: ~3.7 s): the
+        # executor sees its stream go silent and stops before touching the part.
+        graph.set_parameters(classification_timeout_s=1.0)
+        try:
+            t0 = time.time_ns()
+            handle, _ = graph.send("auto")
+            assert handle.accepted
+            # Wait for a classification of this goal's time, so the kill is what silences the stream.
+            graph.wait_for_classification_after(t0)
+            os.killpg(graph.classifier.pid, signal.SIGKILL)  # a crash: no clean shutdown
+            wrapped, t_result = graph.result(handle, timeout=30.0)
+        finally:
+            graph.set_parameters(classification_timeout_s=3.0)
+        assert wrapped.status == GoalStatus.STATUS_ABORTED
+        assert wrapped.result.reason.startswith("no_classification"), wrapped.result.reason
+        events = [e for e in graph.stop_events(t0) if e["reason"] == "no_classification"]
+        assert events and "before contact" in events[-1]["detail"], graph.stop_events(t0)
+        graph.assert_at_rest_and_silent(t_result)
+        # Stopped in the air: the TCP stayed above the plate (the episode starts 30 mm above it).
+        assert graph.tcp_positions(t0)[:, 2].min() > 0.002
+
+    graph.unless_stalled(scenario)
     graph.classifier = graph.start_classifier()  # for later tests
 
 
 def test_frozen_sensor_streams_stop_the_command_stream(graph):
-    graph.reset(300)
-    t0 = time.time_ns()
-    handle, _ = graph.send("pair:d300")
-    assert handle.accepted
-    time.sleep(1.0)  # lowering the peg
-    t_freeze = time.time_ns()
-    os.killpg(graph.bridge.pid, signal.SIGSTOP)  # the driver hangs: no joint state, no wrench
-    try:
-        wrapped, t_result = graph.result(handle, timeout=10.0)
-        time.sleep(0.3)
-        node1 = graph.status("skill_executor")
-        time.sleep(0.3)
-        node2 = graph.status("skill_executor")
-        assert node1["state"] == "idle" and node2["setpoints"] == node1["setpoints"], "the stream did not stop"
-    finally:
-        os.killpg(graph.bridge.pid, signal.SIGCONT)
-    reason = wrapped.result.reason
-    assert wrapped.status == GoalStatus.STATUS_ABORTED
-    assert reason.startswith(("stale_joint_states", "stale_wrench")), reason
-    # Detected within the 100 ms timeout (+ a tick), the goal over soon after (a blind ruckig stop).
-    event = [e for e in graph.stop_events(t0) if e["reason"].startswith("stale")][0]
-    assert (event["first_stop_setpoint_wall"] * 1e9 - t_freeze) * 1e-9 < 0.1 + 0.02
-    assert (t_result - t_freeze) * 1e-9 < 1.5
-    # The bridge runs again and holds the arm still (its watchdog: the stream stopped).
-    resumed = time.time_ns()
-    graph.tcp.wait_for(lambda m: _stamp_ns(m) > resumed, timeout=5.0, what="TCP pose after SIGCONT")
-    time.sleep(0.5)
-    positions = graph.tcp_positions(resumed + 100_000_000)
-    assert len(positions) >= 10 and np.ptp(positions, axis=0).max() < 5e-4
+    def scenario(_attempt):
+        graph.reset(300)
+        t0 = time.time_ns()
+        handle, _ = graph.send("pair:d300")
+        assert handle.accepted
+        time.sleep(1.0)  # lowering the peg
+        t_freeze = time.time_ns()
+        os.killpg(graph.bridge.pid, signal.SIGSTOP)  # the driver hangs: no joint state, no wrench
+        try:
+            wrapped, t_result = graph.result(handle, timeout=10.0)
+            time.sleep(0.3)
+            node1 = graph.status("skill_executor")
+            time.sleep(0.3)
+            node2 = graph.status("skill_executor")
+            assert node1["state"] == "idle" and node2["setpoints"] == node1["setpoints"], "the stream did not stop"
+        finally:
+            os.killpg(graph.bridge.pid, signal.SIGCONT)
+        reason = wrapped.result.reason
+        assert wrapped.status == GoalStatus.STATUS_ABORTED
+        assert reason.startswith(("stale_joint_states", "stale_wrench")), reason
+        # Detected within the 100 ms timeout (+ a tick), the goal over soon after (a blind ruckig stop).
+        event = [e for e in graph.stop_events(t0) if e["reason"].startswith("stale")][0]
+        assert (event["first_stop_setpoint_wall"] * 1e9 - t_freeze) * 1e-9 < 0.1 + 0.02
+        assert (t_result - t_freeze) * 1e-9 < 1.5
+        # The bridge runs again and holds the arm still (its watchdog: the stream stopped).
+        resumed = time.time_ns()
+        graph.tcp.wait_for(lambda m: _stamp_ns(m) > resumed, timeout=5.0, what="TCP pose after SIGCONT")
+        time.sleep(0.5)
+        positions = graph.tcp_positions(resumed + 100_000_000)
+        assert len(positions) >= 10 and np.ptp(positions, axis=0).max() < 5e-4
+
+    # The freeze itself makes the bridge skip steps: only this process's own wake-ups tell a stall.
+    rosharness.run_unless_stalled(scenario)
 
 
 def test_sigint_during_a_goal_stops_the_arm_then_the_node_exits_cleanly(graph):
-    graph.reset(30)
-    handle, _ = graph.send("pair:d030")
-    assert handle.accepted
-    pending = graph.request_result(handle)
-    time.sleep(1.0)
-    code = graph.executor.stop()  # SIGINT: the node stops the arm through ruckig, then exits
-    wrapped, t_result = graph.result(handle, timeout=5.0, request=pending)
-    assert code == 0
-    assert wrapped.status == GoalStatus.STATUS_ABORTED and wrapped.result.reason.startswith("shutdown")
-    time.sleep(0.4)
-    positions = graph.tcp_positions(t_result + 300_000_000)
-    assert len(positions) >= 5 and np.ptp(positions, axis=0).max() < 2e-4
+    def scenario(_attempt):
+        if not graph.executor.alive():  # a stalled attempt ended it
+            graph.executor = graph.start_executor()
+            assert graph.action.wait_for_server(timeout_sec=20.0), "no /peghole/execute_skill action server"
+        graph.reset(30)
+        handle, _ = graph.send("pair:d030")
+        assert handle.accepted
+        pending = graph.request_result(handle)
+        time.sleep(1.0)
+        code = graph.executor.stop()  # SIGINT: the node stops the arm through ruckig, then exits
+        wrapped, t_result = graph.result(handle, timeout=5.0, request=pending)
+        assert code == 0
+        assert wrapped.status == GoalStatus.STATUS_ABORTED and wrapped.result.reason.startswith("shutdown"), \
+            wrapped.result.reason
+        time.sleep(0.4)
+        positions = graph.tcp_positions(t_result + 300_000_000)
+        assert len(positions) >= 5 and np.ptp(positions, axis=0).max() < 2e-4
+
+    graph.unless_stalled(scenario)

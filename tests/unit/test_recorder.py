@@ -89,8 +89,10 @@ def wrench_at(t: float) -> np.ndarray:
 
 
 def write_synthetic_demo(root: Path, demo_id: str = "rect_d30_0", js_rate: float = 500.0, w_rate: float = 500.0,
-                         pose_rate: float = 100.0, end: bool = True, direction: float = 30.0) -> Path:
-    """A demonstration bag with known motion, written through DemoRecorder like the node does."""
+                         pose_rate: float = 100.0, end: bool = True, direction: float = 30.0,
+                         stall: tuple[float, float] | None = None) -> Path:
+    """A demonstration bag with known motion, written through DemoRecorder like the node does.
+    ``stall``: (start, end) s in which the publishers publish nothing (a stalled machine)."""
     recorder = rec.DemoRecorder(root, rec.default_topics(js_rate, w_rate, pose_rate))
     recorder.handle_marker(rec.serialize_marker("start", demo_id, T0_NS, shape="rect", direction_deg=direction,
                                                 seed=3), T0_NS)
@@ -103,6 +105,8 @@ def write_synthetic_demo(root: Path, demo_id: str = "rect_d30_0", js_rate: float
     streams.sort(key=lambda item: item[0])
     for t, kind in streams:
         ns = T0_NS + int(round(t * 1e9))
+        if stall is not None and stall[0] <= t < stall[1] and kind in ("js", "w", "pose"):
+            continue
         if kind == "js":
             recorder.handle_message(rec.JOINT_STATES_TOPIC, _joint_state(ns, np.full(6, t)), ns + 200_000)
         elif kind == "w":
@@ -177,8 +181,24 @@ def test_round_trip_every_message_deserialises_with_counts_and_rates(demo_bag):
     assert report.topics["/tcp_pose_broadcaster/pose"].count == int(DURATION * 100) + 1
     assert report.topics["/peghole/demo_marker"].count == 1 + 5 + 1
     assert report.topics["/joint_states"].header_rate_hz == pytest.approx(500.0, rel=1e-6)
+    assert report.topics["/joint_states"].period_rate_hz == pytest.approx(500.0, rel=1e-6)
+    assert report.topics["/joint_states"].gap_s == 0.0
     assert report.topics["/tcp_pose_broadcaster/pose"].rate_hz == pytest.approx(100.0, rel=1e-6)
     assert report.rate_problems() == []
+
+
+def test_a_stalled_publisher_is_a_gap_not_a_rate_problem(tmp_path):
+    """A third of a second with no message (CI machines stall so): the span rate drops 10 %, the
+    stream's period rate does not, and the missing time is reported as a gap."""
+    report = rec.inspect_bag(write_synthetic_demo(tmp_path, stall=(2.0, 2.334)))
+    js = report.topics["/joint_states"]
+    assert js.count == int(DURATION * 500) + 1 - 167
+    assert js.header_rate_hz == pytest.approx(500.0 * (1 - 167 / (DURATION * 500)), rel=1e-3)
+    assert js.period_rate_hz == pytest.approx(500.0, rel=1e-6)
+    assert js.gap_s == pytest.approx(0.334, abs=1e-6)
+    assert report.topics["/tcp_pose_broadcaster/pose"].gap_s == pytest.approx(0.34, abs=1e-6)
+    assert report.rate_problems() == []
+    assert rec.topic_rates([report])["/joint_states"]["gap_s_max"] == pytest.approx(0.334, abs=1e-4)
 
 
 def test_joint_state_with_empty_effort_round_trips(demo_bag):

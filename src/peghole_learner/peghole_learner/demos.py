@@ -476,6 +476,8 @@ def _index_entry(demo_id: str, index: int, direction: float, seed: int, episode,
         "topics": {topic: {"type": s.msgtype, "count": s.count,
                            "rate_hz": None if math.isnan(s.rate_hz) else round(s.rate_hz, 2),
                            "header_rate_hz": None if math.isnan(s.header_rate_hz) else round(s.header_rate_hz, 2),
+                           "period_rate_hz": None if math.isnan(s.period_rate_hz) else round(s.period_rate_hz, 2),
+                           "gap_s": None if math.isnan(s.gap_s) else round(s.gap_s, 4),
                            "missing": _missing_messages(s)}
                    for topic, s in bag.report.topics.items()},
         # Physics steps (1 kHz) the bridge skipped to stay in real time during the demo
@@ -572,6 +574,7 @@ def record_demonstrations(shape: str, per_direction: int, seed: int, out: str | 
                 for status in msg.status:
                     if status.name.startswith("sim_bridge"):
                         bridge_status.update({kv.key: kv.value for kv in status.values})
+                        bridge_status["stamp_ns"] = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
             client.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 10)
 
@@ -580,6 +583,11 @@ def record_demonstrations(shape: str, per_direction: int, seed: int, out: str | 
                 return None if value is None else int(value)
 
             client.wait_ready(timeout=30.0)
+            # The bridge's skipped-step count before the first demonstration (else it has none).
+            try:
+                _wait_for(lambda: "skipped_steps" in bridge_status, 10.0, "the bridge's diagnostics", processes)
+            except TimeoutError:
+                pass  # recorded as unknown (null) per demonstration
             scheduling = "normal"
             if realtime_priority:
                 # After the executor thread started: every thread of this process is switched.
@@ -626,6 +634,12 @@ def record_demonstrations(shape: str, per_direction: int, seed: int, out: str | 
                 bag = read_demo_bag(bag_dir)
                 demo = demonstration_from_bag(bag)
                 reports.append(bag.report)
+                # The bridge's count of a time after the demonstration ended (diagnostics come at 1 Hz).
+                end_ns = time.time_ns()
+                try:
+                    _wait_for(lambda: bridge_status.get("stamp_ns", 0) > end_ns, 3.0, "the bridge's diagnostics")
+                except TimeoutError:
+                    pass  # the count stays the last one known: possibly short of the demo's last second
                 skipped_after = skipped_steps()
                 skipped = (None if skipped_before is None or skipped_after is None
                            else skipped_after - skipped_before)

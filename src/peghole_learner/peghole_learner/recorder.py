@@ -390,7 +390,14 @@ class TopicStats:
         Messages per second over the topic's span of receive (bag) times,
         ``(count - 1) / (last - first)``; NaN with fewer than two messages.
     header_rate_hz : float
-        The same over the header stamps (the publisher's clock); NaN without stamps.
+        The same over the header stamps (the publisher's clock); NaN without stamps. A gap in
+        the stream (a publisher that stalled, messages lost) lowers it.
+    period_rate_hz : float
+        The stream's own rate: one over the median interval of the sorted header stamps, which
+        a gap does not change; NaN without stamps.
+    gap_s : float
+        Time missing from the stream: the intervals longer than 3 median periods, each less one
+        median period (0 for a stream without gaps; NaN without stamps).
     """
 
     topic: str
@@ -401,12 +408,23 @@ class TopicStats:
     rate_hz: float = float("nan")
     header_rate_hz: float = float("nan")
     expected_rate_hz: float | None = None
+    period_rate_hz: float = float("nan")
+    gap_s: float = float("nan")
+
+    @property
+    def stream_rate_hz(self) -> float:
+        """The rate to judge a periodic stream by: the period rate, else the receive rate."""
+        return self.rate_hz if math.isnan(self.period_rate_hz) else self.period_rate_hz
 
     def as_dict(self) -> dict:
         return {"type": self.msgtype, "count": self.count,
-                "rate_hz": None if math.isnan(self.rate_hz) else round(self.rate_hz, 2),
-                "header_rate_hz": None if math.isnan(self.header_rate_hz) else round(self.header_rate_hz, 2),
+                "rate_hz": _rounded(self.rate_hz, 2), "header_rate_hz": _rounded(self.header_rate_hz, 2),
+                "period_rate_hz": _rounded(self.period_rate_hz, 2), "gap_s": _rounded(self.gap_s, 4),
                 "expected_rate_hz": self.expected_rate_hz, "type_hash": self.type_hash}
+
+
+def _rounded(value: float, digits: int) -> float | None:
+    return None if math.isnan(value) else round(value, digits)
 
 
 @dataclass
@@ -423,11 +441,12 @@ class BagReport:
     errors: list[str] = field(default_factory=list)
 
     def rate_problems(self, tolerance: float = 0.05) -> list[str]:
-        """Topics whose measured rate is off their expected rate by more than ``tolerance``."""
+        """Topics whose stream rate (:attr:`TopicStats.stream_rate_hz`) is off their expected
+        rate by more than ``tolerance``. Gaps are not rate problems: see ``gap_s``."""
         problems = []
         for stats in self.topics.values():
             if stats.expected_rate_hz:
-                rate = stats.header_rate_hz if not math.isnan(stats.header_rate_hz) else stats.rate_hz
+                rate = stats.stream_rate_hz
                 if math.isnan(rate) or abs(rate / stats.expected_rate_hz - 1.0) > tolerance:
                     problems.append(f"{stats.topic}: {rate:.1f} Hz, expected {stats.expected_rate_hz:g} Hz")
         return problems
@@ -493,6 +512,18 @@ def _rate(times_ns: Sequence[int]) -> float:
         return float("nan")
     span = (max(times_ns) - min(times_ns)) * 1e-9
     return (len(times_ns) - 1) / span if span > 0 else float("nan")
+
+
+def _period_and_gaps(stamps_ns: Sequence[int]) -> tuple[float, float]:
+    """(1 / median interval, seconds missing in intervals over 3 median periods) of header stamps."""
+    if len(stamps_ns) < 3:
+        return float("nan"), float("nan")
+    dt = np.diff(np.sort(np.asarray(stamps_ns, dtype=np.int64))) * 1e-9
+    period = float(np.median(dt))
+    if period <= 0:
+        return float("nan"), float("nan")
+    long = dt[dt > 3 * period]
+    return 1.0 / period, float(np.sum(long - period))
 
 
 @dataclass(frozen=True)
@@ -598,11 +629,13 @@ def _scan(path: Path, on_message: Callable[[object, int, object], None] | None =
             stamps.setdefault(connection.topic, []).append(_stamp_ns(header))
         if on_message is not None:
             on_message(connection, log_ns, msg)
-    stats = {topic: TopicStats(topic, msgtype, len(log_times[topic]), digest, offered.get(topic, []),
-                               _rate(log_times[topic]),
-                               _rate(stamps[topic]) if any(stamps.get(topic, [])) else float("nan"),
-                               expected.get(topic))
-             for topic, (msgtype, digest) in types.items()}
+    stats = {}
+    for topic, (msgtype, digest) in types.items():
+        stamped = any(stamps.get(topic, []))
+        period_rate, gap = _period_and_gaps(stamps[topic]) if stamped else (float("nan"), float("nan"))
+        stats[topic] = TopicStats(topic, msgtype, len(log_times[topic]), digest, offered.get(topic, []),
+                                  _rate(log_times[topic]), _rate(stamps[topic]) if stamped else float("nan"),
+                                  expected.get(topic), period_rate, gap)
     errors = []
     for t in meta.get("topics_with_message_count", []):
         name, n = t["topic_metadata"]["name"], int(t["message_count"])
@@ -703,7 +736,8 @@ def read_demo_bag(path: str | Path, joint_states_topic: str = JOINT_STATES_TOPIC
 
 
 def topic_rates(reports: Iterable[BagReport]) -> dict[str, dict]:
-    """Per topic over many bags: mean, min and max measured rate (Hz) and total messages."""
+    """Per topic over many bags: mean, min and max measured rate (Hz), the mean stream (period)
+    rate, the gaps (s, total and largest) and total messages."""
     per_topic: dict[str, list[TopicStats]] = {}
     for report in reports:
         for topic, stats in report.topics.items():
@@ -712,6 +746,8 @@ def topic_rates(reports: Iterable[BagReport]) -> dict[str, dict]:
     for topic, all_stats in per_topic.items():
         rates = [s.rate_hz for s in all_stats if not math.isnan(s.rate_hz)]
         header_rates = [s.header_rate_hz for s in all_stats if not math.isnan(s.header_rate_hz)]
+        period_rates = [s.period_rate_hz for s in all_stats if not math.isnan(s.period_rate_hz)]
+        gaps = [s.gap_s for s in all_stats if not math.isnan(s.gap_s)]
         entry = {"type": all_stats[0].msgtype, "messages": int(sum(s.count for s in all_stats)),
                  "expected_rate_hz": all_stats[0].expected_rate_hz}
         if rates:
@@ -719,5 +755,8 @@ def topic_rates(reports: Iterable[BagReport]) -> dict[str, dict]:
                          rate_hz_max=round(float(np.max(rates)), 2))
         if header_rates:
             entry.update(header_rate_hz_mean=round(float(np.mean(header_rates)), 2))
+        if period_rates:
+            entry.update(period_rate_hz_mean=round(float(np.mean(period_rates)), 2),
+                         gap_s_total=round(float(np.sum(gaps)), 4), gap_s_max=round(float(np.max(gaps)), 4))
         out[topic] = entry
     return out
