@@ -65,3 +65,5 @@ self_learning:                  # iPoWER / gPoWER (peghole_learner.self_learning
                                 # as printed; with K = 1 the rollout's own stop step), "pool" = the
                                 # return-weighted T~ of the best rollouts of all iterations (smoother)
   hmm_rollouts: 0               # rollouts of the learned policy whose reactions retrain the HMM (0: K)
+  min_successes_to_commit: 1    # Algorithm 1 adds/changes a skill only if this many rollouts of the run
+                                # reached the target (0: always, as printed)

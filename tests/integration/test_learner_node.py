@@ -3,7 +3,7 @@ the skill-execution node, the classifier node and the learner node run as real p
 time, loopback only, a leased domain): a probe episode, the classifier's decision on its search
 reaction, then iPoWER or gPoWER episodes of the chosen skill. Asserted: the decision follows the
 classification (familiar: improve that skill; unfamiliar: generalise from it); the run ends with
-its record, checkpoint and a new library version; every episode was scored; the learner logged its
+its record, checkpoint and a new library version if a rollout reached the target; every episode was scored; the learner logged its
 progress; no process is left behind."""
 from __future__ import annotations
 
@@ -38,10 +38,15 @@ def test_algorithm1_on_the_graph_probes_classifies_and_learns_the_chosen_skill(l
     assert proc.returncode in (0, 1), proc.stderr[-4000:]
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
     assert summary["ok"] and summary["runner"] == "graph" and summary["iterations"] == 2
-    assert summary["library_version"] == lib.version + 1
-    assert SkillLibrary.load(library).version == lib.version + 1
     record = json.loads((run / "run.json").read_text())
     assert record["status"] == "done" and record["runner"] == "graph" and len(record["history"]) == 2
+    # A new library version only if a rollout of the run reached the target (the commit gate,
+    # min_successes_to_commit 1); else the library is as it was and the record says why.
+    reached = sum(int(h["rollout_reached"] or 0) + int(bool(h["reached_target"])) for h in record["history"])
+    assert record["rollouts_reached"] == reached and record["committed"] == (reached >= 1)
+    committed = record["committed"]
+    assert summary["library_version"] == SkillLibrary.load(library).version == lib.version + int(committed)
+    assert bool(record["refusal"]) == (not committed)
     # Algorithm 1: the decision is the classifier's, on the probe's search reaction.
     c = record["classification"]
     assert c == json.loads((run / "probe.json").read_text())
@@ -49,7 +54,9 @@ def test_algorithm1_on_the_graph_probes_classifies_and_learns_the_chosen_skill(l
     assert c["log_likelihood"] == max(c["log_likelihoods"].values())
     assert record["decision"] == ("improve" if c["familiar"] else "generalise") == c["process"]
     assert record["from_skill"] == c["skill_id"] == summary["classification"]["skill_id"]
-    if c["familiar"]:
+    if not committed:
+        assert record["skill"] is None and "not committed" in record["refusal"]
+    elif c["familiar"]:
         assert record["skill"] == c["skill_id"]
     else:
         assert record["skill"].startswith(c["skill_id"] + "_g") and record["skill"] in SkillLibrary.load(library).skills

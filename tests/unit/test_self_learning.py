@@ -396,3 +396,38 @@ def test_algorithm1_improves_or_adds_a_skill(tmp_path):
     forced = Decision(process="generalise", skill_id="hs30", log_likelihood=-5.0, threshold_log_likelihood=-6.0)
     result = algorithm1(library, {"hs30": -5.0}, -6.0, _search_fn, seed=1, config=config, decision=forced)
     assert result.decision is forced and result.skill.skill_id == "hs30_g2"
+
+
+def _missing_fn(request):
+    """The toy of _search_fn whose rollouts never reach the target (a peg that never finds the hole)."""
+    outcome = _search_fn(request)
+    return RolloutOutcome(rewards=np.zeros_like(outcome.rewards), activations=outcome.activations,
+                          states=outcome.states, reached_target=False, reactions=outcome.reactions)
+
+
+@pytest.mark.parametrize("log_likelihood", [-5.0, -7.0], ids=["improve", "generalise"])
+def test_algorithm1_commits_nothing_when_no_rollout_reached_the_target(tmp_path, log_likelihood):
+    from peghole_learner.library import MotorSkill, SkillLibrary
+
+    library = SkillLibrary(tmp_path / "lib")
+    base = MotorSkill("hs30", "hole_search", DMP3, DMP3.goal_, 20, direction_deg=30.0)
+    library.put(base, "test")
+    config = LearnerConfig(max_iterations=3, rollouts_per_iteration=2, sigma0=0.2)
+    retrained = []
+    result = algorithm1(library, {"hs30": log_likelihood}, -6.0, _missing_fn, seed=1, config=config,
+                        retrain_hmm=lambda reactions: retrained.append(reactions))
+    assert not result.committed and result.skill is None and result.successes == 0
+    assert "not committed" in result.refusal and "0 of the run's rollouts" in result.refusal
+    assert list(library.skills) == ["hs30"] and library["hs30"] is base  # unchanged
+    assert retrained == [] and result.learner.iteration_ == 3  # the run happened; no HMM retraining
+
+    # 0: Algorithm 1 as printed, the skill is put whatever happened.
+    config0 = LearnerConfig(max_iterations=3, rollouts_per_iteration=2, sigma0=0.2, min_successes_to_commit=0)
+    result = algorithm1(library, {"hs30": log_likelihood}, -6.0, _missing_fn, seed=1, config=config0)
+    assert result.committed and result.skill is not None and library[result.skill.skill_id] is result.skill
+
+
+@pytest.mark.parametrize("bad", [-1, 1.5, True, "1"])
+def test_min_successes_to_commit_is_validated(bad):
+    with pytest.raises((ValueError, TypeError), match="min_successes_to_commit"):
+        LearnerConfig(min_successes_to_commit=bad)

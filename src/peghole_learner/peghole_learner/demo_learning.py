@@ -129,7 +129,11 @@ def _learn(lib_dir: Path, reaction: dict, shape: str, iterations: int, seed: int
                         retrain_hmm=hmm_retrainer(new_id or decision.skill_id, seed, notes))
     library.save()
     learner = result.learner
-    return {"process": decision.process, "from_skill": decision.skill_id, "skill": result.skill.skill_id,
+    if not result.committed:
+        say(f"  {result.refusal}")
+    return {"process": decision.process, "from_skill": decision.skill_id,
+            "skill": result.skill.skill_id if result.committed else "(not committed)",
+            "committed": bool(result.committed), "rollouts_reached": int(result.successes),
             "iterations": learner.iteration_, "converged": bool(learner.converged_),
             "initial_length": learner.initial_length, "final_length": learner.length_,
             "library_version": SkillLibrary.load(lib_dir).version,

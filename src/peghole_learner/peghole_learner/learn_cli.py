@@ -37,6 +37,7 @@ def _summary(record: dict) -> dict:
     return {
         "ok": record.get("status") == "done", "runner": record.get("runner"), "process": record.get("decision"),
         "from_skill": record.get("from_skill"), "skill": record.get("skill"), "seed": record.get("seed"),
+        "committed": record.get("committed"), "refusal": record.get("refusal", ""),
         "iterations": record.get("iterations"), "converged": record.get("converged"),
         "initial_length": record.get("initial_length"), "final_length": record.get("final_length"),
         "first_rollout_return": history[0]["rollout_return_mean"] if history else None,
@@ -78,10 +79,12 @@ def learn(args) -> dict:
     summary = _summary(record)
     summary["run_dir"] = spec.out
     if not args.json:
-        print(f"{summary['process']} {summary['from_skill']} -> {summary['skill']} ({summary['runner']}): "
+        print(f"{summary['process']} {summary['from_skill']} -> {summary['skill'] or '(not committed)'} "
+              f"({summary['runner']}): "
               f"{summary['iterations']} iterations, converged {summary['converged']}, T {summary['initial_length']} -> "
               f"{summary['final_length']}, rollout return {summary['first_rollout_return']} -> "
-              f"{summary['last_rollout_return']}, library version {summary['library_version']} ({spec.out})")
+              f"{summary['last_rollout_return']}, library version {summary['library_version']} ({spec.out})"
+              + (f"\n{summary['refusal']}" if summary["refusal"] else ""))
     return summary
 
 

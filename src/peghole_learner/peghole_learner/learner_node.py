@@ -224,7 +224,7 @@ def main(args: list[str] | None = None) -> int:
 
             record = learn_skill(spec, rollout, on_iteration=on_iteration, runner="graph",
                                  classification=classification)
-            node.get_logger().info(f"done: {record['skill']} after {record['iterations']} iterations, T "
+            node.get_logger().info(f"done: {record['skill'] or record['refusal']} after {record['iterations']} iterations, T "
                                    f"{record['initial_length']} -> {record['final_length']}, library version "
                                    f"{record['library_version']}")
             outcome["code"] = 0

@@ -200,13 +200,17 @@ def learn_skill(spec: LearningSpec, rollout_fn, *, map_fn=None, on_iteration: Ca
                         checkpoint_dir=out / "checkpoint", decision=decision, on_iteration=on_iteration)
     library.save()
     learner, skill = result.learner, result.skill
+    if not result.committed:
+        notes.append(result.refusal)
     record.update({
-        "status": "done", "decision": decision.process, "from_skill": spec.skill_id, "skill": skill.skill_id,
+        "status": "done", "decision": decision.process, "from_skill": spec.skill_id,
+        "skill": skill.skill_id if skill is not None else None,
+        "committed": bool(result.committed), "rollouts_reached": int(result.successes), "refusal": result.refusal,
         "iterations": learner.iteration_, "converged": bool(learner.converged_),
         "initial_length": int(learner.initial_length), "final_length": int(learner.length_),
         "target": np.asarray(learner.target_).tolist(),
         "hmm_retrained": learner.hmm_ is not None,
-        "hmm_states": None if skill.hmm is None else int(skill.hmm.startprob_.shape[0]),
+        "hmm_states": None if skill is None or skill.hmm is None else int(skill.hmm.startprob_.shape[0]),
         "library_version": SkillLibrary.load(spec.library).version,
         "history": [m.to_dict() for m in learner.history_],
         "notes": notes, "wall_time_s": round(time.monotonic() - started, 1),

@@ -252,6 +252,11 @@ class LearnerConfig:
     hmm_rollouts : int
         Exploration rollouts of the learned policy (plus the noise-free one) whose reactions
         retrain the HMM in :meth:`SelfLearner.finish`; 0: ``rollouts_per_iteration``.
+    min_successes_to_commit : int
+        :func:`algorithm1` puts the learned skill into the library only if at least this many of
+        the run's rollouts (evaluations and explorations) reached the target; else the library is
+        left as it was and the result says why. 0: always commit (Algorithm 1 as printed, which
+        would add a gPoWER "skill" that never once found the hole).
     power : PoWERConfig
     """
 
@@ -270,6 +275,7 @@ class LearnerConfig:
     evaluate_every: int = 1
     length_update: str = "pool"
     hmm_rollouts: int = 0
+    min_successes_to_commit: int = 1
     power: PoWERConfig = field(default_factory=PoWERConfig)
 
     def __post_init__(self):
@@ -294,6 +300,10 @@ class LearnerConfig:
         if isinstance(self.hmm_rollouts, bool) or int(self.hmm_rollouts) != self.hmm_rollouts or self.hmm_rollouts < 0:
             raise ValueError(f"hmm_rollouts must be an integer >= 0, got {self.hmm_rollouts!r}")
         object.__setattr__(self, "hmm_rollouts", int(self.hmm_rollouts))
+        if isinstance(self.min_successes_to_commit, bool) or int(self.min_successes_to_commit) \
+                != self.min_successes_to_commit or self.min_successes_to_commit < 0:
+            raise ValueError(f"min_successes_to_commit must be an integer >= 0, got {self.min_successes_to_commit!r}")
+        object.__setattr__(self, "min_successes_to_commit", int(self.min_successes_to_commit))
         if self.sigma0_scale not in ("weights_rms", "absolute"):
             raise ValueError(f"sigma0_scale must be 'weights_rms' or 'absolute', got {self.sigma0_scale!r}")
         if self.length_update not in ("iteration", "pool"):
@@ -908,11 +918,31 @@ def learned_skill(base, learner: SelfLearner, *, skill_id: str | None = None, hm
 @dataclass
 class SelfLearningResult:
     """Outcome of :func:`algorithm1`: the decision, the learner (with its history) and the skill
-    put into the library (improved or new)."""
+    put into the library (improved or new).
+
+    Attributes
+    ----------
+    skill : MotorSkill or None
+        The skill put into the library; None when it was not committed.
+    committed : bool
+        Whether the library was changed.
+    successes : int
+        Rollouts of the run that reached the target (evaluations and explorations).
+    refusal : str
+        Why the skill was not committed ("" when it was).
+    """
 
     decision: Decision
     learner: SelfLearner
     skill: object
+    committed: bool = True
+    successes: int = 0
+    refusal: str = ""
+
+
+def rollouts_that_reached(learner: SelfLearner) -> int:
+    """Rollouts of the learner's run (its history) that reached the target."""
+    return int(sum(int(m.rollout_reached or 0) + int(bool(m.reached_target)) for m in learner.history_))
 
 
 def algorithm1(library, log_likelihoods: Mapping[str, float], threshold_log_likelihood: float,
@@ -942,6 +972,16 @@ def algorithm1(library, log_likelihoods: Mapping[str, float], threshold_log_like
     if checkpoint_dir is not None and (Path(checkpoint_dir) / "state.json").exists():
         learner.restore(checkpoint_dir)
     learner.run(checkpoint_dir=checkpoint_dir, on_iteration=on_iteration)
+    successes = rollouts_that_reached(learner)
+    if successes < learner.config.min_successes_to_commit:
+        # Nothing to learn from and nothing to add: the library keeps what it had (a skill that
+        # never reached the target would only be chosen again, to fail again).
+        what = "iPoWER improvement of" if decision.process == "improve" else "gPoWER skill from"
+        refusal = (f"not committed: {what} {base.skill_id}: {successes} of the run's rollouts reached the target "
+                   f"in {learner.iteration_} iterations (min_successes_to_commit "
+                   f"{learner.config.min_successes_to_commit})")
+        return SelfLearningResult(decision=decision, learner=learner, skill=None, committed=False,
+                                  successes=successes, refusal=refusal)
     hmm = learner.finish()
     if decision.process == "improve":
         skill = learned_skill(base, learner, hmm=hmm)
@@ -956,4 +996,4 @@ def algorithm1(library, log_likelihoods: Mapping[str, float], threshold_log_like
         skill = learned_skill(base, learner, skill_id=new_skill_id, hmm=hmm)
         change = f"gPoWER new skill {new_skill_id} from {base.skill_id} ({learner.iteration_} iterations)"
     library.put(skill, change)
-    return SelfLearningResult(decision=decision, learner=learner, skill=skill)
+    return SelfLearningResult(decision=decision, learner=learner, skill=skill, successes=successes)
