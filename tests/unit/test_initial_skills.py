@@ -140,12 +140,17 @@ def test_demo_self_learning_part_classifies_learns_and_versions_the_library(lear
     result = self_learning_part(lib_dir, seed=3, lines=lines, say=lambda _msg: None, improve_iterations=2,
                                 generalise_iterations=2, trials=1)
     library = SkillLibrary.load(lib_dir)
-    assert library.version == version + 2
+    # Each case is a new library version if a rollout of its run reached the target (the gate).
+    committed = [result[case]["learning"]["committed"] for case in ("rect", "star")]
+    assert library.version == version + sum(committed)
     for case in ("rect", "star"):
         r = result[case]
         assert r["classification"]["decision"] in ("familiar", "unfamiliar")
+        # The skill chosen is of the direction searched (30 degrees), whatever HMM explained it best.
+        assert library[r["classification"]["best_skill"]].direction_deg == 30.0
         assert r["learning"]["process"] == ("improve" if r["classification"]["decision"] == "familiar" else "generalise")
-        assert r["learning"]["skill"] in library.skills
+        assert r["learning"]["committed"] == (r["learning"]["rollouts_reached"] >= 1)
+        assert (r["learning"]["skill"] in library.skills) == r["learning"]["committed"]
         assert r["learning"]["iterations"] == 2
         for phase in ("before", "after"):
             # A failed run of this tiny library's skills scores ~0 (eq. 8 terms near their floor).
