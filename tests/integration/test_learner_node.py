@@ -51,7 +51,15 @@ def test_algorithm1_on_the_graph_probes_classifies_and_learns_the_chosen_skill(l
     c = record["classification"]
     assert c == json.loads((run / "probe.json").read_text())
     assert c["classifications_in_search"] > 0 and c["skill_id"] in candidates
-    assert c["log_likelihood"] == max(c["log_likelihoods"].values())
+    # The skill is the most likely of the direction the probe's search ran (the "auto" goal's
+    # chosen skill); the most likely of all when another direction's explains it better.
+    assert c["searched_skill"] in candidates and c["most_likely_skill"] in candidates
+    same = {s for s in candidates if lib[s].direction_deg == lib[c["searched_skill"]].direction_deg}
+    assert c["skill_id"] in same
+    assert c["log_likelihood"] == max(c["log_likelihoods"][s] for s in same)
+    assert c["log_likelihoods"][c["most_likely_skill"]] == max(c["log_likelihoods"].values())
+    if c["familiar"]:
+        assert c["skill_id"] == c["most_likely_skill"]
     assert record["decision"] == ("improve" if c["familiar"] else "generalise") == c["process"]
     assert record["from_skill"] == c["skill_id"] == summary["classification"]["skill_id"]
     if not committed:

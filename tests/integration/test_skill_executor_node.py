@@ -353,8 +353,11 @@ def test_pair_and_auto_goals_run_to_a_result_and_leave_the_arm_at_rest(graph, di
         # (`peghole bench graph` measures rate and jitter; this shared 2-core VM sees stalls of the
         # whole machine of up to ~0.1 s, measured 468.6 Hz over the last 1000 ticks once).
         assert float(status["stream_rate_hz"]) == pytest.approx(500.0, rel=0.2)
-        if mode == "auto":
-            assert "classifier chose hole_search_" in status["last_result"]
+        if mode == "auto":  # the result names the hole search the classifier chose
+            assert result.chosen_skill.startswith("hole_search_"), result.chosen_skill
+            assert f"classifier chose {result.chosen_skill}" in status["last_result"]
+        else:
+            assert result.chosen_skill == ""
         assert result.reason and (result.success == (result.reason == "done")), result.reason
 
     graph.unless_stalled(scenario)

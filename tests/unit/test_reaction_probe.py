@@ -5,7 +5,7 @@ import math
 
 import pytest
 
-from peghole_learner.reaction_probe import decision_from_classification, probe_start
+from peghole_learner.reaction_probe import decision_from_classification, probe_start, within_searched_direction
 
 IDS = ["hole_search_d030", "hole_search_d120", "peg_insertion_d030", "hole_search_x"]
 CANDIDATES = {"hole_search_d030", "hole_search_d120"}
@@ -22,6 +22,38 @@ def test_familiar_improves_the_best_candidate_and_ignores_other_skills():
 def test_unfamiliar_generalises_from_the_most_likely_skill():
     d = decision_from_classification(IDS, [-30.0, -40.0, -10.0, -5.0], -20.0, False, CANDIDATES)
     assert (d["process"], d["skill_id"], d["familiar"]) == ("generalise", "hole_search_d030", False)
+
+
+DIRECTIONS = {"hole_search_d030": 30.0, "hole_search_d120": 120.0, "hole_search_d030_g1": 30.0}
+
+
+def test_the_skill_is_chosen_among_those_of_the_searched_direction():
+    # The search ran d030; d120 explains the reaction best: the reaction is unfamiliar to d030's
+    # direction, and Algorithm 1 generalises from the best skill of that direction.
+    d = decision_from_classification(IDS, [-50.0, -40.0, -10.0, -5.0], -60.0, True, CANDIDATES,
+                                     searched_skill="hole_search_d030", directions=DIRECTIONS)
+    assert (d["process"], d["skill_id"], d["familiar"]) == ("generalise", "hole_search_d030", False)
+    assert d["most_likely_skill"] == "hole_search_d120" and d["log_likelihood"] == -50.0
+    # The searched direction's skill is the most likely: the classifier's decision stands.
+    d = decision_from_classification(IDS, [-30.0, -40.0, -10.0, -5.0], -60.0, True, CANDIDATES,
+                                     searched_skill="hole_search_d030", directions=DIRECTIONS)
+    assert (d["process"], d["skill_id"]) == ("improve", "hole_search_d030")
+    # No searched skill, or one without a direction: the most likely candidate, as before.
+    for searched in ("", "hole_search_x"):
+        d = decision_from_classification(IDS, [-50.0, -40.0, -10.0, -5.0], -60.0, True, CANDIDATES,
+                                         searched_skill=searched, directions=DIRECTIONS)
+        assert (d["process"], d["skill_id"]) == ("improve", "hole_search_d120")
+
+
+def test_within_searched_direction_takes_the_best_of_that_direction_and_names_bad_input():
+    logliks = {"hole_search_d030": -9.0, "hole_search_d030_g1": -7.0, "hole_search_d120": -8.0}
+    assert within_searched_direction(logliks, DIRECTIONS, "hole_search_d030", True) == ("hole_search_d030_g1", True)
+    logliks["hole_search_d120"] = -1.0
+    assert within_searched_direction(logliks, DIRECTIONS, "hole_search_d030", True) == ("hole_search_d030_g1", False)
+    with pytest.raises(ValueError, match="has no direction"):
+        within_searched_direction(logliks, DIRECTIONS, "hole_search_x", True)
+    with pytest.raises(ValueError, match="no scored skill"):
+        within_searched_direction({"hole_search_d120": -1.0}, DIRECTIONS, "hole_search_d030", True)
 
 
 def test_ties_go_to_the_smallest_id_and_non_finite_scores_do_not_count():

@@ -438,6 +438,7 @@ class SkillExecutorNode(Node):
         result.steps = int(outcome.steps)
         fill_learning_trace(result, plan, outcome, library)
         result.reason = "done" if outcome.success else f"{outcome.reason}: {outcome.detail}"
+        result.chosen_skill = outcome.chosen_skill or ""
         chosen = f" (classifier chose {outcome.chosen_skill})" if outcome.chosen_skill else ""
         self._last_result = f"{goal.skill_id}: {result.reason}{chosen}"
         if goal_handle.is_cancel_requested:

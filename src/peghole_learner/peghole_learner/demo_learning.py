@@ -25,17 +25,13 @@ import numpy as np
 DEMO_DIRECTION = 30.0
 
 
-def classify_reaction(library, wrench: np.ndarray, searched_direction_deg: float | None = None) -> dict:
+def classify_reaction(library, wrench: np.ndarray, searched_skill: str = "") -> dict:
     """Stream a reaction (n, 6) at 50 Hz through the online scorer of the library's hole-search
     HMMs + TM (the classifier node's settings); the state after the last sample.
 
-    ``searched_direction_deg``: the direction of the search that made the reaction. Algorithm 1's
-    skill is then the most likely one of that direction (the nearest in the library), and a
-    reaction that another direction's HMM explains better is unfamiliar to it. Why: the
-    likelihoods of an unfamiliar reaction say little about the direction (measured: the star's
-    search toward 30 degrees was explained best by the 120-degree HMM, and gPoWER from that skill,
-    searching the wrong way, never found the hole in 25 iterations), while the direction the
-    robot searched is known.
+    ``searched_skill``: the hole search that made the reaction; Algorithm 1's skill is then the
+    most likely one of its direction
+    (:func:`~peghole_learner.reaction_probe.within_searched_direction`, the learner node's rule).
     """
     from peghole_learner.classify_eval import EvalConfig, _scorer
 
@@ -52,17 +48,14 @@ def classify_reaction(library, wrench: np.ndarray, searched_direction_deg: float
     out = {"best_skill": last.best_skill, "decision": last.decision, "margin": float(last.margin),
            "log_likelihoods": logliks, "tm_log_likelihood": float(last.tm_loglik), "samples": int(last.n_window),
            "most_likely_skill": last.best_skill}
-    if searched_direction_deg is not None:
-        from peghole_learner.classify_eval import nearest_skill
+    if searched_skill:
+        from peghole_learner.reaction_probe import within_searched_direction
 
-        directions = {s.skill_id: s.direction_deg for s in library.of_type("hole_search")
-                      if s.hmm is not None and s.skill_id in logliks and s.direction_deg is not None}
-        nearest = nearest_skill(directions, float(searched_direction_deg))
-        same = {sid for sid, d in directions.items() if d == directions[nearest]}
-        if out["best_skill"] not in same:
-            best = max(same, key=logliks.__getitem__)
-            out.update(best_skill=best, decision="unfamiliar", margin=logliks[best] - out["tm_log_likelihood"],
-                       searched_direction_deg=float(searched_direction_deg))
+        directions = {s.skill_id: s.direction_deg for s in library.of_type("hole_search")}
+        best, familiar = within_searched_direction(logliks, directions, searched_skill, out["decision"] == "familiar")
+        if best != out["best_skill"]:
+            out.update(best_skill=best, decision="familiar" if familiar else "unfamiliar",
+                       margin=logliks[best] - out["tm_log_likelihood"])
     return out
 
 
@@ -183,7 +176,7 @@ def self_learning_part(lib_dir: Path, seed: int, lines: list, say=print, improve
     say("\n  Self-learning (Algorithm 1, PoWER) on the rectangle: the robot's hole search toward 30 deg,")
     say("  its reaction scored by the HMMs and the threshold model ...")
     wrench, _info = _search_reaction(lib_dir, skill_id, "rect", seed)
-    rect = classify_reaction(library, wrench, DEMO_DIRECTION)
+    rect = classify_reaction(library, wrench, skill_id)
     say(f"  reaction: best skill {rect['best_skill']}, {rect['decision']} (margin over the TM {rect['margin']:.1f})")
     before = _trials(lib_dir, skill_id, "rect", (base.dmp.weights_, base.target, base.length), seeds, True)
     learned = _learn(lib_dir, rect, "rect", improve_iterations, seed, say)
@@ -200,7 +193,7 @@ def self_learning_part(lib_dir: Path, seed: int, lines: list, say=print, improve
                                                      library[skill_id].length), seeds, False)
     say(f"  rectangle skills on the star: {star_before['successes']}/{trials} inserted")
     wrench, _info = _search_reaction(lib_dir, skill_id, "star", seed + 1)
-    star = classify_reaction(library, wrench, DEMO_DIRECTION)
+    star = classify_reaction(library, wrench, skill_id)
     say(f"  star reaction: best skill {star['best_skill']}, {star['decision']} (margin {star['margin']:.1f}"
         + (f"; most likely of all: {star['most_likely_skill']}" if star["most_likely_skill"] != star["best_skill"]
            else "") + ")")

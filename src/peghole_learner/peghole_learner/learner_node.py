@@ -125,6 +125,7 @@ class LearnerNode(Node):
         # The hole searches an "auto" goal can run (the skill executor's rule: an insertion partner).
         view = load_skill_library(p["library"])
         candidates = {s for s in view.ids_of_type("hole_search") if view.partner(s) is not None}
+        directions = {s: view[s].direction_deg for s in candidates}
         seed, azimuth, radius = probe_start(int(p["seed"]), self.direction())
         self.skill_id, self.decision = "auto", "probe"
         self.publish_episode({"phase": "reset", "seed": seed})
@@ -137,7 +138,8 @@ class LearnerNode(Node):
 
         # The same start every time (the reset restores it).
         decision = run_probe(lambda: probe.run(p["shape"], seed, azimuth, radius, candidates,
-                                               float(p["goal_timeout_s"])), int(p["probe_attempts"]), retry)
+                                               float(p["goal_timeout_s"]), directions),
+                             int(p["probe_attempts"]), retry)
         decision.update(probe_seed=seed, probe_azimuth_deg=round(azimuth, 3), probe_offset_mm=round(radius, 3),
                         shape=p["shape"])
         self.publish_episode({"phase": "done" if decision["probe_success"] else "failed", "seed": seed,

@@ -22,18 +22,19 @@ import math
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 
 import numpy as np
 
 __all__ = ["CLASSIFICATION_TOPIC", "ProbeStopped", "decision_from_classification", "ReactionProbe", "probe_start",
-           "run_probe"]
+           "run_probe", "within_searched_direction"]
 
 CLASSIFICATION_TOPIC = "/peghole/classification"
 
 
 def decision_from_classification(skill_ids, log_likelihoods, tm_log_likelihood: float, familiar: bool,
-                                 candidates) -> dict:
+                                 candidates, searched_skill: str = "",
+                                 directions: Mapping[str, float] | None = None) -> dict:
     """The decision of one classification message.
 
     Parameters
@@ -46,6 +47,11 @@ def decision_from_classification(skill_ids, log_likelihoods, tm_log_likelihood: 
         The classifier's decision (TM test with margin and hysteresis).
     candidates : collection of str
         Skills that may be chosen (hole searches with an insertion partner).
+    searched_skill : str, optional
+        The hole search the episode ran (the "auto" goal's ``chosen_skill``); with
+        ``directions`` ({skill_id: direction_deg}) the skill is chosen among those of its
+        direction (:func:`within_searched_direction`). "" (or a skill without a direction): the
+        most likely candidate.
 
     Returns
     -------
@@ -63,10 +69,43 @@ def decision_from_classification(skill_ids, log_likelihoods, tm_log_likelihood: 
                          f"(it has {ids})")
     if not math.isfinite(float(tm_log_likelihood)):
         raise ValueError(f"the classification's TM log-likelihood is {tm_log_likelihood}")
-    skill_id = min(scored, key=lambda s: (-scored[s], s))
+    most_likely = min(scored, key=lambda s: (-scored[s], s))
+    skill_id = most_likely
+    if searched_skill and directions is not None and directions.get(searched_skill) is not None:
+        skill_id, familiar = within_searched_direction(scored, {s: directions.get(s) for s in
+                                                                set(scored) | {searched_skill}},
+                                                       searched_skill, familiar)
     return {"process": "improve" if familiar else "generalise", "skill_id": skill_id,
             "log_likelihood": scored[skill_id], "tm_log_likelihood": float(tm_log_likelihood),
-            "familiar": bool(familiar), "log_likelihoods": scored}
+            "familiar": bool(familiar), "log_likelihoods": scored, "most_likely_skill": most_likely,
+            "searched_skill": searched_skill}
+
+
+def within_searched_direction(log_likelihoods: Mapping[str, float], directions: Mapping[str, float],
+                              searched_skill: str, familiar: bool) -> tuple[str, bool]:
+    """Algorithm 1's skill among those of the direction the search ran: (skill id, familiar).
+
+    The most likely skill of ``searched_skill``'s direction (of the skills in both mappings);
+    a reaction that a skill of another direction explains better is unfamiliar to it, whatever
+    the TM said. Why: the likelihoods of an unfamiliar reaction say little about the direction
+    (measured: the star's search toward 30 degrees was explained best by the 120-degree HMM, and
+    gPoWER from that skill, searching the wrong way, never found the hole in 25 iterations),
+    while the skill the robot ran is known.
+
+    Raises
+    ------
+    ValueError
+        ``searched_skill`` has no direction in ``directions``, or no scored skill shares it.
+    """
+    if searched_skill not in directions or directions[searched_skill] is None:
+        raise ValueError(f"the searched skill {searched_skill!r} has no direction (known: {sorted(directions)})")
+    scored = {s: float(v) for s, v in log_likelihoods.items() if s in directions and math.isfinite(float(v))}
+    same = [s for s in scored if directions[s] == directions[searched_skill]]
+    if not same:
+        raise ValueError(f"no scored skill has the direction of {searched_skill!r} ({directions[searched_skill]} deg)")
+    best_all = min(scored, key=lambda s: (-scored[s], s))
+    best = min(same, key=lambda s: (-scored[s], s))
+    return best, bool(familiar) and best == best_all
 
 
 def probe_start(seed: int, direction_deg: float | None, offset_mm: tuple = (5.0, 10.0)) -> tuple[int, float, float]:
@@ -161,8 +200,11 @@ class ReactionProbe:
             if not self._phases or self._phases[-1][1] != phase:
                 self._phases.append((time.monotonic(), phase))
 
-    def run(self, shape: str, seed: int, azimuth_deg: float, radius_mm: float, candidates, timeout_s: float) -> dict:
-        """Reset, run an "auto" goal, decide from the last classification of its search phase."""
+    def run(self, shape: str, seed: int, azimuth_deg: float, radius_mm: float, candidates, timeout_s: float,
+            directions: Mapping[str, float] | None = None) -> dict:
+        """Reset, run an "auto" goal, decide from the last classification of its search phase
+        (among the skills of the searched direction, with ``directions``: see
+        :func:`decision_from_classification`)."""
         with self._lock:
             self._messages.clear()
             self._phases.clear()
@@ -185,7 +227,9 @@ class ReactionProbe:
                                f"running on {CLASSIFICATION_TOPIC}?")
         msg = during[-1]
         decision = decision_from_classification(list(msg.skill_ids), list(msg.log_likelihoods),
-                                                float(msg.tm_log_likelihood), bool(msg.familiar), candidates)
+                                                float(msg.tm_log_likelihood), bool(msg.familiar), candidates,
+                                                searched_skill=str(getattr(result, "chosen_skill", "")),
+                                                directions=directions)
         decision.update(margin=float(msg.margin), window_length=int(msg.window_length),
                         classifications_in_search=len(during), search_s=round(t1 - t0, 3),
                         probe_success=bool(result.success), probe_reason=str(result.reason),
