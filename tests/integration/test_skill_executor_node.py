@@ -223,6 +223,12 @@ class Graph:
         return status
 
 
+    def aborted_by(self, code: str, wrapped, since_ns: int) -> list[dict]:
+        """Assert the goal was aborted for ``code``; its stop events of that reason since ``since_ns``."""
+        assert wrapped.status == GoalStatus.STATUS_ABORTED, wrapped.status
+        assert wrapped.result.reason.startswith(code), wrapped.result.reason
+        return [e for e in self.stop_events(since_ns) if e["reason"] == code]
+
     def stall_counters(self) -> dict:
         """The bridge's count of physics steps skipped behind real time (a stalled machine)."""
         return {"bridge_skipped_steps": self.status("sim_bridge")["skipped_steps"]}
@@ -305,9 +311,7 @@ def test_force_limit_stops_within_one_command_period(graph):
             wrapped, t_result = graph.result(handle, timeout=30.0)
         finally:
             graph.set_parameters(max_force_n=40.0)
-        assert wrapped.status == GoalStatus.STATUS_ABORTED
-        assert wrapped.result.reason.startswith("force_limit"), wrapped.result.reason
-        events = [e for e in graph.stop_events(t0) if e["reason"] == "force_limit"]
+        events = graph.aborted_by("force_limit", wrapped, t0)
         assert len(events) == 1
         event = events[0]
         assert event["force_n"] > 5.0
@@ -382,9 +386,7 @@ def test_killing_the_classifier_during_auto_leaves_the_arm_at_rest(graph):
             wrapped, t_result = graph.result(handle, timeout=30.0)
         finally:
             graph.set_parameters(classification_timeout_s=3.0)
-        assert wrapped.status == GoalStatus.STATUS_ABORTED
-        assert wrapped.result.reason.startswith("no_classification"), wrapped.result.reason
-        events = [e for e in graph.stop_events(t0) if e["reason"] == "no_classification"]
+        events = graph.aborted_by("no_classification", wrapped, t0)
         assert events and "before contact" in events[-1]["detail"], graph.stop_events(t0)
         graph.assert_at_rest_and_silent(t_result)
         # Stopped in the air: the TCP stayed above the plate (the episode starts 30 mm above it).

@@ -144,3 +144,70 @@ def test_unmapped_port_segments_are_removed_and_mapped_ones_kept(tmp_path, monke
         assert m[0] == 0
     assert set(removed) == {"fastrtps_port11111", "sem.fastrtps_port11111_mutex", "sem.fastrtps_port22222_mutex"}
     assert live.exists() and lock.exists() and not stale.exists() and not orphan_sem.exists()
+
+
+# ---------------------------------------------------------------------------- run_unless_stalled
+def test_a_failure_without_a_stall_is_raised_at_once():
+    calls = []
+
+    def scenario(attempt):
+        calls.append(attempt)
+        assert False, "a real failure"
+
+    with pytest.raises(AssertionError, match="a real failure"):
+        rosharness.run_unless_stalled(scenario, counters=lambda: {"skipped": 0})
+    assert calls == [1]
+
+
+def test_a_failure_during_a_stall_is_run_again_and_the_last_attempt_stands():
+    counter = {"skipped": 0}
+    calls = []
+
+    def stalls_then_passes(attempt):
+        calls.append(attempt)
+        if attempt == 1:
+            counter["skipped"] += 330  # the bridge fell behind real time during this attempt
+            assert False, "stale joint state"
+        return "ok"
+
+    assert rosharness.run_unless_stalled(stalls_then_passes, counters=lambda: dict(counter)) == "ok"
+    assert calls == [1, 2]
+
+    calls.clear()
+
+    def always_stalls(attempt):
+        calls.append(attempt)
+        counter["skipped"] += 1
+        assert False, f"attempt {attempt}"
+
+    with pytest.raises(AssertionError, match="attempt 3"):
+        rosharness.run_unless_stalled(always_stalls, attempts=3, counters=lambda: dict(counter))
+    assert calls == [1, 2, 3]
+
+
+def test_the_stall_watch_sees_this_process_not_running():
+    import time
+
+    def frozen(attempt):
+        if attempt == 1:
+            # The GIL held for 0.25 s by C calls stops the watch thread as a stalled machine would.
+            _hold_gil(0.25)
+            assert False, "stalled"
+        return attempt
+
+    assert rosharness.run_unless_stalled(frozen) == 2
+    with rosharness.StallWatch() as watch:
+        time.sleep(0.05)
+    assert watch.worst_s < 0.1
+
+
+def _hold_gil(seconds: float) -> None:
+    """Busy-wait without releasing the GIL (a single regex match on a crafted input)."""
+    import re
+    import time
+
+    n = 18
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < seconds:
+        re.match(r"(a+)+$", "a" * n + "b")  # catastrophic backtracking: one C call, GIL held
+        n += 1
