@@ -634,7 +634,7 @@ def record_demonstrations(shape: str, per_direction: int, seed: int, out: str | 
                 bag = read_demo_bag(bag_dir)
                 demo = demonstration_from_bag(bag)
                 reports.append(bag.report)
-                # The bridge's count of a time after the demonstration ended (diagnostics come at 1 Hz).
+                # The bridge's count of a time after the demonstration ended (its diagnostics come at 2 Hz).
                 end_ns = time.time_ns()
                 try:
                     _wait_for(lambda: bridge_status.get("stamp_ns", 0) > end_ns, 3.0, "the bridge's diagnostics")
