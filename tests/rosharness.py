@@ -88,10 +88,12 @@ def run_unless_stalled(scenario: Callable[[int], Any], *, attempts: int = 3, sta
     while the machine stalled.
 
     A stall is evidence, not a guess: a wake-up of :class:`StallWatch` later than ``stall_s``
-    (the nodes' stale-input limit is 0.1 s), or a change of any value ``counters()`` returns
-    (the sim bridge's ``skipped_steps``: physics that fell behind real time). A failure with
-    no stall is raised at once, as is the last attempt's whatever happened.
+    (the nodes' stale-input limit is 0.1 s), or a change of a value ``counters()`` returns both
+    before and after the attempt (the sim bridge's ``skipped_steps``: physics that fell behind
+    real time); counters that cannot be read are no evidence. A failure with no stall is raised
+    at once, as is the last attempt's whatever happened (with the earlier failures as notes).
     """
+    earlier: list[str] = []
     for attempt in range(1, attempts + 1):
         before = _read_counters(counters)
         with StallWatch() as watch:
@@ -99,12 +101,15 @@ def run_unless_stalled(scenario: Callable[[int], Any], *, attempts: int = 3, sta
                 return scenario(attempt)
             except AssertionError as exc:
                 after = _read_counters(counters)
-                changed = {k: (before.get(k), v) for k, v in after.items() if before.get(k) != v}
+                changed = {k: (before[k], v) for k, v in after.items() if k in before and before[k] != v}
+                for note in earlier:
+                    exc.add_note(note)
                 if attempt == attempts or (watch.worst_s <= stall_s and not changed):
                     raise
-                print(f"attempt {attempt} failed while the machine stalled (longest wake-up delay "
-                      f"{watch.worst_s * 1e3:.0f} ms, counters changed {changed}): run again. "
-                      f"The failure: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}", flush=True)
+                first_line = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+                earlier.append(f"attempt {attempt} failed while the machine stalled (longest wake-up delay "
+                               f"{watch.worst_s * 1e3:.0f} ms, counters changed {changed}): {first_line}")
+                print(earlier[-1] + "; run again", flush=True)
     raise AssertionError("unreachable")  # pragma: no cover
 
 
@@ -113,8 +118,8 @@ def _read_counters(counters: Callable[[], dict] | None) -> dict:
         return {}
     try:
         return dict(counters())
-    except Exception as exc:  # noqa: BLE001 - a node that does not answer is a change too
-        return {"unreadable": repr(exc)}
+    except Exception:  # noqa: BLE001 - a node that does not answer: no reading, no evidence
+        return {}
 
 
 # ---------------------------------------------------------------------------- test client

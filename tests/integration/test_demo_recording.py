@@ -78,9 +78,9 @@ def test_recorder_node_records_the_bridge_streams_at_their_rates(ros_graph, tmp_
     for topic, rate in ((JOINT_STATES, 500.0), (WRENCH, 500.0), (TCP_POSE, 100.0)):
         stats = report.topics[topic]
         assert stats.count > 2.5 * rate, f"{topic}: only {stats.count} messages in about 3 s"
-        # The stream's rate is judged by its median period: a stall of the machine (CI's measured
-        # 334 ms) is a gap, bounded below, not a different rate ...
-        assert abs(stats.period_rate_hz / rate - 1.0) < RATE_TOLERANCE, f"{topic}: {stats.period_rate_hz:.1f} Hz"
+        # The stream's rate outside its gaps: a stall of the machine (CI's measured 334 ms) is a
+        # gap, bounded below, not a different rate; messages lost here and there would lower it ...
+        assert abs(stats.stream_rate_hz / rate - 1.0) < RATE_TOLERANCE, f"{topic}: {stats.stream_rate_hz:.1f} Hz"
         assert stats.gap_s < 0.5, f"{topic}: {stats.gap_s:.3f} s missing of about 3 s"
         # ... and the recorder kept up with it: received over the same span as it was stamped.
         assert abs(stats.rate_hz / stats.header_rate_hz - 1.0) < RATE_TOLERANCE, \
@@ -117,7 +117,7 @@ def test_peghole_demos_record_one_demonstration_end_to_end(tmp_path):
     assert summary["recorder_exit_codes"]["demo_recorder"] == 0
     rates = summary["recording_rates_hz"]
     for topic, rate in ((JOINT_STATES, 500.0), (WRENCH, 500.0), (TCP_POSE, 100.0)):
-        assert abs(rates[topic]["period_rate_hz_mean"] / rate - 1.0) < RATE_TOLERANCE, (topic, rates[topic])
+        assert abs(rates[topic]["stream_rate_hz_mean"] / rate - 1.0) < RATE_TOLERANCE, (topic, rates[topic])
 
     bag = out / "rect_d30_0"
     assert (bag / "metadata.yaml").is_file() and (bag / "rect_d30_0.mcap").is_file()

@@ -42,7 +42,8 @@ def test_algorithm1_on_the_graph_probes_classifies_and_learns_the_chosen_skill(l
     assert record["status"] == "done" and record["runner"] == "graph" and len(record["history"]) == 2
     # A new library version only if a rollout of the run reached the target (the commit gate,
     # min_successes_to_commit 1); else the library is as it was and the record says why.
-    reached = sum(int(h["rollout_reached"] or 0) + int(bool(h["reached_target"])) for h in record["history"])
+    reached = sum(int(h["rollout_reached"] or 0) + int(bool(h["reached_target"]) and h["iteration"] >= 1)
+                  for h in record["history"])
     assert record["rollouts_reached"] == reached and record["committed"] == (reached >= 1)
     committed = record["committed"]
     assert summary["library_version"] == SkillLibrary.load(library).version == lib.version + int(committed)

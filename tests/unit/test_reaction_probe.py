@@ -39,6 +39,11 @@ def test_the_skill_is_chosen_among_those_of_the_searched_direction():
                                      searched_skill="hole_search_d030", directions=DIRECTIONS)
     assert (d["process"], d["skill_id"]) == ("improve", "hole_search_d030")
     # No searched skill, or one without a direction: the most likely candidate, as before.
+    # A searched direction that no scored candidate has: the same.
+    d = decision_from_classification(IDS, [-50.0, -40.0, -10.0, -5.0], -60.0, True, CANDIDATES,
+                                     searched_skill="hole_search_d210", directions={**DIRECTIONS,
+                                                                                    "hole_search_d210": 210.0})
+    assert (d["process"], d["skill_id"]) == ("improve", "hole_search_d120")
     for searched in ("", "hole_search_x"):
         d = decision_from_classification(IDS, [-50.0, -40.0, -10.0, -5.0], -60.0, True, CANDIDATES,
                                          searched_skill=searched, directions=DIRECTIONS)

@@ -90,9 +90,10 @@ def wrench_at(t: float) -> np.ndarray:
 
 def write_synthetic_demo(root: Path, demo_id: str = "rect_d30_0", js_rate: float = 500.0, w_rate: float = 500.0,
                          pose_rate: float = 100.0, end: bool = True, direction: float = 30.0,
-                         stall: tuple[float, float] | None = None) -> Path:
+                         stall: tuple[float, float] | None = None, lose_every: int = 0) -> Path:
     """A demonstration bag with known motion, written through DemoRecorder like the node does.
-    ``stall``: (start, end) s in which the publishers publish nothing (a stalled machine)."""
+    ``stall``: (start, end) s in which the publishers publish nothing (a stalled machine);
+    ``lose_every``: every n-th joint state is lost."""
     recorder = rec.DemoRecorder(root, rec.default_topics(js_rate, w_rate, pose_rate))
     recorder.handle_marker(rec.serialize_marker("start", demo_id, T0_NS, shape="rect", direction_deg=direction,
                                                 seed=3), T0_NS)
@@ -106,6 +107,8 @@ def write_synthetic_demo(root: Path, demo_id: str = "rect_d30_0", js_rate: float
     for t, kind in streams:
         ns = T0_NS + int(round(t * 1e9))
         if stall is not None and stall[0] <= t < stall[1] and kind in ("js", "w", "pose"):
+            continue
+        if lose_every and kind == "js" and round(t * js_rate) % lose_every == lose_every - 1:
             continue
         if kind == "js":
             recorder.handle_message(rec.JOINT_STATES_TOPIC, _joint_state(ns, np.full(6, t)), ns + 200_000)
@@ -197,8 +200,20 @@ def test_a_stalled_publisher_is_a_gap_not_a_rate_problem(tmp_path):
     assert js.period_rate_hz == pytest.approx(500.0, rel=1e-6)
     assert js.gap_s == pytest.approx(0.334, abs=1e-6)
     assert report.topics["/tcp_pose_broadcaster/pose"].gap_s == pytest.approx(0.34, abs=1e-6)
+    assert js.stream_rate_hz == pytest.approx(500.0, rel=1e-6)
     assert report.rate_problems() == []
     assert rec.topic_rates([report])["/joint_states"]["gap_s_max"] == pytest.approx(0.334, abs=1e-4)
+
+
+def test_messages_lost_here_and_there_are_a_rate_problem(tmp_path):
+    """Every 4th joint state lost: no interval is a gap and the median period stays 2 ms, but the
+    stream carries 375 messages per second."""
+    report = rec.inspect_bag(write_synthetic_demo(tmp_path, lose_every=4))
+    js = report.topics["/joint_states"]
+    assert js.period_rate_hz == pytest.approx(500.0, rel=1e-6) and js.gap_s == 0.0
+    assert js.stream_rate_hz == pytest.approx(375.0, rel=2e-3)
+    (problem,) = report.rate_problems()
+    assert problem.startswith("/joint_states: 375")
 
 
 def test_joint_state_with_empty_effort_round_trips(demo_bag):

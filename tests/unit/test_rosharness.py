@@ -211,3 +211,18 @@ def _hold_gil(seconds: float) -> None:
     while time.monotonic() - t0 < seconds:
         re.match(r"(a+)+$", "a" * n + "b")  # catastrophic backtracking: one C call, GIL held
         n += 1
+
+
+def test_counters_that_cannot_be_read_are_no_evidence_of_a_stall():
+    calls = []
+
+    def unreadable():
+        raise TimeoutError("no diagnostics")
+
+    def scenario(attempt):
+        calls.append(attempt)
+        assert False, "a real failure"
+
+    with pytest.raises(AssertionError, match="a real failure"):
+        rosharness.run_unless_stalled(scenario, counters=unreadable)
+    assert calls == [1]

@@ -10,7 +10,7 @@
 
 Both learn in process on the MuJoCo cell with the rollouts of :mod:`peghole_learner.rollouts`
 (one exploration rollout per iteration, Kober's PoWER; T_{k+1} = the stop step), and write each
-library change as a new library version, the skill's HMM retrained on the reactions of the
+library change as a new library version (none for a skill that never reached the target), the skill's HMM retrained on the reactions of the
 learned policy (a new skill gets its own). Budgets are small (a demo, not the paper's 300
 iterations: ``peghole reproduce`` runs those), and the figures printed are the measured ones.
 """
@@ -108,7 +108,8 @@ def _trials(lib_dir: Path, skill_id: str, shape: str, params, seeds, stop_at_tar
 
 
 def _learn(lib_dir: Path, reaction: dict, shape: str, iterations: int, seed: int, say) -> dict:
-    """Algorithm 1 for one reaction: iPoWER or gPoWER, the library saved as a new version."""
+    """Algorithm 1 for one reaction: iPoWER or gPoWER, the library saved as a new version if the
+    skill was committed."""
     from peghole_learner.learning_run import hmm_retrainer, next_generalised_id
     from peghole_learner.library import SkillLibrary
     from peghole_learner.rollouts import CellRollout, RolloutContext
@@ -142,7 +143,8 @@ def _learn(lib_dir: Path, reaction: dict, shape: str, iterations: int, seed: int
     result = algorithm1(library, reaction["log_likelihoods"], reaction["tm_log_likelihood"], CellRollout(context),
                         seed=seed, config=config, map_fn=tracking_map, decision=decision, new_skill_id=new_id,
                         retrain_hmm=hmm_retrainer(new_id or decision.skill_id, seed, notes))
-    library.save()
+    if result.committed:  # a refused skill leaves the library (and its version) as it was
+        library.save()
     learner = result.learner
     if not result.committed:
         say(f"  {result.refusal}")
@@ -183,7 +185,8 @@ def self_learning_part(lib_dir: Path, seed: int, lines: list, say=print, improve
     after = _trials(lib_dir, learned["from_skill"], "rect", learned["params"], seeds, learned["stop_at_target"])
     say(f"  {learned['skill']}: T {learned['initial_length']} -> {learned['final_length']} steps, return "
         f"{before['return']} -> {after['return']}, inserted {before['successes']}/{trials} -> "
-        f"{after['successes']}/{trials} (library version {learned['library_version']})")
+        f"{after['successes']}/{trials} (library version {learned['library_version']}"
+        + ("" if learned["committed"] else "; the learned parameters, NOT committed") + ")")
     out["rect"] = {"classification": {k: v for k, v in rect.items() if k != "log_likelihoods"},
                    "learning": {k: v for k, v in learned.items() if k != "params"}, "before": before, "after": after}
 
@@ -201,7 +204,8 @@ def self_learning_part(lib_dir: Path, seed: int, lines: list, say=print, improve
     star_after = _trials(lib_dir, learned_star["from_skill"], "star", learned_star["params"], seeds,
                          learned_star["stop_at_target"])
     say(f"  {learned_star['skill']} ({learned_star['process']}): inserted {star_before['successes']}/{trials} -> "
-        f"{star_after['successes']}/{trials} on the star (library version {learned_star['library_version']})")
+        f"{star_after['successes']}/{trials} on the star (library version {learned_star['library_version']}"
+        + ("" if learned_star["committed"] else "; the learned parameters, NOT committed") + ")")
     out["star"] = {"classification": {k: v for k, v in star.items() if k != "log_likelihoods"},
                    "learning": {k: v for k, v in learned_star.items() if k != "params"},
                    "before": star_before, "after": star_after}

@@ -478,6 +478,7 @@ def _index_entry(demo_id: str, index: int, direction: float, seed: int, episode,
                            "header_rate_hz": None if math.isnan(s.header_rate_hz) else round(s.header_rate_hz, 2),
                            "period_rate_hz": None if math.isnan(s.period_rate_hz) else round(s.period_rate_hz, 2),
                            "gap_s": None if math.isnan(s.gap_s) else round(s.gap_s, 4),
+                           "stream_rate_hz": None if math.isnan(s.stream_rate_hz) else round(s.stream_rate_hz, 2),
                            "missing": _missing_messages(s)}
                    for topic, s in bag.report.topics.items()},
         # Physics steps (1 kHz) the bridge skipped to stay in real time during the demo

@@ -1,5 +1,6 @@
 """``peghole learn``: improve a skill (iPoWER) or generalise from it (gPoWER), in process or on
-the node graph, and write the result into the library as a new version.
+the node graph, and write the result into the library as a new version (if a rollout of the run
+reached the target; else the library is left as it was and the summary says why).
 
 ``--runner inprocess`` runs the episodes on the MuJoCo cell in this process or over
 ``--workers`` local processes (faster than real time; results independent of the worker
@@ -44,7 +45,8 @@ def _summary(record: dict) -> dict:
         "last_rollout_return": history[-1]["rollout_return_mean"] if history else None,
         "first_expected_return": evaluated[0]["expected_return"] if evaluated else None,
         "last_expected_return": evaluated[-1]["expected_return"] if evaluated else None,
-        "rollouts_reached": sum(int(h.get("rollout_reached") or 0) for h in history),
+        # The commit gate's count (explorations, and evaluations from iteration 1 on).
+        "rollouts_reached": record.get("rollouts_reached"),
         "hmm_retrained": record.get("hmm_retrained"), "hmm_states": record.get("hmm_states"),
         "library_version": record.get("library_version"), "wall_time_s": record.get("wall_time_s"),
         "notes": record.get("notes", []),
@@ -169,8 +171,8 @@ def add_parser(sub) -> None:
         "fewer execution time steps, same skill id) or gPoWER (--process generalise: a new skill <id>_g<n> for "
         "--shape). Episodes run in process on the MuJoCo cell (--runner inprocess, faster than real time) or "
         "through the node graph (--runner graph: sim bridge + skill executor + learner node, real time). "
-        "Writes RUN/run.json and RUN/checkpoint/ (resumes from it), and a new library version.")
-    p.add_argument("--library", required=True, help="skill library (written: a new version)")
+        "Writes RUN/run.json and RUN/checkpoint/ (resumes from it), and a new library version if a rollout reached the target.")
+    p.add_argument("--library", required=True, help="skill library (written: a new version if the skill is committed)")
     p.add_argument("--skill", default=None, help="skill id, e.g. hole_search_d030 or peg_insertion_d030")
     p.add_argument("--process", choices=["improve", "generalise", "auto"], default="improve",
                    help="auto (--runner graph): Algorithm 1 decides from the classifier node's view of a probe "

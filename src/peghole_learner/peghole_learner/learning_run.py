@@ -14,7 +14,8 @@ same run directory::
                              (written atomically when the run ends; "status": "done")
 
 and put the learned skill, with an HMM retrained on the reactions of the learned policy
-(:func:`hmm_retrainer`; Algorithm 2/3 line 15), into the library as a new version. The
+(:func:`hmm_retrainer`; Algorithm 2/3 line 15), into the library as a new version (only if a
+rollout of the run reached the target: ``min_successes_to_commit``; else run.json says why). The
 library's threshold model is a function of its HMMs: the classifier node rebuilds it when it
 reloads the changed library.
 """
@@ -41,7 +42,8 @@ class LearningSpec:
     Attributes
     ----------
     library : str
-        Skill-library directory (read, then a new version written at the end).
+        Skill-library directory (read, then a new version written at the end if the skill is
+        committed).
     skill_id : str
         The skill improved, or generalised from.
     process : {"improve", "generalise"}
@@ -198,7 +200,8 @@ def learn_skill(spec: LearningSpec, rollout_fn, *, map_fn=None, on_iteration: Ca
     result = algorithm1(library, {}, float("nan"), rollout_fn, seed=int(spec.seed), config=config,
                         new_skill_id=new_id, map_fn=map_fn, retrain_hmm=retrain,
                         checkpoint_dir=out / "checkpoint", decision=decision, on_iteration=on_iteration)
-    library.save()
+    if result.committed:  # a refused skill leaves the library (and its version) as it was
+        library.save()
     learner, skill = result.learner, result.skill
     if not result.committed:
         notes.append(result.refusal)

@@ -50,13 +50,15 @@ def decision_from_classification(skill_ids, log_likelihoods, tm_log_likelihood: 
     searched_skill : str, optional
         The hole search the episode ran (the "auto" goal's ``chosen_skill``); with
         ``directions`` ({skill_id: direction_deg}) the skill is chosen among those of its
-        direction (:func:`within_searched_direction`). "" (or a skill without a direction): the
-        most likely candidate.
+        direction (:func:`within_searched_direction`; ``familiar`` is then False when a skill of
+        another direction is more likely). "", a skill without a direction, or a direction no
+        scored candidate has: the most likely candidate.
 
     Returns
     -------
     dict with ``process`` ("improve" or "generalise"), ``skill_id``, ``log_likelihood``,
-    ``tm_log_likelihood``, ``familiar``, ``log_likelihoods`` (of the candidates).
+    ``tm_log_likelihood``, ``familiar``, ``log_likelihoods`` (of the candidates),
+    ``most_likely_skill`` (of all candidates) and ``searched_skill``.
     """
     ids = list(skill_ids)
     values = np.asarray(log_likelihoods, dtype=float)
@@ -72,9 +74,12 @@ def decision_from_classification(skill_ids, log_likelihoods, tm_log_likelihood: 
     most_likely = min(scored, key=lambda s: (-scored[s], s))
     skill_id = most_likely
     if searched_skill and directions is not None and directions.get(searched_skill) is not None:
-        skill_id, familiar = within_searched_direction(scored, {s: directions.get(s) for s in
-                                                                set(scored) | {searched_skill}},
-                                                       searched_skill, familiar)
+        try:
+            skill_id, familiar = within_searched_direction(scored, {s: directions.get(s) for s in
+                                                                    set(scored) | {searched_skill}},
+                                                           searched_skill, familiar)
+        except ValueError:  # no scored candidate of that direction: the most likely of all
+            pass
     return {"process": "improve" if familiar else "generalise", "skill_id": skill_id,
             "log_likelihood": scored[skill_id], "tm_log_likelihood": float(tm_log_likelihood),
             "familiar": bool(familiar), "log_likelihoods": scored, "most_likely_skill": most_likely,

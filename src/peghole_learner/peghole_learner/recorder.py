@@ -398,6 +398,8 @@ class TopicStats:
     gap_s : float
         Time missing from the stream: the intervals longer than 3 median periods, each less one
         median period (0 for a stream without gaps; NaN without stamps).
+
+    Header stamps of zero (a publisher that does not stamp) are left out of the stamp figures.
     """
 
     topic: str
@@ -413,13 +415,20 @@ class TopicStats:
 
     @property
     def stream_rate_hz(self) -> float:
-        """The rate to judge a periodic stream by: the period rate, else the receive rate."""
-        return self.rate_hz if math.isnan(self.period_rate_hz) else self.period_rate_hz
+        """The rate to judge a periodic stream by: messages per second of stamp span outside the
+        gaps, ``(count - 1) / (span - gap_s)``. A stall (a gap) leaves it at the stream's rate;
+        messages lost here and there lower it (every 4th lost at 500 Hz: 375 Hz, where the
+        period rate stays 500). The receive rate without stamps."""
+        if math.isnan(self.header_rate_hz) or math.isnan(self.gap_s) or self.count < 2:
+            return self.rate_hz
+        span = (self.count - 1) / self.header_rate_hz
+        return (self.count - 1) / (span - self.gap_s) if span > self.gap_s else float("nan")
 
     def as_dict(self) -> dict:
         return {"type": self.msgtype, "count": self.count,
                 "rate_hz": _rounded(self.rate_hz, 2), "header_rate_hz": _rounded(self.header_rate_hz, 2),
                 "period_rate_hz": _rounded(self.period_rate_hz, 2), "gap_s": _rounded(self.gap_s, 4),
+                "stream_rate_hz": _rounded(self.stream_rate_hz, 2),
                 "expected_rate_hz": self.expected_rate_hz, "type_hash": self.type_hash}
 
 
@@ -631,10 +640,10 @@ def _scan(path: Path, on_message: Callable[[object, int, object], None] | None =
             on_message(connection, log_ns, msg)
     stats = {}
     for topic, (msgtype, digest) in types.items():
-        stamped = any(stamps.get(topic, []))
-        period_rate, gap = _period_and_gaps(stamps[topic]) if stamped else (float("nan"), float("nan"))
+        stamped = [s for s in stamps.get(topic, []) if s > 0]
+        period_rate, gap = _period_and_gaps(stamped) if stamped else (float("nan"), float("nan"))
         stats[topic] = TopicStats(topic, msgtype, len(log_times[topic]), digest, offered.get(topic, []),
-                                  _rate(log_times[topic]), _rate(stamps[topic]) if stamped else float("nan"),
+                                  _rate(log_times[topic]), _rate(stamped) if stamped else float("nan"),
                                   expected.get(topic), period_rate, gap)
     errors = []
     for t in meta.get("topics_with_message_count", []):
@@ -747,6 +756,7 @@ def topic_rates(reports: Iterable[BagReport]) -> dict[str, dict]:
         rates = [s.rate_hz for s in all_stats if not math.isnan(s.rate_hz)]
         header_rates = [s.header_rate_hz for s in all_stats if not math.isnan(s.header_rate_hz)]
         period_rates = [s.period_rate_hz for s in all_stats if not math.isnan(s.period_rate_hz)]
+        stream_rates = [s.stream_rate_hz for s in all_stats if not math.isnan(s.stream_rate_hz)]
         gaps = [s.gap_s for s in all_stats if not math.isnan(s.gap_s)]
         entry = {"type": all_stats[0].msgtype, "messages": int(sum(s.count for s in all_stats)),
                  "expected_rate_hz": all_stats[0].expected_rate_hz}
@@ -757,6 +767,7 @@ def topic_rates(reports: Iterable[BagReport]) -> dict[str, dict]:
             entry.update(header_rate_hz_mean=round(float(np.mean(header_rates)), 2))
         if period_rates:
             entry.update(period_rate_hz_mean=round(float(np.mean(period_rates)), 2),
+                         stream_rate_hz_mean=round(float(np.mean(stream_rates)), 2) if stream_rates else None,
                          gap_s_total=round(float(np.sum(gaps)), 4), gap_s_max=round(float(np.max(gaps)), 4))
         out[topic] = entry
     return out

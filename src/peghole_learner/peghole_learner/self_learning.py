@@ -254,7 +254,7 @@ class LearnerConfig:
         retrain the HMM in :meth:`SelfLearner.finish`; 0: ``rollouts_per_iteration``.
     min_successes_to_commit : int
         :func:`algorithm1` puts the learned skill into the library only if at least this many of
-        the run's rollouts (evaluations and explorations) reached the target; else the library is
+        the run's rollouts reached the target (:func:`rollouts_that_reached`); else the library is
         left as it was and the result says why. 0: always commit (Algorithm 1 as printed, which
         would add a gPoWER "skill" that never once found the hole).
     power : PoWERConfig
@@ -927,7 +927,7 @@ class SelfLearningResult:
     committed : bool
         Whether the library was changed.
     successes : int
-        Rollouts of the run that reached the target (evaluations and explorations).
+        Rollouts of the run that reached the target (:func:`rollouts_that_reached`).
     refusal : str
         Why the skill was not committed ("" when it was).
     """
@@ -941,8 +941,11 @@ class SelfLearningResult:
 
 
 def rollouts_that_reached(learner: SelfLearner) -> int:
-    """Rollouts of the learner's run (its history) that reached the target."""
-    return int(sum(int(m.rollout_reached or 0) + int(bool(m.reached_target)) for m in learner.history_))
+    """Rollouts of the learner's run (its history) that reached the target: the exploration
+    rollouts of every iteration and the noise-free evaluations from iteration 1 on (iteration
+    0's evaluation is the unchanged base skill: it says nothing about what was learned)."""
+    return int(sum(int(m.rollout_reached or 0) + int(bool(m.reached_target) and m.iteration >= 1)
+                   for m in learner.history_))
 
 
 def algorithm1(library, log_likelihoods: Mapping[str, float], threshold_log_likelihood: float,
@@ -956,7 +959,9 @@ def algorithm1(library, log_likelihoods: Mapping[str, float], threshold_log_like
 
     Runs the learner to convergence (or ``max_iterations``), retrains the HMM through
     ``retrain_hmm`` if given, and ``put``s the result into ``library`` (a
-    :class:`~peghole_learner.library.SkillLibrary`; the caller saves it). The threshold model is
+    :class:`~peghole_learner.library.SkillLibrary`; the caller saves it) if at least
+    ``config.min_successes_to_commit`` rollouts of the run reached the target; else the library
+    is left alone and the result has ``committed`` False (the caller must not save a version). The threshold model is
     rebuilt from the library by whoever needs it next (it is a function of the HMMs).
     With ``checkpoint_dir`` the run checkpoints every iteration and resumes from a checkpoint
     found there (it must be of the same process, else ValueError). ``decision`` overrides the
