@@ -431,3 +431,25 @@ def test_algorithm1_commits_nothing_when_no_rollout_reached_the_target(tmp_path,
 def test_min_successes_to_commit_is_validated(bad):
     with pytest.raises((ValueError, TypeError), match="min_successes_to_commit"):
         LearnerConfig(min_successes_to_commit=bad)
+
+
+def test_a_refused_learning_run_leaves_the_library_version_and_says_how_to_learn_again(tmp_path):
+    import json
+
+    from peghole_learner.learning_run import LearningSpec, learn_skill
+    from peghole_learner.library import MotorSkill, SkillLibrary
+
+    library = SkillLibrary(tmp_path / "lib")
+    library.put(MotorSkill("hs30", "hole_search", DMP3, DMP3.goal_, 20, direction_deg=30.0), "test")
+    library.save()
+    version = SkillLibrary.load(tmp_path / "lib").version
+    spec = LearningSpec(library=str(tmp_path / "lib"), skill_id="hs30", process="generalise", shape="rect", seed=1,
+                        out=str(tmp_path / "run"), iterations=2, rollouts_per_iteration=1, evaluate_every=1,
+                        retrain_hmm=False)
+    record = learn_skill(spec, _missing_fn)
+    assert record["status"] == "done" and not record["committed"] and record["skill"] is None
+    assert record["rollouts_reached"] == 0 and "not committed" in record["refusal"]
+    assert any("delete it" in note for note in record["notes"])
+    after = SkillLibrary.load(tmp_path / "lib")
+    assert after.version == version == record["library_version"] and sorted(after.skills) == ["hs30"]
+    assert json.loads((tmp_path / "run" / "run.json").read_text())["committed"] is False

@@ -205,6 +205,8 @@ def learn_skill(spec: LearningSpec, rollout_fn, *, map_fn=None, on_iteration: Ca
     learner, skill = result.learner, result.skill
     if not result.committed:
         notes.append(result.refusal)
+        # A rerun of the same command resumes this finished run and refuses again.
+        notes.append(f"{out / 'checkpoint'} keeps this run: delete it (or use another --out) to learn again")
     record.update({
         "status": "done", "decision": decision.process, "from_skill": spec.skill_id,
         "skill": skill.skill_id if skill is not None else None,
