@@ -230,8 +230,19 @@ class Graph:
         return [e for e in self.stop_events(since_ns) if e["reason"] == code]
 
     def stall_counters(self) -> dict:
-        """The bridge's count of physics steps skipped behind real time (a stalled machine)."""
-        return {"bridge_skipped_steps": self.status("sim_bridge")["skipped_steps"]}
+        """Evidence of a stalled machine: the bridge's physics steps skipped behind real time, and
+        the executor's command-thread wake-ups later than the stale-input limit (its process did
+        not run: measured on CI, a force-limit sample stamped 499 ms before it was taken, 0.6 ms
+        before the stop, with the bridge and the test process on time). A node that does not
+        answer gives no reading (no evidence)."""
+        found = {}
+        for node, key, name in (("sim_bridge", "skipped_steps", "bridge_skipped_steps"),
+                                ("skill_executor", "stream_stalls", "executor_stalls")):
+            try:
+                found[name] = self.status(node, timeout=2.0)[key]
+            except (AssertionError, TimeoutError, KeyError):
+                pass
+        return found
 
     def unless_stalled(self, scenario, attempts: int = 3):
         """``scenario(attempt)``, run again only when it failed while the machine stalled."""

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import yaml
 
-from peghole_dmp.command_stream import CommandStream
+from peghole_dmp.command_stream import STALL_S, CommandStream
 from peghole_dmp.execution import ExecutionConfig
 from peghole_dmp.executor_params import EXECUTION_PREFIX, PARAMETERS, execution_overrides, settings_from_parameters
 
@@ -147,6 +147,31 @@ def test_wake_runs_an_urgent_tick_at_once_and_rephases():
         gaps = np.diff(np.array(rec.times[before:]) * 1e-6)
         assert gaps.min() > 9.0  # never two setpoints closer than a period after the urgent one
         assert stream.stats()["urgent_ticks"] == 1
+    finally:
+        assert stream.shutdown(2.0)
+
+
+def test_a_starved_thread_counts_a_stall_beside_its_overruns():
+    """A wake-up later than STALL_S (the stale-input limit) is a stall; a shorter one an overrun."""
+    blocks = {3: 0.03, 6: 1.5 * STALL_S}  # tick number -> how long that tick holds the thread (s)
+    ticks = []
+
+    def tick(now_ns):
+        ticks.append(now_ns)
+        time.sleep(blocks.get(len(ticks), 0.0))
+        return len(ticks) < 10
+
+    stream = CommandStream(0.002, tick)
+    stream.start()
+    try:
+        stream.activate()
+        deadline = time.monotonic() + 5.0
+        while stream.active and time.monotonic() < deadline:
+            time.sleep(0.01)
+        stats = stream.stats()
+        assert len(ticks) == 10
+        assert stats["stalls"] == 1  # only the wake-up after the 150 ms block
+        assert stats["overruns"] >= 2 and stats["skipped_deadlines"] >= 14 + 74
     finally:
         assert stream.shutdown(2.0)
 

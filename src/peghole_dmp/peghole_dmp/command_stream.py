@@ -16,7 +16,10 @@ waits again.
 
 Measured per scheduled tick: the lateness of the wake-up against its deadline (the jitter), and
 the time spent in ``tick``. A wake-up later than a whole period is an overrun: the missed
-deadlines are skipped (counted), not caught up with a burst of setpoints. No rclpy import.
+deadlines are skipped (counted), not caught up with a burst of setpoints. A wake-up later than
+:data:`STALL_S` is also counted as a stall: the thread did not run for longer than the inputs'
+stale limit, so the process was starved (a stalled machine, or work holding the interpreter),
+which diagnostics must tell apart from an ordinary overrun. No rclpy import.
 """
 from __future__ import annotations
 
@@ -28,6 +31,9 @@ from collections import deque
 from collections.abc import Callable
 
 import numpy as np
+
+#: A wake-up later than this (s) is a stall of the thread, not jitter: the nodes' stale-input limit.
+STALL_S = 0.1
 
 __all__ = ["CommandStream", "RollingStats", "apply_realtime_priority"]
 
@@ -98,6 +104,7 @@ class CommandStream:
         self.urgent_ticks = 0
         self.overruns = 0
         self.skipped = 0
+        self.stalls = 0
         self.runs = 0
 
     # ------------------------------------------------------------------ control
@@ -145,7 +152,7 @@ class CommandStream:
         j, k = self.jitter_us, self.tick_us
         return {
             "active": self._active, "ticks": self.ticks, "urgent_ticks": self.urgent_ticks,
-            "overruns": self.overruns, "skipped_deadlines": self.skipped, "runs": self.runs,
+            "overruns": self.overruns, "skipped_deadlines": self.skipped, "stalls": self.stalls, "runs": self.runs,
             "rate_hz": round(rate, 2),
             "jitter_ms_p50": round(j.percentile(50) * 1e-3, 4), "jitter_ms_p99": round(j.percentile(99) * 1e-3, 4),
             "jitter_ms_max": round(j.max * 1e-3, 4),
@@ -164,6 +171,7 @@ class CommandStream:
 
     def _loop(self) -> None:
         period = self.period_ns
+        stall_ns = int(STALL_S * 1e9)
         clock = time.monotonic_ns
         while True:
             with self._cond:
@@ -206,6 +214,8 @@ class CommandStream:
                         missed = late // period
                         self.overruns += 1
                         self.skipped += int(missed)
+                        if late > stall_ns:
+                            self.stalls += 1
                         deadline += missed * period
                 try:
                     keep = self._tick(now)
