@@ -1,6 +1,8 @@
 """Classifier node: WrenchStamped at any rate in, 50 Hz HMM/threshold-model classification out.
 
-Thin: parameters and topics here, the loop in :mod:`peghole_classifier.live`. Publishes
+Thin: parameters and topics here, the loop in :mod:`peghole_classifier.live`; the wrench is
+taken on a thread of its own (:mod:`peghole_dmp.direct_intake`), timers and services run
+on the executor. Publishes
 ``peghole_interfaces/Classification`` on /peghole/classification, reloads the library when its
 index changes on disk (polled) or on /peghole/classifier/reload (std_srvs/Trigger), and reports
 its health on /diagnostics (samples, classifications, skipped inputs by reason, stale input).
@@ -23,6 +25,7 @@ from std_srvs.srv import Trigger
 
 from peghole_classifier.live import LiveClassifier
 from peghole_classifier.online_scorer import ScorerConfig
+from peghole_dmp.direct_intake import DirectIntake
 from peghole_interfaces.msg import Classification
 
 
@@ -56,14 +59,18 @@ class ClassifierNode(Node):
         self.reload_error = ""
         self.pub = self.create_publisher(Classification, "/peghole/classification", 50)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        # Deep queue: the UR driver publishes the wrench at up to 500 Hz.
-        self.create_subscription(WrenchStamped, p["wrench_topic"], self._on_wrench, QoSProfile(depth=500))
+        # Deep queue (1 s at the UR driver's 500 Hz), taken on a thread of its own (see direct_intake).
+        self.intake = DirectIntake(self, WrenchStamped, p["wrench_topic"], QoSProfile(depth=500),
+                                   self._on_wrench, self._on_intake_error, name="wrench-intake")
         self.create_service(Trigger, "/peghole/classifier/reload", self._on_reload)
         self.create_timer(p["reload_poll_s"], self._poll_library)
         self.create_timer(1.0, self._publish_diagnostics)
         self.get_logger().info(f"classifying {len(self.live.skill_ids)} skills from {p['library']} at {p['rate_hz']} Hz")
 
-    def _on_wrench(self, msg: WrenchStamped) -> None:
+    def _on_intake_error(self, text: str) -> None:
+        self.get_logger().error(f"wrench sample not classified:\n{text}", throttle_duration_sec=5.0)
+
+    def _on_wrench(self, msg: WrenchStamped, _info: dict | None = None) -> None:
         f, t = msg.wrench.force, msg.wrench.torque
         stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
         self.samples += 1
@@ -113,6 +120,7 @@ class ClassifierNode(Node):
         else:
             entry.level, entry.message = DiagnosticStatus.OK, "classifying"
         values = {"samples": self.samples, "classifications": self.published, "reloads": self.live.reloads,
+                  "intake_errors": self.intake.errors,
                   "skills": len(self.live.skill_ids), "input_age_s": round(age, 3), **self.live.counters}
         entry.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
         msg = DiagnosticArray()
@@ -145,6 +153,7 @@ def main(args: list[str] | None = None) -> int:
 
         thread = threading.Thread(target=spin, name="executor", daemon=True)
         thread.start()
+        node.intake.start()
         priority = node.params["realtime_priority"] if hasattr(node, "params") else 0
         if priority > 0:
             # As the bridge and the skill executor: under competing load the wrench callbacks
@@ -163,6 +172,8 @@ def main(args: list[str] | None = None) -> int:
         print(f"classifier: {exc}", flush=True)
         code = 1
     finally:
+        if node is not None:
+            node.intake.stop()
         executor.shutdown(timeout_sec=2.0)
         if thread is not None:
             thread.join(5.0)

@@ -59,7 +59,6 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
-from rclpy.callback_groups import CallbackGroup
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.exceptions import InvalidHandle
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
@@ -71,6 +70,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 
 from peghole_dmp.command_stream import CommandStream, apply_realtime_priority
+from peghole_dmp.direct_intake import NeverExecuted
 from peghole_dmp.executor_params import EXECUTION_PREFIX, PARAMETERS, STARTUP_ONLY, settings_from_parameters
 from peghole_dmp.skill_library import LibraryReadError, index_stamp, load_skill_library
 from peghole_dmp.skill_sequence import Classification as ClassificationData
@@ -111,19 +111,6 @@ class _Run:
 
 def _unused(_msg) -> None:  # pragma: no cover - the executor never runs these subscriptions
     pass
-
-
-class _NeverExecuted(CallbackGroup):
-    """A callback group the executor never runs: its subscriptions are taken by _Inputs."""
-
-    def can_execute(self, entity) -> bool:
-        return False
-
-    def beginning_execution(self, entity) -> bool:
-        return False
-
-    def ending_execution(self, entity) -> None:
-        pass
 
 
 class _Inputs:
@@ -268,7 +255,7 @@ class SkillExecutorNode(Node):
         self.pub_stop = self.create_publisher(String, STOP_TOPIC, 10)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         # The 500 Hz inputs are taken on the command thread (see _Inputs), not by the executor.
-        direct = _NeverExecuted()
+        direct = NeverExecuted()  # taken by _Inputs
         self.sub_joint_states = self.create_subscription(JointState, p["joint_states_topic"], _unused, high,
                                                          callback_group=direct)
         self.sub_wrench = self.create_subscription(WrenchStamped, p["wrench_topic"], _unused, high,

@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import shutil
 import sys
 import tempfile
@@ -163,7 +164,7 @@ def bench_graph(library: str | Path, duration: float = 30.0, skill_id: str = "au
         sampler = _ProcSampler(procs)
         sampler.start()
         argv = [sys.executable, "-m", "peghole_learner.bench_graph", "--client", "--duration", f"{duration:g}",
-                "--skill-id", skill_id]
+                "--skill-id", skill_id, "--realtime-priority", str(int(realtime_priority))]
         client = NodeProcess("bench_client", argv, ros_environment(domain_id, log_dir / "ros"),
                              log_dir / "bench_client.log", max_lifetime_s=duration + 240.0)
         client.popen.wait(timeout=duration + 200.0)
@@ -200,6 +201,20 @@ def bench_graph(library: str | Path, duration: float = 30.0, skill_id: str = "au
 
 
 # ---------------------------------------------------------------------------- the client
+def _prioritise_middleware_threads(priority: int) -> list[str]:
+    """SCHED_FIFO ``priority`` for this process's Fast DDS threads (names ``dds.*``); their names."""
+    done = []
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            name = Path(f"/proc/self/task/{tid}/comm").read_text().strip()
+            if name.startswith("dds."):
+                os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(priority))
+                done.append(name)
+        except (OSError, ValueError):
+            continue  # ended meanwhile, or no CAP_SYS_NICE: measured at normal priority
+    return sorted(done)
+
+
 def _diag_values(msg, prefix: str) -> dict | None:
     for status in msg.status:
         if status.name.startswith(prefix):
@@ -207,32 +222,28 @@ def _diag_values(msg, prefix: str) -> dict | None:
     return None
 
 
-def run_client(duration: float, skill_id: str = "auto", discovery_timeout: float = 20.0) -> dict:
-    """The client side (run in its own process on the graph's domain): goals + recording."""
+def run_client(duration: float, skill_id: str = "auto", discovery_timeout: float = 20.0,
+               realtime_priority: int = 0) -> dict:
+    """The client side (run in its own process on the graph's domain): goals + recording.
+
+    With ``realtime_priority``, the middleware's receive threads (``dds.*``, which take the
+    receive timestamps) run under SCHED_FIFO as the nodes' threads do, so that the latency is
+    the one a real-time consumer of the classifications (the skill executor) sees, not this
+    process's wait for a core the nodes keep busy; its Python threads stay normal.
+    """
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.action import ActionClient
-    from rclpy.callback_groups import CallbackGroup
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
     from rclpy.qos import QoSProfile
     from std_msgs.msg import Float64MultiArray
 
+    from peghole_dmp.direct_intake import DirectIntake
     from peghole_learner.graph_rollout import in_executor
 
     from peghole_interfaces.action import ExecuteSkill
     from peghole_interfaces.msg import Classification
     from peghole_interfaces.srv import ResetEpisode
-
-    class _Never(CallbackGroup):
-        def can_execute(self, entity):
-            return False
-
-        def beginning_execution(self, entity):
-            return False
-
-        def ending_execution(self, entity):
-            pass
 
     rclpy.init()
     node = rclpy.create_node("bench_graph_client")
@@ -256,8 +267,16 @@ def run_client(duration: float, skill_id: str = "auto", discovery_timeout: float
 
     node.create_subscription(Classification, "/peghole/classification", on_classification, 200)
     node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50)
-    cmd_sub = node.create_subscription(Float64MultiArray, "/forward_position_controller/commands", lambda m: None,
-                                       QoSProfile(depth=1000), callback_group=_Never())
+
+    def on_command(_serialized, info):
+        with lock:
+            commands.append((info["source_timestamp"], info["received_timestamp"],
+                             info.get("publication_sequence_number")))
+
+    # The commands' infos (source times, sequence numbers) at 500 Hz, taken raw on a thread of
+    # their own: the executor's dispatch would cost this client a third of a core.
+    command_intake = DirectIntake(node, Float64MultiArray, "/forward_position_controller/commands",
+                                  QoSProfile(depth=1000), on_command, poll_s=0.05, name="commands", raw=True)
     reset = node.create_client(ResetEpisode, "/peghole/reset_episode")
     action = ActionClient(node, ExecuteSkill, "/peghole/execute_skill")
     executor = SingleThreadedExecutor()
@@ -270,26 +289,10 @@ def run_client(duration: float, skill_id: str = "auto", discovery_timeout: float
         except ExternalShutdownException:
             pass
 
-    def take_commands():
-        wait_set = _rclpy.WaitSet(1, 0, 0, 0, 0, 0, node.context.handle)
-        while not stop.is_set():
-            with cmd_sub.handle:
-                wait_set.clear_entities()
-                wait_set.add_subscription(cmd_sub.handle)
-                wait_set.wait(50_000_000)
-                while True:
-                    taken = cmd_sub.handle.take_message(Float64MultiArray, True)
-                    if taken is None:
-                        break
-                    info = taken[1]
-                    with lock:
-                        commands.append((info["source_timestamp"], info["received_timestamp"],
-                                         info.get("publication_sequence_number")))
-
     spinner = threading.Thread(target=spin, daemon=True)
-    taker = threading.Thread(target=take_commands, daemon=True)
     spinner.start()
-    taker.start()
+    command_intake.start()
+    receive_threads = _prioritise_middleware_threads(realtime_priority) if realtime_priority > 0 else []
 
     def wait_future(future, timeout):
         done = threading.Event()
@@ -303,7 +306,7 @@ def run_client(duration: float, skill_id: str = "auto", discovery_timeout: float
                 timeout_sec=discovery_timeout):
             raise TimeoutError("reset service or execute_skill action not available")
         deadline = time.monotonic() + discovery_timeout
-        while not all(k in diag for k in ("skill_executor", "sim_bridge", "classifier")) or cmd_sub.get_publisher_count() < 1:
+        while not all(k in diag for k in ("skill_executor", "sim_bridge", "classifier")) or command_intake.subscription.get_publisher_count() < 1:
             if time.monotonic() > deadline:
                 raise TimeoutError(f"nodes not all seen within {discovery_timeout:g} s (diagnostics from {sorted(diag)})")
             time.sleep(0.05)
@@ -336,7 +339,7 @@ def run_client(duration: float, skill_id: str = "auto", discovery_timeout: float
             cmd = list(commands)
     finally:
         stop.set()
-        taker.join(2.0)
+        command_intake.stop(2.0)
         rclpy.try_shutdown()
         spinner.join(5.0)
         executor.shutdown(timeout_sec=1.0)
@@ -397,9 +400,12 @@ def run_client(duration: float, skill_id: str = "auto", discovery_timeout: float
         "insertions": f"{sum(g['success'] for g in goals)}/{len(goals)}",
         "duration_s": round(wall_end - wall_start, 2),
         "window_wall": [wall_start, wall_end],
+        "client_receive_threads_fifo": receive_threads,
         "definitions": {
             "wrench_to_classification_ms": "middleware receive time of a Classification at this client minus its "
-                                           "header.stamp (stamp of the newest wrench sample in the scored window)",
+                                           "header.stamp (stamp of the newest wrench sample in the scored window); "
+                                           "the client's receive threads (client_receive_threads_fifo) run at the "
+                                           "nodes' SCHED_FIFO priority, as a real-time consumer's would",
             "setpoint_hz": "1 / mean interval between consecutive command source timestamps inside goals",
             "setpoint_jitter_ms": "|interval - 2 ms| between consecutive command source timestamps inside goals",
             "dropped": "setpoints the executor published that the bridge did not accept (counters, exact: the "
@@ -419,7 +425,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--realtime-priority", type=int, default=10)
     args = parser.parse_args(argv)
     if args.client:
-        result = run_client(args.duration, args.skill_id)
+        result = run_client(args.duration, args.skill_id, realtime_priority=args.realtime_priority)
         print(RESULT_PREFIX + json.dumps(result), flush=True)
         return 0
     if not args.library:

@@ -49,6 +49,7 @@ from std_msgs.msg import Float64, Float64MultiArray
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
+from peghole_dmp.direct_intake import DirectIntake
 from peghole_interfaces.srv import ResetEpisode
 from peghole_sim_bridge.camera import CameraSnapshot, CameraWorker, capture
 from peghole_sim_bridge.command_guard import CommandGuard, CommandWatchdog, LogThrottle
@@ -202,8 +203,10 @@ class SimBridgeNode(Node):
         self.pub_image = self.create_publisher(Image, "/wrist_camera/image_raw", 2)
         self.pub_camera_info = self.create_publisher(CameraInfo, "/wrist_camera/camera_info", 2)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.create_subscription(Float64MultiArray, "/forward_position_controller/commands",
-                                 self._on_command, depth_high)
+        # Taken on a thread of its own: an executor callback per 500 Hz command cost ~25 % of a core.
+        self.command_intake = DirectIntake(self, Float64MultiArray, "/forward_position_controller/commands",
+                                           depth_high, self._on_command, self._on_intake_error,
+                                           name="command-intake")
         self.create_subscription(JointTrajectory, "/scaled_joint_trajectory_controller/joint_trajectory",
                                  self._on_trajectory, 10)
         self.create_service(Trigger, "/io_and_status_controller/zero_ftsensor", self._on_zero_ftsensor)
@@ -254,10 +257,12 @@ class SimBridgeNode(Node):
             self._threads.append(threading.Thread(target=self._render_loop, name="camera", daemon=True))
         for t in self._threads:
             t.start()
+        self.command_intake.start()
 
     def stop(self, timeout: float = 5.0) -> None:
         """Stop and join the worker threads (before the node is destroyed)."""
         self._stop.set()
+        self.command_intake.stop()
         with self._snapshot_ready:
             self._snapshot_ready.notify_all()
         for t in self._threads:
@@ -435,7 +440,10 @@ class SimBridgeNode(Node):
             extra = f" ({suppressed} more rejected for this reason since the last report)" if suppressed else ""
             self.get_logger().warning(f"rejected command ({kind}): {reason}{extra}")
 
-    def _on_command(self, msg: Float64MultiArray) -> None:
+    def _on_intake_error(self, text: str) -> None:
+        self.get_logger().error(f"joint command not handled:\n{text}", throttle_duration_sec=5.0)
+
+    def _on_command(self, msg: Float64MultiArray, _info: dict | None = None) -> None:
         with self._lock:
             if self._fault is not None:
                 verdict = self.guard.reject_faulted(f"physics error, reset required: {self._fault}")
