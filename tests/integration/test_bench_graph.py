@@ -22,6 +22,7 @@ def test_bench_graph_measures_every_figure_on_a_short_run(tiny_rect_library):
     assert 0.0 <= result["setpoint_jitter_ms_p99"] <= result["setpoint_jitter_ms_max"]
     assert result["dropped"] == sum(v for v in result["dropped_detail"].values() if v)
     assert result["goals"] and all(g["goal"] == "pair:d030" and g["steps"] > 0 for g in result["goals"])
+    assert all(g["chosen_skill"] == "" for g in result["goals"])  # only "auto" goals name a choice
     assert result["client_receive_threads_fifo"] == []  # realtime_priority 0: nothing promoted
     for name in ("sim_bridge", "classifier", "skill_executor"):
         figures = result["nodes"][name]

@@ -329,7 +329,8 @@ def run_client(duration: float, skill_id: str = "auto", discovery_timeout: float
                 raise RuntimeError(f"goal {goal_id!r} rejected")
             outcome = wait_future(in_executor(executor, handle.get_result_async), 120.0)
             goals.append({"goal": goal_id, "direction_deg": direction, "success": bool(outcome.result.success),
-                          "steps": int(outcome.result.steps), "reason": outcome.result.reason})
+                          "steps": int(outcome.result.steps), "reason": outcome.result.reason,
+                          "chosen_skill": outcome.result.chosen_skill})
             k += 1
         wall_end = time.time()
         time.sleep(1.5)  # the last messages and a fresh diagnostics message from every node
