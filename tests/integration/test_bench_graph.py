@@ -24,6 +24,9 @@ def test_bench_graph_measures_every_figure_on_a_short_run(tiny_rect_library):
     assert result["goals"] and all(g["goal"] == "pair:d030" and g["steps"] > 0 for g in result["goals"])
     assert all(g["chosen_skill"] == "" for g in result["goals"])  # only "auto" goals name a choice
     assert result["client_receive_threads_fifo"] == []  # realtime_priority 0: nothing promoted
+    assert "normal priority" in result["definitions"]["wrench_to_classification_ms"]
+    reported = result["executor_reported"]
+    assert all(reported[k] is not None for k in ("stream_rate_hz", "stream_stalls", "stream_busy_stalls")), reported
     for name in ("sim_bridge", "classifier", "skill_executor"):
         figures = result["nodes"][name]
         assert 0.0 < figures["cpu_percent"] < 200.0 and figures["rss_mb"] > 20.0, (name, figures)

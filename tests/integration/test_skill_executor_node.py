@@ -231,15 +231,16 @@ class Graph:
 
     def stall_counters(self) -> dict:
         """Evidence of a stalled machine: the bridge's physics steps skipped behind real time, and
-        the executor's command-thread wake-ups later than the stale-input limit (its process did
-        not run: measured on CI, a force-limit sample stamped 499 ms before it was taken, 0.6 ms
-        before the stop, with the bridge and the test process on time). A node that does not
-        answer gives no reading (no evidence)."""
+        the executor's command-thread wake-ups later than the stale-input limit while its process
+        hardly ran (``stream_stalls``; measured on CI: a force-limit sample stamped 499 ms before
+        it was taken, 0.6 ms before the stop, with the bridge and the test process on time).
+        ``stream_busy_stalls`` (the process ran, its own work held the thread) is the node's
+        fault and no evidence. A node that does not answer gives no reading (no evidence)."""
         found = {}
         for node, key, name in (("sim_bridge", "skipped_steps", "bridge_skipped_steps"),
                                 ("skill_executor", "stream_stalls", "executor_stalls")):
             try:
-                found[name] = self.status(node, timeout=2.0)[key]
+                found[name] = self.status(node, timeout=5.0)[key]
             except (AssertionError, TimeoutError, KeyError):
                 pass
         return found

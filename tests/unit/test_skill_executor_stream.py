@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import yaml
 
-from peghole_dmp.command_stream import STALL_S, CommandStream
+from peghole_dmp.command_stream import CommandStream
 from peghole_dmp.execution import ExecutionConfig
 from peghole_dmp.executor_params import EXECUTION_PREFIX, PARAMETERS, execution_overrides, settings_from_parameters
 
@@ -151,17 +151,26 @@ def test_wake_runs_an_urgent_tick_at_once_and_rephases():
         assert stream.shutdown(2.0)
 
 
-def test_a_starved_thread_counts_a_stall_beside_its_overruns():
-    """A wake-up later than STALL_S (the stale-input limit) is a stall; a shorter one an overrun."""
-    blocks = {3: 0.03, 6: 1.5 * STALL_S}  # tick number -> how long that tick holds the thread (s)
+def test_late_wake_ups_are_stalls_starved_or_busy_beside_the_overruns():
+    """A wake-up later than stall_s is a stall: "starved" when the process hardly ran meanwhile
+    (here the tick sleeps: nothing of the process runs), "busy" when the process ran (here the
+    tick spins: its own work held the thread); a short delay is only an overrun."""
+    stall_s = 0.1
+
+    def spin(seconds):  # CPU time of this process, not wall time
+        end = time.process_time() + seconds
+        while time.process_time() < end:
+            pass
+
+    blocks = {3: lambda: time.sleep(0.03), 6: lambda: time.sleep(1.5 * stall_s), 9: lambda: spin(1.5 * stall_s)}
     ticks = []
 
     def tick(now_ns):
         ticks.append(now_ns)
-        time.sleep(blocks.get(len(ticks), 0.0))
-        return len(ticks) < 10
+        blocks.get(len(ticks), lambda: None)()
+        return len(ticks) < 12
 
-    stream = CommandStream(0.002, tick)
+    stream = CommandStream(0.002, tick, stall_s=stall_s)
     stream.start()
     try:
         stream.activate()
@@ -169,11 +178,18 @@ def test_a_starved_thread_counts_a_stall_beside_its_overruns():
         while stream.active and time.monotonic() < deadline:
             time.sleep(0.01)
         stats = stream.stats()
-        assert len(ticks) == 10
-        assert stats["stalls"] == 1  # only the wake-up after the 150 ms block
-        assert stats["overruns"] >= 2 and stats["skipped_deadlines"] >= 14 + 74
+        assert len(ticks) == 12
+        # (>= rather than ==: a loaded machine may add a late wake-up of its own.)
+        assert stats["stalls"] >= 1, stats  # after the sleep
+        assert stats["busy_stalls"] >= 1, stats  # after the spin
+        assert stats["overruns"] >= 3 and stats["skipped_deadlines"] >= 14 + 2 * 74, stats
     finally:
         assert stream.shutdown(2.0)
+
+
+def test_a_stall_limit_within_a_period_is_refused():
+    with pytest.raises(ValueError, match="stall_s"):
+        CommandStream(0.01, lambda _now: False, stall_s=0.005)
 
 
 def test_a_failing_tick_stops_the_stream_and_is_reported():

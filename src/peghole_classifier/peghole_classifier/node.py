@@ -57,6 +57,7 @@ class ClassifierNode(Node):
         self.published = 0
         self.last_sample = time.monotonic()
         self.reload_error = ""
+        self.intake_started = False
         self.pub = self.create_publisher(Classification, "/peghole/classification", 50)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         # Deep queue (1 s at the UR driver's 500 Hz), taken on a thread of its own (see direct_intake).
@@ -113,14 +114,17 @@ class ClassifierNode(Node):
     def _publish_diagnostics(self) -> None:
         age = time.monotonic() - self.last_sample
         entry = DiagnosticStatus(name="classifier", hardware_id="peghole_classifier")
-        if self.reload_error:
+        if self.intake_started and not self.intake.alive:
+            entry.level = DiagnosticStatus.ERROR
+            entry.message = f"wrench intake ended ({self.intake.failure or 'see the log'}): not classifying"
+        elif self.reload_error:
             entry.level, entry.message = DiagnosticStatus.WARN, f"last reload failed: {self.reload_error}"
         elif age > self.params["stale_after_s"]:
             entry.level, entry.message = DiagnosticStatus.WARN, f"stale input: no wrench for {age:.1f} s"
         else:
             entry.level, entry.message = DiagnosticStatus.OK, "classifying"
         values = {"samples": self.samples, "classifications": self.published, "reloads": self.live.reloads,
-                  "intake_errors": self.intake.errors,
+                  "intake_alive": self.intake.alive, "intake_errors": self.intake.errors,
                   "skills": len(self.live.skill_ids), "input_age_s": round(age, 3), **self.live.counters}
         entry.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
         msg = DiagnosticArray()
@@ -154,6 +158,7 @@ def main(args: list[str] | None = None) -> int:
         thread = threading.Thread(target=spin, name="executor", daemon=True)
         thread.start()
         node.intake.start()
+        node.intake_started = True
         priority = node.params["realtime_priority"] if hasattr(node, "params") else 0
         if priority > 0:
             # As the bridge and the skill executor: under competing load the wrench callbacks

@@ -17,9 +17,12 @@ waits again.
 Measured per scheduled tick: the lateness of the wake-up against its deadline (the jitter), and
 the time spent in ``tick``. A wake-up later than a whole period is an overrun: the missed
 deadlines are skipped (counted), not caught up with a burst of setpoints. A wake-up later than
-:data:`STALL_S` is also counted as a stall: the thread did not run for longer than the inputs'
-stale limit, so the process was starved (a stalled machine, or work holding the interpreter),
-which diagnostics must tell apart from an ordinary overrun. No rclpy import.
+``stall_s`` (the inputs' stale limit; default :data:`STALL_S`) is also counted as a stall, of
+one of two kinds, told apart by the process's CPU time since the previous tick started:
+``stalls`` when the process hardly ran (under :data:`STARVED_CPU_FRACTION` of the gap: the
+machine did not give it a core), ``busy_stalls`` when it ran and something in it (another
+thread holding the interpreter, a long callback, a garbage collection) kept this thread waiting.
+The first is the machine's, the second the node's own. No rclpy import.
 """
 from __future__ import annotations
 
@@ -34,6 +37,8 @@ import numpy as np
 
 #: A wake-up later than this (s) is a stall of the thread, not jitter: the nodes' stale-input limit.
 STALL_S = 0.1
+#: A stall during which the process used less CPU time than this fraction of the gap was starved.
+STARVED_CPU_FRACTION = 0.25
 
 __all__ = ["CommandStream", "RollingStats", "apply_realtime_priority"]
 
@@ -79,13 +84,19 @@ class CommandStream:
         Called with the traceback when ``tick`` raises (the stream then goes idle).
     window : int
         Samples kept for the jitter and tick-time percentiles.
+    stall_s : float
+        A scheduled wake-up later than this (s) is a stall (see the module docstring).
     """
 
     def __init__(self, period_s: float, tick: Callable[[int], bool], on_error: Callable[[str], None] | None = None,
                  window: int = 5000, name: str = "command-stream", wait: Callable[[float], bool] | None = None,
-                 on_idle: Callable[[], None] | None = None, idle_period_s: float = 0.05):
+                 on_idle: Callable[[], None] | None = None, idle_period_s: float = 0.05,
+                 stall_s: float = STALL_S):
         if not period_s > 0.0:
             raise ValueError(f"period_s must be positive, got {period_s!r}")
+        if not stall_s > period_s:
+            raise ValueError(f"stall_s must be longer than the period {period_s!r}, got {stall_s!r}")
+        self.stall_ns = int(round(stall_s * 1e9))
         self.period_ns = int(round(period_s * 1e9))
         self._tick = tick
         self._on_error = on_error
@@ -105,6 +116,7 @@ class CommandStream:
         self.overruns = 0
         self.skipped = 0
         self.stalls = 0
+        self.busy_stalls = 0
         self.runs = 0
 
     # ------------------------------------------------------------------ control
@@ -152,7 +164,8 @@ class CommandStream:
         j, k = self.jitter_us, self.tick_us
         return {
             "active": self._active, "ticks": self.ticks, "urgent_ticks": self.urgent_ticks,
-            "overruns": self.overruns, "skipped_deadlines": self.skipped, "stalls": self.stalls, "runs": self.runs,
+            "overruns": self.overruns, "skipped_deadlines": self.skipped, "stalls": self.stalls,
+            "busy_stalls": self.busy_stalls, "runs": self.runs,
             "rate_hz": round(rate, 2),
             "jitter_ms_p50": round(j.percentile(50) * 1e-3, 4), "jitter_ms_p99": round(j.percentile(99) * 1e-3, 4),
             "jitter_ms_max": round(j.max * 1e-3, 4),
@@ -171,8 +184,9 @@ class CommandStream:
 
     def _loop(self) -> None:
         period = self.period_ns
-        stall_ns = int(STALL_S * 1e9)
+        stall_ns = self.stall_ns
         clock = time.monotonic_ns
+        cpu_clock = time.process_time_ns  # the whole process: every thread's CPU time
         while True:
             with self._cond:
                 while not self._active and not self._shutdown:
@@ -187,6 +201,7 @@ class CommandStream:
                     return
                 generation = self.runs
             deadline = clock()  # the first tick of a run: at once
+            last_start, last_cpu = deadline, cpu_clock()  # the previous tick's start: on time then
             self._tick_times.clear()
             while self._active and not self._shutdown:
                 now = clock()
@@ -215,8 +230,12 @@ class CommandStream:
                         self.overruns += 1
                         self.skipped += int(missed)
                         if late > stall_ns:
-                            self.stalls += 1
+                            if cpu_clock() - last_cpu < STARVED_CPU_FRACTION * (now - last_start):
+                                self.stalls += 1  # the process hardly ran: no core for it
+                            else:
+                                self.busy_stalls += 1  # it ran: its own work held this thread
                         deadline += missed * period
+                last_start, last_cpu = now, cpu_clock()
                 try:
                     keep = self._tick(now)
                 except Exception:  # noqa: BLE001 - report, stop streaming; the owner decides

@@ -263,8 +263,11 @@ class SkillExecutorNode(Node):
         self.inputs = _Inputs(self)
         self.create_subscription(Classification, p["classification_topic"], self._on_classification, 50)
         self._events = self.create_guard_condition(self._on_run_event)
+        # A command-thread wake-up later than the stale-input limit is a stall (see CommandStream).
         self.stream = CommandStream(self.settings.config.command_period, self._tick, self._on_stream_error,
-                                    wait=self.inputs.wait, on_idle=self.inputs.drain)
+                                    wait=self.inputs.wait, on_idle=self.inputs.drain,
+                                    stall_s=max(min(limits.wrench_timeout, limits.joint_state_timeout),
+                                                5.0 * self.settings.config.command_period))
         self.action_server = ActionServer(self, ExecuteSkill, ACTION_NAME, execute_callback=self._execute,
                                           goal_callback=self._on_goal, cancel_callback=self._on_cancel)
         self.add_on_set_parameters_callback(self._on_set_parameters)

@@ -281,7 +281,6 @@ def run_client(duration: float, skill_id: str = "auto", discovery_timeout: float
     action = ActionClient(node, ExecuteSkill, "/peghole/execute_skill")
     executor = SingleThreadedExecutor()
     executor.add_node(node)
-    stop = threading.Event()
 
     def spin():
         try:
@@ -339,7 +338,6 @@ def run_client(duration: float, skill_id: str = "auto", discovery_timeout: float
             cls = list(classifications)
             cmd = list(commands)
     finally:
-        stop.set()
         command_intake.stop(2.0)
         rclpy.try_shutdown()
         spinner.join(5.0)
@@ -395,7 +393,8 @@ def run_client(duration: float, skill_id: str = "auto", discovery_timeout: float
         "dropped_detail": detail,
         "executor_reported": {k: executor_diag.get(k) for k in (
             "stream_rate_hz", "stream_jitter_ms_p99", "stream_jitter_ms_max", "stream_tick_ms_p99",
-            "stream_overruns", "stream_skipped_deadlines", "stream_urgent_ticks")},
+            "stream_overruns", "stream_skipped_deadlines", "stream_stalls", "stream_busy_stalls",
+            "stream_urgent_ticks")},
         "bridge_overruns": delta("sim_bridge", "overruns"),
         "goals": goals,
         "insertions": f"{sum(g['success'] for g in goals)}/{len(goals)}",
@@ -405,8 +404,9 @@ def run_client(duration: float, skill_id: str = "auto", discovery_timeout: float
         "definitions": {
             "wrench_to_classification_ms": "middleware receive time of a Classification at this client minus its "
                                            "header.stamp (stamp of the newest wrench sample in the scored window); "
-                                           "the client's receive threads (client_receive_threads_fifo) run at the "
-                                           "nodes' SCHED_FIFO priority, as a real-time consumer's would",
+                                           + ("the client's receive threads (client_receive_threads_fifo) run at the "
+                                              "nodes' SCHED_FIFO priority, as a real-time consumer's would"
+                                              if receive_threads else "the client's threads run at normal priority"),
             "setpoint_hz": "1 / mean interval between consecutive command source timestamps inside goals",
             "setpoint_jitter_ms": "|interval - 2 ms| between consecutive command source timestamps inside goals",
             "dropped": "setpoints the executor published that the bridge did not accept (counters, exact: the "

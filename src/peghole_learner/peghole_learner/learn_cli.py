@@ -140,17 +140,22 @@ def _learn_on_graph(spec, say, goal_timeout_s: float, realtime_priority: int = 1
         procs.append(learner)
         say(f"node graph up (domain {lease.domain_id}, logs {log_dir}); learning in real time ...")
         seen = 0
+
+        def echo_progress() -> int:
+            lines = [ln for ln in learner.log_text().splitlines()
+                     if "iteration " in ln or "done:" in ln or "Algorithm 1" in ln]
+            for line in lines[seen:]:
+                say("  " + line.split("]: ", 1)[-1])
+            return len(lines)
+
         while learner.alive():
             for other in procs[:-1]:
                 if not other.alive():
                     raise RuntimeError(f"{other.name} died; its log:\n{other.log_text()[-3000:]}")
-            text = learner.log_text()
-            lines = [ln for ln in text.splitlines() if "iteration " in ln or "done:" in ln or "Algorithm 1" in ln]
-            for line in lines[seen:]:
-                say("  " + line.split("]: ", 1)[-1])
-            seen = len(lines)
+            seen = echo_progress()
             time.sleep(1.0)
         code = learner.popen.wait()
+        seen = echo_progress()  # what it logged after the last look (its last iteration, "done")
         run_json = Path(spec.out) / "run.json"
         if code != 0 or not run_json.exists():
             raise RuntimeError(f"the learner node exited with {code}; its log:\n{learner.log_text()[-4000:]}")

@@ -13,7 +13,9 @@ peghole_sim_bridge sim_bridge ...`` on a full ROS 2 install). Topics and service
 
 Threads: the physics runs at the cell's step (1 kHz) in real time on a dedicated thread that
 sleeps to absolute deadlines (an rclpy timer drops ticks at these rates) and publishes the
-high-rate topics itself; a SingleThreadedExecutor on its own thread serves callbacks; a camera
+high-rate topics itself; the 500 Hz joint commands are taken on a thread of their own
+(:class:`~peghole_dmp.direct_intake.DirectIntake`: an executor callback per command cost about a
+quarter of a core); a SingleThreadedExecutor on its own thread serves the other callbacks; a camera
 thread hands state snapshots to a render process (MuJoCo's renderer holds the GIL for a whole
 frame) so that rendering never delays a physics step. One
 lock serialises everything that touches the cell or the setpoint logic.
@@ -262,7 +264,8 @@ class SimBridgeNode(Node):
     def stop(self, timeout: float = 5.0) -> None:
         """Stop and join the worker threads (before the node is destroyed)."""
         self._stop.set()
-        self.command_intake.stop()
+        if not self.command_intake.stop(timeout):
+            self.get_logger().error(f"thread {self.command_intake.name} did not stop within {timeout} s")
         with self._snapshot_ready:
             self._snapshot_ready.notify_all()
         for t in self._threads:
@@ -557,6 +560,7 @@ class SimBridgeNode(Node):
                 trajectories_completed=self.arbiter.counters.trajectories_completed,
                 trajectories_preempted=self.arbiter.counters.trajectories_preempted,
                 max_lag_ms=round(self._max_lag_ns * 1e-6, 3),
+                command_intake_alive=self.command_intake.alive, command_intake_errors=self.command_intake.errors,
                 # Ground truth a simulator can give (a fixture would measure it on a real cell):
                 max_penetration_mm=round(self.cell.max_penetration_m * 1e3, 4),
                 insertion_depth_mm=round(self.cell.insertion_depth_m() * 1e3, 3),
@@ -570,6 +574,9 @@ class SimBridgeNode(Node):
         entry = DiagnosticStatus(name="sim_bridge: cell", hardware_id="mujoco_ur3")
         if status["fault"]:
             entry.level, entry.message = DiagnosticStatus.ERROR, f"physics error: {status['fault']}"
+        elif self._threads and not self.command_intake.alive and not self._stop.is_set():
+            entry.level = DiagnosticStatus.ERROR
+            entry.message = f"joint command intake ended ({self.command_intake.failure or 'see the log'}): holding"
         elif status["mode"] == "hold" and status["watchdog_trips"]:
             entry.level, entry.message = DiagnosticStatus.WARN, "holding (command stream stopped or trajectory done)"
         else:
