@@ -182,7 +182,8 @@ def test_late_wake_ups_are_stalls_starved_or_busy_beside_the_overruns():
         # (>= rather than ==: a loaded machine may add a late wake-up of its own.)
         assert stats["stalls"] >= 1, stats  # after the sleep
         assert stats["busy_stalls"] >= 1, stats  # after the spin
-        assert stats["overruns"] >= 3 and stats["skipped_deadlines"] >= 14 + 2 * 74, stats
+        # Each block skips about its length in periods (14 + 74 + 74; a period less at each edge).
+        assert stats["overruns"] >= 3 and stats["skipped_deadlines"] >= 14 + 2 * 74 - 3, stats
     finally:
         assert stream.shutdown(2.0)
 
