@@ -91,8 +91,9 @@ def run_unless_stalled(scenario: Callable[[int], Any], *, attempts: int = 3, sta
     (the nodes' stale-input limit is 0.1 s), or a change of a value ``counters()`` returns both
     before and after the attempt (the sim bridge's ``skipped_steps``: physics that fell behind
     real time; the skill executor's ``stream_stalls``: its command thread woke more than 0.1 s
-    late while its process hardly ran); counters that cannot be read are no evidence. A failure with no stall is raised
-    at once, as is the last attempt's whatever happened (with the earlier failures as notes).
+    late while its process hardly ran); counters that cannot be read are no evidence. A failure
+    with no stall is raised at once, as is the last attempt's whatever happened (with the
+    earlier failures as notes).
     """
     earlier: list[str] = []
     for attempt in range(1, attempts + 1):

@@ -9,7 +9,6 @@ its health on /diagnostics (samples, classifications, skipped inputs by reason, 
 """
 from __future__ import annotations
 
-import os
 import signal
 import threading
 import time
@@ -25,6 +24,7 @@ from std_srvs.srv import Trigger
 
 from peghole_classifier.live import LiveClassifier
 from peghole_classifier.online_scorer import ScorerConfig
+from peghole_dmp.command_stream import apply_realtime_priority
 from peghole_dmp.direct_intake import DirectIntake
 from peghole_interfaces.msg import Classification
 
@@ -57,7 +57,6 @@ class ClassifierNode(Node):
         self.published = 0
         self.last_sample = time.monotonic()
         self.reload_error = ""
-        self.intake_started = False
         self.pub = self.create_publisher(Classification, "/peghole/classification", 50)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         # Deep queue (1 s at the UR driver's 500 Hz), taken on a thread of its own (see direct_intake).
@@ -114,7 +113,7 @@ class ClassifierNode(Node):
     def _publish_diagnostics(self) -> None:
         age = time.monotonic() - self.last_sample
         entry = DiagnosticStatus(name="classifier", hardware_id="peghole_classifier")
-        if self.intake_started and not self.intake.alive:
+        if self.intake.failed:
             entry.level = DiagnosticStatus.ERROR
             entry.message = f"wrench intake ended ({self.intake.failure or 'see the log'}): not classifying"
         elif self.reload_error:
@@ -158,19 +157,19 @@ def main(args: list[str] | None = None) -> int:
         thread = threading.Thread(target=spin, name="executor", daemon=True)
         thread.start()
         node.intake.start()
-        node.intake_started = True
         priority = node.params["realtime_priority"] if hasattr(node, "params") else 0
         if priority > 0:
             # As the bridge and the skill executor: under competing load the wrench callbacks
             # otherwise queue behind other processes (measured: p99 wrench-to-classification
             # 134 ms on this shared 2-core machine with normal scheduling).
             try:
-                for tid in os.listdir("/proc/self/task"):
-                    os.sched_setscheduler(int(tid), os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0),
-                                          os.sched_param(priority))
+                why_not = apply_realtime_priority(priority)
+            except ValueError as exc:  # outside 1-99
+                why_not = f"SCHED_FIFO not applied ({exc}); normal scheduling"
+            if why_not:
+                node.get_logger().warning(why_not)
+            else:
                 node.get_logger().info(f"threads run under SCHED_FIFO priority {priority}")
-            except (OSError, ValueError) as exc:
-                node.get_logger().warning(f"SCHED_FIFO not applied ({exc}); normal scheduling")
         while not stop.wait(0.2):
             pass
     except Exception as exc:

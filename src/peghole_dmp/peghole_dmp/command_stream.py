@@ -256,12 +256,14 @@ class CommandStream:
                             deadline = clock()
 
 
-def apply_realtime_priority(priority: int) -> str:
-    """Put every thread of this process under SCHED_FIFO at ``priority`` (1-99).
+def apply_realtime_priority(priority: int, name_prefix: str = "") -> str:
+    """Put every thread of this process (whose name starts with ``name_prefix``) under
+    SCHED_FIFO at ``priority`` (1-99).
 
-    The same as ``peghole_sim_bridge.ros_processes.apply_realtime_priority`` (this package must
-    not depend on the bridge): children revert to normal scheduling (SCHED_RESET_ON_FORK),
-    threads created later inherit the policy. Needs CAP_SYS_NICE.
+    As on a real robot PC running the UR driver, this keeps control and publishing deadlines
+    under competing load. Children revert to normal scheduling (SCHED_RESET_ON_FORK); threads
+    created later inherit the policy from their creator. Needs CAP_SYS_NICE; the kernel's RT
+    throttling (sched_rt_runtime_us) still leaves the rest of the machine 5 % of every second.
 
     Returns
     -------
@@ -275,9 +277,17 @@ def apply_realtime_priority(priority: int) -> str:
     try:
         for tid in os.listdir("/proc/self/task"):
             try:
+                if name_prefix and not thread_name(int(tid)).startswith(name_prefix):
+                    continue
                 os.sched_setscheduler(int(tid), policy, param)
-            except ProcessLookupError:
+            except (ProcessLookupError, FileNotFoundError):
                 pass  # the thread ended meanwhile
     except (PermissionError, OSError) as exc:
         return f"SCHED_FIFO not permitted ({exc}); running with normal scheduling"
     return ""
+
+
+def thread_name(tid: int) -> str:
+    """The kernel's name of a thread of this process (e.g. Fast DDS's ``dds.shm.7000``)."""
+    with open(f"/proc/self/task/{tid}/comm") as f:
+        return f.read().strip()

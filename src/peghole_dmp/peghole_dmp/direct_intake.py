@@ -98,6 +98,11 @@ class DirectIntake:
         """The thread runs (for diagnostics: a dead intake means no input, not a silent sensor)."""
         return self._thread.is_alive()
 
+    @property
+    def failed(self) -> bool:
+        """Started, then ended other than by :meth:`stop` (see ``failure``)."""
+        return self._thread.ident is not None and not self._thread.is_alive() and not self._stop.is_set()
+
     def start(self) -> None:
         self._thread.start()
 

@@ -202,17 +202,19 @@ def bench_graph(library: str | Path, duration: float = 30.0, skill_id: str = "au
 
 # ---------------------------------------------------------------------------- the client
 def _prioritise_middleware_threads(priority: int) -> list[str]:
-    """SCHED_FIFO ``priority`` for this process's Fast DDS threads (names ``dds.*``); their names."""
-    done = []
+    """SCHED_FIFO ``priority`` for this process's Fast DDS threads (names ``dds.*``); their names
+    ([] without CAP_SYS_NICE: measured at normal priority)."""
+    from peghole_dmp.command_stream import apply_realtime_priority, thread_name
+
+    if apply_realtime_priority(priority, name_prefix="dds."):
+        return []
+    names = []
     for tid in os.listdir("/proc/self/task"):
         try:
-            name = Path(f"/proc/self/task/{tid}/comm").read_text().strip()
-            if name.startswith("dds."):
-                os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(priority))
-                done.append(name)
-        except (OSError, ValueError):
-            continue  # ended meanwhile, or no CAP_SYS_NICE: measured at normal priority
-    return sorted(done)
+            names.append(thread_name(int(tid)))
+        except OSError:
+            continue  # ended meanwhile
+    return sorted(n for n in names if n.startswith("dds."))
 
 
 def _diag_values(msg, prefix: str) -> dict | None:

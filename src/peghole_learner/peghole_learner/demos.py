@@ -461,6 +461,15 @@ def _missing_messages(stats) -> int | None:
     return int(round(span_s * stats.expected_rate_hz)) + 1 - stats.count
 
 
+_INDEX_TOPIC_KEYS = ("type", "count", "rate_hz", "header_rate_hz", "period_rate_hz", "gap_s", "stream_rate_hz")
+
+
+def _topic_entry(stats) -> dict:
+    """A topic's figures in the demos index: the bag report's, and the messages missing."""
+    figures = stats.as_dict()
+    return {**{k: figures[k] for k in _INDEX_TOPIC_KEYS}, "missing": _missing_messages(stats)}
+
+
 def _index_entry(demo_id: str, index: int, direction: float, seed: int, episode, bag: DemoBag,
                  demo: Demonstration, bridge_skipped_steps: int | None) -> dict:
     return {
@@ -473,14 +482,7 @@ def _index_entry(demo_id: str, index: int, direction: float, seed: int, episode,
                    for s in demo.phase_spans],
         "segments": {k: {"start_s": round(float(v.t[0]), 4), "end_s": round(float(v.t[-1]), 4), "samples_50hz": len(v.t)}
                      for k, v in demo.segments.items()},
-        "topics": {topic: {"type": s.msgtype, "count": s.count,
-                           "rate_hz": None if math.isnan(s.rate_hz) else round(s.rate_hz, 2),
-                           "header_rate_hz": None if math.isnan(s.header_rate_hz) else round(s.header_rate_hz, 2),
-                           "period_rate_hz": None if math.isnan(s.period_rate_hz) else round(s.period_rate_hz, 2),
-                           "gap_s": None if math.isnan(s.gap_s) else round(s.gap_s, 4),
-                           "stream_rate_hz": None if math.isnan(s.stream_rate_hz) else round(s.stream_rate_hz, 2),
-                           "missing": _missing_messages(s)}
-                   for topic, s in bag.report.topics.items()},
+        "topics": {topic: _topic_entry(s) for topic, s in bag.report.topics.items()},
         # Physics steps (1 kHz) the bridge skipped to stay in real time during the demo
         # (from /diagnostics, +-0.5 s): each costs half a 500 Hz message the recorder never saw.
         "bridge_skipped_steps": bridge_skipped_steps,

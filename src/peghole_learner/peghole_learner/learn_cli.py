@@ -141,7 +141,8 @@ def _learn_on_graph(spec, say, goal_timeout_s: float, realtime_priority: int = 1
         say(f"node graph up (domain {lease.domain_id}, logs {log_dir}); learning in real time ...")
         seen = 0
 
-        def echo_progress() -> int:
+        def echo_progress(seen: int) -> int:
+            """Say the learner's progress lines after the first ``seen``; how many there are now."""
             lines = [ln for ln in learner.log_text().splitlines()
                      if "iteration " in ln or "done:" in ln or "Algorithm 1" in ln]
             for line in lines[seen:]:
@@ -152,10 +153,10 @@ def _learn_on_graph(spec, say, goal_timeout_s: float, realtime_priority: int = 1
             for other in procs[:-1]:
                 if not other.alive():
                     raise RuntimeError(f"{other.name} died; its log:\n{other.log_text()[-3000:]}")
-            seen = echo_progress()
+            seen = echo_progress(seen)
             time.sleep(1.0)
         code = learner.popen.wait()
-        seen = echo_progress()  # what it logged after the last look (its last iteration, "done")
+        echo_progress(seen)  # what it logged after the last look (its last iteration, "done")
         run_json = Path(spec.out) / "run.json"
         if code != 0 or not run_json.exists():
             raise RuntimeError(f"the learner node exited with {code}; its log:\n{learner.log_text()[-4000:]}")

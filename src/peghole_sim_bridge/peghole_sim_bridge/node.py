@@ -574,7 +574,7 @@ class SimBridgeNode(Node):
         entry = DiagnosticStatus(name="sim_bridge: cell", hardware_id="mujoco_ur3")
         if status["fault"]:
             entry.level, entry.message = DiagnosticStatus.ERROR, f"physics error: {status['fault']}"
-        elif self._threads and not self.command_intake.alive and not self._stop.is_set():
+        elif self.command_intake.failed:
             entry.level = DiagnosticStatus.ERROR
             entry.message = f"joint command intake ended ({self.command_intake.failure or 'see the log'}): holding"
         elif status["mode"] == "hold" and status["watchdog_trips"]:

@@ -25,6 +25,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
+# One implementation for every node (peghole_dmp imports nothing heavy; the bridge depends on it).
+from peghole_dmp.command_stream import apply_realtime_priority  # noqa: F401 - re-exported
+
 #: The repository (where config/ lives) when running from a source checkout.
 REPO_ROOT = Path(__file__).resolve().parents[3]
 VENV_BIN = Path(sys.executable).parent
@@ -336,31 +339,4 @@ def clean_fastdds_shm(timeout_s: float = 20.0) -> str:
     removed = remove_unmapped_port_segments()
     return report + (f"removed {len(removed)} unmapped port segment files\n" if removed else "")
 
-
-def apply_realtime_priority(priority: int) -> str:
-    """Put every thread of this process under SCHED_FIFO at ``priority`` (1-99).
-
-    As on a real robot PC running the UR driver, this keeps control and publishing deadlines
-    under competing load. Children revert to normal scheduling (SCHED_RESET_ON_FORK); threads
-    created later inherit the policy from their creator. Needs CAP_SYS_NICE; the kernel's RT
-    throttling (sched_rt_runtime_us) still leaves the rest of the machine 5 % of every second.
-
-    Returns
-    -------
-    str
-        "" on success, else why it could not be applied (the process keeps normal scheduling).
-    """
-    if not 1 <= int(priority) <= 99:
-        raise ValueError(f"realtime priority must be within 1-99, got {priority!r}")
-    policy = os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0)
-    param = os.sched_param(int(priority))
-    try:
-        for tid in os.listdir("/proc/self/task"):
-            try:
-                os.sched_setscheduler(int(tid), policy, param)
-            except ProcessLookupError:
-                pass  # the thread ended meanwhile
-    except (PermissionError, OSError) as exc:
-        return f"SCHED_FIFO not permitted ({exc}); running with normal scheduling"
-    return ""
 
