@@ -27,6 +27,27 @@ def test_sim_profile_runs_both_nodes_and_stops_them_cleanly(tmp_path):
     assert "classifying 2 skills" in text
 
 
+def test_realtime_priority_reaches_every_node(tmp_path):
+    """Each node applies the priority or says why it may not (no CAP_SYS_NICE): never silent."""
+    out = io.StringIO()
+    summary = graph_up("sim", str(_library(tmp_path / "lib")), duration=6.0, out=out, realtime_priority=7)
+    assert summary["ok"] and summary["realtime_priority"] == 7
+    lines = out.getvalue().splitlines()
+    for name in ("sim_bridge", "classifier"):
+        own = [line for line in lines if line.startswith(f"[{name:<12}]")]
+        assert any("SCHED_FIFO priority 7" in line or "SCHED_FIFO not" in line for line in own), (name, own)
+
+
+def test_impossible_priority_is_refused_before_anything_starts(tmp_path):
+    for bad in (-1, 100, 2.5, True):
+        try:
+            graph_up("sim", str(_library(tmp_path / "lib")), duration=1.0, out=io.StringIO(), realtime_priority=bad)
+        except ValueError as exc:
+            assert "realtime_priority" in str(exc)
+        else:
+            raise AssertionError(f"realtime_priority={bad!r} accepted")
+
+
 def test_a_dying_node_stops_the_graph_and_is_named(tmp_path):
     lib = _library(tmp_path / "lib")
     (lib / "hmm_library.json").write_text("{ corrupt")

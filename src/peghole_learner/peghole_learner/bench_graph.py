@@ -373,14 +373,18 @@ def run_client(duration: float, skill_id: str = "auto", discovery_timeout: float
         span = None
     seqs = sorted(c[2] for c in cmd if c[2] is not None)
     client_missed = int(sum(max(0, b - a - 1) for a, b in zip(seqs, seqs[1:]))) if seqs else 0
+    # Samples the bridge never published (its physics fell behind and skipped steps) are the
+    # bridge's real-time miss (bridge_overruns), not messages lost on the way to the classifier.
+    never_published = delta("sim_bridge", "skipped_wrench_samples") or 0
     detail = {
         "setpoints_not_accepted_by_bridge": None if published is None or accepted is None
         else max(0, published - accepted),
         "bridge_rejected_setpoints": rejected,
         # The bridge publishes the wrench at 500 Hz: the classifier's sample count against 500 Hz
-        # over the interval between its two diagnostics messages (+-2 in flight at the ends).
+        # over the interval between its two diagnostics messages (+-2 in flight at the ends),
+        # less the samples the bridge skipped meanwhile.
         "wrench_samples_missed_by_classifier": None if span is None or samples is None
-        else max(0, int(round(500.0 * span)) - samples - 2),
+        else max(0, int(round(500.0 * span)) - never_published - samples - 2),
         "setpoints_missed_by_this_client": client_missed,
     }
     executor_diag = after.get("skill_executor", {})
@@ -398,6 +402,7 @@ def run_client(duration: float, skill_id: str = "auto", discovery_timeout: float
             "stream_overruns", "stream_skipped_deadlines", "stream_stalls", "stream_busy_stalls",
             "stream_urgent_ticks")},
         "bridge_overruns": delta("sim_bridge", "overruns"),
+        "bridge_skipped_wrench_samples": never_published,
         "goals": goals,
         "insertions": f"{sum(g['success'] for g in goals)}/{len(goals)}",
         "duration_s": round(wall_end - wall_start, 2),
@@ -413,7 +418,8 @@ def run_client(duration: float, skill_id: str = "auto", discovery_timeout: float
             "setpoint_jitter_ms": "|interval - 2 ms| between consecutive command source timestamps inside goals",
             "dropped": "setpoints the executor published that the bridge did not accept (counters, exact: the "
                        "stream is silent before and after) + wrench samples the classifier did not take (its "
-                       "sample counter against 500 Hz between two of its diagnostics stamps, +-2) + setpoints "
+                       "sample counter against 500 Hz between two of its diagnostics stamps, +-2, less the samples the "
+                       "bridge skipped publishing in a physics overrun: bridge_skipped_wrench_samples) + setpoints "
                        "this client missed (publication sequence gaps)",
         },
     }

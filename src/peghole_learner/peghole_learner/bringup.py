@@ -11,7 +11,9 @@ Profiles (parameter files from config/):
 
 Every node's output is printed with its name as prefix. Ctrl-C (or SIGTERM) stops every node by
 PID (SIGINT, then SIGTERM, then SIGKILL); if one node dies the others are stopped too and the
-command exits non-zero naming it. The equivalent on a full ROS 2 install::
+command exits non-zero naming it. ``realtime_priority`` (1-99) runs every node's threads under
+SCHED_FIFO, as the UR driver's recommended real-time setup does (needs CAP_SYS_NICE; a node that
+may not logs why and runs at normal priority). The equivalent on a full ROS 2 install::
 
     ros2 run peghole_sim_bridge sim_bridge --ros-args --params-file config/sim_bridge.yaml
     ros2 run peghole_classifier classifier --ros-args --params-file config/classifier.yaml -p library:=LIB
@@ -54,12 +56,17 @@ def _follow(name: str, path: Path, stop: threading.Event, out) -> None:
         time.sleep(0.1)
 
 
-def graph_up(profile: str, library: str | None = None, duration: float | None = None, out=sys.stdout) -> dict:
+def graph_up(profile: str, library: str | None = None, duration: float | None = None, out=sys.stdout,
+             realtime_priority: int = 0) -> dict:
     """Run the graph of ``profile`` until Ctrl-C, a node dies, or ``duration`` seconds pass."""
     from peghole_sim_bridge.ros_processes import clean_fastdds_shm, lease_domain_id, start_node
 
     if profile not in PROFILES:
         raise ValueError(f"unknown profile {profile!r}; choose from {', '.join(PROFILES)}")
+    if isinstance(realtime_priority, bool) or not isinstance(realtime_priority, int) \
+            or not 0 <= realtime_priority <= 99:
+        raise ValueError(f"realtime_priority must be an int within 0-99 (0: normal scheduling), "
+                         f"got {realtime_priority!r}")
     if library is not None and not Path(library).is_dir():
         raise FileNotFoundError(f"library not found: {library}")
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
@@ -83,8 +90,10 @@ def graph_up(profile: str, library: str | None = None, duration: float | None = 
             if exe == "skill_executor" and (library is None or not (Path(library) / "library.json").exists()):
                 out.write(f"[{name:<12}] not started: give --library LIB (a skill library) to execute skills\n")
                 continue
-            extra = {"library": str(Path(library).resolve())} if exe in ("classifier", "skill_executor") else None
-            node = start_node(name, exe, domain, log_dir, params_file=params, parameters=extra,
+            extra = {"library": str(Path(library).resolve())} if exe in ("classifier", "skill_executor") else {}
+            if realtime_priority:
+                extra["realtime_priority"] = realtime_priority
+            node = start_node(name, exe, domain, log_dir, params_file=params, parameters=extra or None,
                               max_lifetime_s=7 * 24 * 3600.0)
             nodes.append(node)
             t = threading.Thread(target=_follow, args=(name, node.log_path, stop_logs, out), daemon=True)
@@ -113,7 +122,8 @@ def graph_up(profile: str, library: str | None = None, duration: float | None = 
         if lease is not None:
             lease.release()
             clean_fastdds_shm()
-    summary = {"profile": profile, "ros_domain_id": domain, "nodes": [n.name for n in nodes],
+    summary = {"profile": profile, "ros_domain_id": domain, "realtime_priority": realtime_priority,
+               "nodes": [n.name for n in nodes],
                "exit_codes": codes, "died": died, "logs": str(log_dir), "ok": died is None}
     out.write(f"graph down: {', '.join(f'{k} exit {v}' for k, v in codes.items())}"
               + (f"; {died} died first" if died else "") + "\n")

@@ -159,6 +159,9 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--profile", choices=["sim", "real"], default="sim")
     up.add_argument("--library", default=None, help="skill or HMM library for the classifier node")
     up.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: run until Ctrl-C)")
+    up.add_argument("--realtime-priority", type=int, default=0, metavar="P",
+                    help="SCHED_FIFO priority 1-99 for every node's threads, as on a real-time robot PC "
+                    "(needs CAP_SYS_NICE; default 0: normal scheduling)")
     _add_json(up)
     up.set_defaults(func=commands.graph_up)
 

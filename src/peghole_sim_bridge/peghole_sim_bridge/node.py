@@ -188,7 +188,10 @@ class SimBridgeNode(Node):
         self._fault: str | None = None
         self._rebase = threading.Event()
         self._stop = threading.Event()
-        self._counters = {"physics_steps": 0, "overruns": 0, "skipped_steps": 0, "physics_errors": 0,
+        # skipped_wrench_samples: wrench samples never published because their steps were
+        # skipped (a consumer's sample count against the nominal rate must not count them).
+        self._counters = {"physics_steps": 0, "overruns": 0, "skipped_steps": 0, "skipped_wrench_samples": 0,
+                          "physics_errors": 0,
                           "cell_rejections": 0, "trajectories_rejected": 0, "resets": 0,
                           "images": 0, "camera_errors": 0, "publish_errors": 0}
         self._max_lag_ns = 0
@@ -302,6 +305,8 @@ class SimBridgeNode(Node):
             elif lag > max_lag_ns:
                 self._counters["overruns"] += 1
                 self._counters["skipped_steps"] += lag // period_ns
+                self._counters["skipped_wrench_samples"] += int(
+                    lag * 1e-9 * float(self.params["wrench_rate_hz"]))
                 self._max_lag_ns = max(self._max_lag_ns, lag)
                 emit, suppressed = self._throttle.allow("overrun", time.monotonic())
                 if emit:
