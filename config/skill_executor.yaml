@@ -41,7 +41,10 @@ skill_executor:
     # Goal "auto": press on the plate dwell_s after first contact, then take the newest
     # classification stamped at least dwell_s after the contact (best hole_search skill with an
     # insertion partner); none within classification_timeout_s more: stop ("no_classification").
-    dwell_s: 0.3                      # contact time before a classification counts (s)
+    # 1.8 s = the settle (0.4) + the whole probe (ramps 2 x 0.2, revolution 1.0): the reaction
+    # that tells the direction (measured in process, 40 starts, W 50: decided 1.5 s after contact
+    # 0.875 right, 1.7 s 0.95, 1.8 s 0.975).
+    dwell_s: 1.8                      # contact time before a classification counts (s)
     classification_timeout_s: 3.0     # then wait at most this long for one (s)
     # A hole search or an insertion running longer than this is stopped ("timeout").
     max_stage_time_s: 25.0
@@ -74,6 +77,9 @@ skill_executor:
       deep_push_force: 8.0                # in the hole: push floor (N)
       insertion_overrun_steps: 250        # samples allowed past the DMP horizon to reach the bottom
       contact_settle: 0.4                 # hole search: press the peg flat this long after contact (s)
+      contact_probe_deg: 1.5              # hole search: then wobble it once around a cone this wide (deg)
+      contact_probe_period: 1.0           # ... in this long (s)
+      contact_probe_ramp: 0.2             # ramped in and out over this long (s)
       rim_yaw_stiffness: 2.0              # insertion: yaw held while sliding over the rim (N m/rad)
       rim_rock_deg: 3.5                   # insertion: rock the stuck upright peg +- this about its axis (deg)
       deep_upright_first_deg: 2.0         # in the hole: push lightly while more than this off vertical (deg)

@@ -297,6 +297,57 @@ def test_contact_settle_presses_the_peg_flat_before_the_dmp_starts(cell, tilt_dm
     assert _tilt_deg(log.tcp_quaternion[0]) < 0.005
 
 
+def test_contact_probe_wobbles_the_pressed_peg_once_before_the_dmp_starts(cell, tilt_dmp):
+    from dataclasses import replace
+
+    from peghole_dmp.probe import probe_duration
+
+    config = replace(ExecutionConfig(), contact_settle=0.3, contact_probe_deg=1.5)
+    tilts = []
+
+    def watch(t, q, wrench, q_command, qd_command):
+        from peghole_dmp.kinematics import flange_transform
+
+        z = (flange_transform(q_command) @ cell.tcp_transform)[:3, 2]
+        tilts.append((t, np.degrees(np.arctan2(z[1], z[0])), np.degrees(np.arccos(np.clip(-z[2], -1, 1)))))
+
+    executor, result = _search(cell, tilt_dmp, config=config, on_tick=watch)
+    assert result.success, result.reason
+    log = result.log
+    probe = probe_duration(config.contact_probe_period, config.contact_probe_ramp)
+    assert executor.contact_probe_s == pytest.approx(probe)
+    # The DMP starts a settle and a whole probe after the first contact ...
+    assert log.time[0] - executor.contact_time == pytest.approx(0.3 + probe, abs=0.003)
+    # ... the commanded tilt stays near the cone through the revolution (below it where the
+    # plate pushes back: the probe yields to the contact moment, as the search does) and turns
+    # all the way round ...
+    t0 = executor.contact_time + 0.3 + config.contact_probe_ramp
+    during = np.array([(az, tilt) for t, az, tilt in tilts if t0 + 0.05 < t < t0 + config.contact_probe_period - 0.05])
+    assert 0.3 < during[:, 1].min() and 1.2 < during[:, 1].max() < 1.7, (during[:, 1].min(), during[:, 1].max())
+    assert np.ptp(np.unwrap(np.radians(during[:, 0]))) > np.radians(300)
+    # ... and the peg is back near upright when the DMP starts (within what the contact moment
+    # bends the compliant probe: measured 0.64 deg; the DMP starts from the measured rotation).
+    assert _tilt_deg(log.tcp_quaternion[0]) < 1.0
+
+
+def test_probe_tilt_is_a_smooth_single_revolution():
+    from peghole_dmp.probe import probe_tilt
+
+    u = np.arange(0.0, 1.5, 0.002)
+    tilt = np.array([probe_tilt(x, 0.02, 1.0, 0.2)[0] for x in u])
+    done = [probe_tilt(x, 0.02, 1.0, 0.2)[1] for x in u]
+    assert not any(done[:700]) and all(done[700:])  # 1.4 s: ramp, revolution, ramp
+    assert np.all(tilt[:, 2] == 0.0) and np.allclose(tilt[0], 0.0) and np.allclose(tilt[-1], 0.0)
+    assert np.allclose(np.linalg.norm(tilt[100:600], axis=1), 0.02)
+    # No step anywhere: the fastest change is the smoothstep ramp's 1.5 x amplitude / ramp.
+    assert np.max(np.linalg.norm(np.diff(tilt, axis=0), axis=1)) <= 1.5 * 0.02 / 0.2 * 0.002 * 1.001
+    for bad in ((1.0, 0.0, 0.2), (1.0, 1.0, -0.1)):
+        with pytest.raises(ValueError, match="period"):
+            probe_tilt(0.1, 0.02, bad[1], bad[2])
+    with pytest.raises(ValueError, match="contact_probe_period"):
+        ExecutionConfig(contact_probe_period=0.0)
+
+
 def test_without_a_settle_the_dmp_starts_at_first_contact(cell, tilt_dmp):
     executor, result = _search(cell, tilt_dmp)
     assert result.success

@@ -192,11 +192,12 @@ def test_auto_takes_the_classifier_choice_after_contact_and_dwell(cell, library)
 
 
 def test_auto_with_a_contact_settle_counts_the_dwell_from_the_first_contact(cell, library):
-    # Held flat for 0.5 s: the classification comes while the peg is pressed flat, a dwell after
-    # the first contact, not a dwell after the (constant) DMP starts at the settle's end.
+    # Held flat 0.2 s longer than the dwell: the classification comes while the peg is pressed
+    # flat, a dwell after the first contact, not a dwell after the (constant) DMP starts at the
+    # settle's end.
     _reset(cell)
     settings = _settings(cell)
-    settings = replace(settings, config=replace(settings.config, contact_settle=0.5))
+    settings = replace(settings, config=replace(settings.config, contact_settle=settings.dwell_s + 0.2))
     seen = {}
 
     def latest():

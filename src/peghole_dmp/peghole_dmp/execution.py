@@ -72,6 +72,7 @@ from peghole_dmp.admittance import (
 )
 from peghole_dmp.dmp import DMP, DMPRunner, Rollout
 from peghole_dmp.kinematics import IKError, IKGuard, flange_transform, inverse_kinematics
+from peghole_dmp.probe import probe_duration, probe_tilt
 from peghole_dmp.rotations import quaternion_from_matrix
 from peghole_dmp.safety import SafetyLimits, SafetyMonitor
 from peghole_dmp.smoothing import JointLimits, JointSmoother, UR3_LIMITS
@@ -152,6 +153,22 @@ class ExecutionConfig:
         settle, when the deflection has the peg on one corner, the same for every direction;
         0.81 after 0.3 s, 0.86 after 0.4 s). This is the contact the classifier names the
         skill from.
+    contact_probe_deg : float
+        Hole search with ``start_on_contact``: after the settle, wobble the pressed peg once
+        around a cone of this half-angle (degrees; 0 = no probe) before the DMP starts: the
+        tilt's direction turns a full revolution in ``contact_probe_period`` seconds (ramped in
+        and out over ``contact_probe_ramp``), yielding to the contact moment as the search does.
+        Why: pressed flat, the plate's push-back on the part of the face beside the hole is
+        statically indeterminate, and the 2-3 degree vision yaw error moves it as far as a change
+        of direction (measured on the cell, 40 starts, leave-one-out nearest mean of the wrench
+        trace: 10/40 flat, chance); the wobble lowers each side of the peg in turn and the side
+        over the hole finds no support, whatever the yaw (40/40 with 1.5 degrees in 1 s). This
+        is the reaction the classifier names the skill from ("auto"), and part of every hole
+        search the HMMs learn from.
+    contact_probe_period : float
+        Seconds of the probe's one revolution.
+    contact_probe_ramp : float
+        Seconds over which the probe's tilt grows from 0 (and shrinks back to 0 after it).
     approach_timeout : float
         Hole search: give up (status "no_contact") after this long without contact (s).
     wrench_filter : float
@@ -248,6 +265,9 @@ class ExecutionConfig:
     contact_force: float = 3.0
     approach_speed: float = 0.005
     contact_settle: float = 0.0
+    contact_probe_deg: float = 0.0
+    contact_probe_period: float = 1.0
+    contact_probe_ramp: float = 0.2
     approach_timeout: float = 5.0
     wrench_filter: float = 0.5
     phase_coupling: float = 0.0
@@ -281,7 +301,9 @@ class ExecutionConfig:
                                   ("friction_compensation", True),
                                   ("search_stiffness_xy", True), ("contact_force", False),
                                   ("approach_speed", False), ("approach_timeout", False),
-                                  ("contact_settle", True), ("rim_yaw_stiffness", True),
+                                  ("contact_settle", True), ("contact_probe_deg", True),
+                                  ("contact_probe_period", False), ("contact_probe_ramp", True),
+                                  ("rim_yaw_stiffness", True),
                                   ("rim_stall_speed", False), ("rim_rock_deg", True),
                                   ("deep_upright_first_deg", True), ("deep_upright_press", True)):
             value = float(getattr(self, name))
@@ -599,6 +621,9 @@ class SkillExecutor:
         self._approach_log: tuple[list, list] = ([], [])
         self._approach_ticks = 0
         self._contact_time: float | None = None
+        self._probe_start: float | None = None
+        self._probe_reference: np.ndarray | None = None
+        self._upright_pose: tuple[np.ndarray, np.ndarray] | None = None
         self._orientation_hold = OrientationHold()
         self._previous_command: np.ndarray | None = None
         self._ik_reference: np.ndarray | None = None
@@ -752,7 +777,7 @@ class SkillExecutor:
     def _start_dmp(self, T_tcp: np.ndarray) -> None:
         """Start the DMP at the current (commanded) pose."""
         adm = self.admittance
-        if self.config.contact_settle > 0.0 and self.state == _APPROACH:
+        if self.config.contact_settle > 0.0 and self.state == _APPROACH and self._probe_start is None:
             # Keep the command continuous: the flat hold's correction becomes part of the pose.
             adm.reset(adm.position, self._orientation_hold.update(adm.rotation, T_tcp[:3, :3]),
                       adm.velocity, adm.angular_velocity)
@@ -760,8 +785,16 @@ class SkillExecutor:
         # the stiff servo tracks to within its small error).
         self._hold_position = adm.position.copy()
         self._hold_rotation = adm.rotation.copy()
-        self._reference = (self._hold_rotation if self._rotation_reference is None
-                           else self._rotation_reference)
+        if self._upright_pose is None:
+            self._upright_pose = (T_tcp[:3, :3].copy(), T_tcp[:3, 3].copy())
+        if self._rotation_reference is not None:
+            self._reference = self._rotation_reference
+        elif self._probe_reference is not None:
+            # The upright pose before the probe: what the contact moment still bends after it
+            # (a fraction of a degree) is where the DMP starts, not a new "upright".
+            self._reference = self._probe_reference
+        else:
+            self._reference = self._hold_rotation
         self._force_frame = force_frame(self._reference)
         if self._start_override is not None:
             start = self._start_override
@@ -789,6 +822,39 @@ class SkillExecutor:
             self._rotational_stiffness = self.config.insertion_rotational_stiffness.copy()
             self._rotational_stiffness[2] = self.config.rim_yaw_stiffness
         self.state = _RUNNING
+
+    def _probe_tilt(self, t: float, T_tcp: np.ndarray) -> np.ndarray | None:
+        """The contact probe's tilt (rotation vector (3,) in the held pose's frame) at ``t``, or
+        None when there is no probe or it has ended."""
+        cfg = self.config
+        if cfg.contact_probe_deg <= 0.0:
+            return None
+        if self._probe_start is None:
+            # From the flat hold's last command: fold its correction into the pose (as _start_dmp).
+            adm = self.admittance
+            if cfg.contact_settle > 0.0:
+                adm.reset(adm.position, self._orientation_hold.update(adm.rotation, T_tcp[:3, :3]),
+                          adm.velocity, adm.angular_velocity)
+            self._probe_start = t
+            self._probe_reference = adm.rotation.copy()
+            self._upright_pose = (T_tcp[:3, :3].copy(), T_tcp[:3, 3].copy())
+        tilt, done = probe_tilt(t - self._probe_start, math.radians(cfg.contact_probe_deg),
+                                cfg.contact_probe_period, cfg.contact_probe_ramp)
+        return None if done else tilt
+
+    @property
+    def upright_pose(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """Measured TCP rotation (3, 3) and position (3,) of the hole search's upright peg on the
+        plate: when the flat settle ended (before the contact probe), else at the DMP's first
+        sample; None before. The insertion's vertical reference and surface height."""
+        return self._upright_pose
+
+    @property
+    def contact_probe_s(self) -> float:
+        """Seconds the contact probe lasts (0 without one): settle + this after the first contact,
+        the hole search's DMP starts."""
+        cfg = self.config
+        return probe_duration(cfg.contact_probe_period, cfg.contact_probe_ramp) if cfg.contact_probe_deg > 0.0 else 0.0
 
     def _begin_stop(self, t: float, status: str, reason: str) -> None:
         if self.stopping:
@@ -925,8 +991,17 @@ class SkillExecutor:
             # The plate pushes back up (world +z) with the force the peg presses with.
             if self._contact_time is None and contact_force[2] >= cfg.contact_force:
                 self._contact_time = t
+            probe_tilt = None
             if self._contact_time is not None and t - self._contact_time >= cfg.contact_settle:
-                self._start_dmp(T_tcp)
+                probe_tilt = self._probe_tilt(t, T_tcp)
+                if probe_tilt is None:
+                    self._start_dmp(T_tcp)
+            if probe_tilt is not None:
+                # The contact probe (see ExecutionConfig.contact_probe_deg): the search's dynamics.
+                reference_rotation = self._probe_reference @ rotation_matrix_from_rotvec(probe_tilt)
+                exerted = self._press
+            elif self.state == _RUNNING:
+                pass
             elif self._contact_time is None and t - self._approach_start > cfg.approach_timeout:
                 self._begin_stop(t, STATUS_NO_CONTACT,
                                  f"no contact within {cfg.approach_timeout:.1f} s of approach")
@@ -1003,7 +1078,7 @@ class SkillExecutor:
                    rotational_stiffness=cfg.rim_rock_stiffness if rocking else self._rotational_stiffness,
                    damping=self._damping, max_speed=max_speed, max_angular_speed=max_angular_speed)
         pose = adm.pose_matrix()
-        if self.state == _APPROACH and cfg.contact_settle > 0.0:
+        if self.state == _APPROACH and cfg.contact_settle > 0.0 and self._probe_start is None:
             # After the admittance, so the loop sees only the servo (the admittance's own
             # rotational dynamics, 0.1 s, made it oscillate).
             pose[:3, :3] = self._orientation_hold.update(adm.rotation, T_tcp[:3, :3])

@@ -49,7 +49,7 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "tcp_xyz_m": ([0.0, 0.0, 0.2175], "TCP (peg tip) in the flange frame (m); the cell's: fingers 0.1675 + peg 0.05"),
     "wrench_timeout_s": (0.1, "stop when no wrench arrived for this long (s)"),
     "joint_state_timeout_s": (0.1, "stop when no joint state arrived for this long (s)"),
-    "dwell_s": (0.3, "'auto': contact time before a classification counts (s)"),
+    "dwell_s": (1.8, "'auto': contact time before a classification counts (s): the settle and the whole probe"),
     "classification_timeout_s": (3.0, "'auto': stop when no usable classification came this long after the dwell (s)"),
     "max_stage_time_s": (25.0, "stop a hole search or an insertion running longer than this (s)"),
     "use_insertion_goal": (True, "stop the insertion (success) when the TCP reaches insertion_goal_z_m"),

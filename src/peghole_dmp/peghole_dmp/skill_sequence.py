@@ -17,12 +17,13 @@ Goals (:func:`plan_goal`):
     ``hole_search_<tag>`` then ``peg_insertion_<tag>``.
 ``"auto"``
     Approach to first contact (a hole-search executor with a constant DMP: lower under force
-    control, then press with the vertical peg, held flat for ``contact_settle`` when the
-    execution settings give one), wait ``dwell_s`` of contact (counted from the first contact), take the hole-search
+    control, then press with the vertical peg, held flat for ``contact_settle`` and wobbled once,
+    ``contact_probe_deg``, when the execution settings give them: the reaction that tells the
+    hole's direction), wait ``dwell_s`` of contact (counted from the first contact), take the hole-search
     skill the classifier names in the newest classification whose stamp is at least
     ``dwell_s`` after the contact (only hole-search ids that have an insertion partner count:
     the best of them by log-likelihood), stop the approach (at rest within a few ticks: the
-    arm barely moves while pressing), then run that skill and the insertion of its tag. No
+    arm barely moves while pressing), then run that skill (without a second probe) and the insertion of its tag. No
     such classification within ``classification_timeout_s`` after the dwell, or a classifier
     whose newest classification is older than ``classification_timeout_s`` while the arm is
     still approaching: the arm stops (reason "no_classification"; in the second case before it
@@ -555,6 +556,8 @@ class SkillSequence:
             if stage == STAGE_INSERTION and self._rotation_reference is not None:
                 kwargs["rotation_reference"] = self._rotation_reference
                 kwargs["surface_height"] = self._surface_height
+            if stage == STAGE_HOLE_SEARCH and self.plan.mode == "auto":
+                cfg = replace(cfg, contact_probe_deg=0.0)  # the approach has just probed this contact
             self.executor = SkillExecutor(stage, dmp, s.tcp, n_steps=n_steps, goal=goal, config=cfg, **kwargs)
         self.stage = stage
         self._stage_start = t
@@ -653,12 +656,13 @@ class SkillSequence:
 
     def _on_dmp_start(self, t: float, q: np.ndarray, sensor_stamp: float) -> None:
         if self.stage == STAGE_HOLE_SEARCH:
-            # As run_skill_pair: the insertion's rotation reference is the measured orientation at
-            # the first sample of the hole search (the vertical peg).
-            T = flange_transform(q) @ self.settings.tcp
-            self._rotation_reference = T[:3, :3].copy()
+            # As run_skill_pair: the insertion's rotation reference is the measured orientation of
+            # the upright peg on the plate (before the contact probe, else at the first sample of
+            # the hole search) ...
+            rotation, position = self.executor.upright_pose
+            self._rotation_reference = rotation.copy()
             # ... and the plate's height where the search met it (the insertion's in-hole regime).
-            self._surface_height = float(T[2, 3])
+            self._surface_height = float(position[2])
 
     def _on_stop_start(self, t: float, sensor_stamp: float, wrench, was_running: bool) -> None:
         ex = self.executor

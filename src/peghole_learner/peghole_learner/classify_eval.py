@@ -9,8 +9,10 @@ Definitions (stated in the output):
 
 * first contact: the first sample of the demonstration's hole-search segment (the plate
   pushes back with 3 N);
-* decision: the first sample at least ``min_contact_samples`` after first contact at which the
-  best skill has stayed the same for ``stable_samples`` consecutive samples; the skill and the
+* decision: the first sample at least ``min_contact_samples`` after first contact (default 90:
+  1.8 s, the skill executor's ``dwell_s``, the press and the probe's wobble: ``--dwell-s``) at
+  which the best skill has stayed the same for ``stable_samples`` consecutive samples
+  (default 1: the node's "auto" takes the newest classification after the dwell); the skill and the
   familiar / unfamiliar flag (margin over the TM with hysteresis) at that sample are the
   decision, its distance from first contact is the latency. A demonstration whose best skill
   never settles is decided at the end of its hole search.
@@ -28,8 +30,9 @@ Definitions (stated in the output):
   tilts it, reacts alike from all four directions. The tilted contact tells them apart more
   surely; both are reported.
 * ``robot_first_contact`` (``--robot N``): the robot's own approaches (in process, the skills'
-  execution settings: the peg pressed flat for ``contact_settle`` after contact, as the "auto"
-  goal presses before it asks the classifier), decided ``--dwell-s`` after the first contact, on
+  execution settings: the peg pressed flat for ``contact_settle`` after contact, then wobbled
+  once, ``contact_probe_deg``, as the "auto" goal does before it asks the classifier), decided
+  ``--dwell-s`` after the first contact, on
   rectangle starts (direction, familiar) and on the ``--unfamiliar-shapes`` (unfamiliar). The
   demonstrations' hand re-aims the peg so that only a corner overhangs the hole and presses
   while ramping its force, so its first contact carries less of the direction than the robot's.
@@ -47,8 +50,8 @@ import numpy as np
 @dataclass(frozen=True)
 class EvalConfig:
     window: int = 50
-    min_contact_samples: int = 10
-    stable_samples: int = 10
+    min_contact_samples: int = 90
+    stable_samples: int = 1
     delta: float = 0.0
     hysteresis: float = 2.0
     tm_variant: str = "uniform"
@@ -170,7 +173,8 @@ def evaluate(library, familiar_demos: list, unfamiliar_demos: list, config: Eval
 def robot_first_contacts(shape: str, trials: int, seed: int, progress=None) -> list[dict]:
     """The robot's own first contacts: ``trials`` approaches in process (direction i % 4, 5-10 mm
     from the hole with the vision error, as ``skills run``), each pressing the peg flat for the
-    skills' ``contact_settle`` and then holding it (the "auto" goal's approach and dwell).
+    skills' ``contact_settle``, wobbling it (``contact_probe_deg``) and then holding it (the
+    "auto" goal's approach and dwell).
 
     Returns a list of dicts: ``direction_deg``, ``wrench`` (n, 6) at 50 Hz from the start of
     the approach, ``contact`` (index of the first sample pressing with 3 N or more).
@@ -250,7 +254,8 @@ def cmd_eval(args: argparse.Namespace) -> dict:
     unfamiliar += extra
     if not familiar:
         raise ValueError("no rectangle demonstrations to evaluate (give --demos DIR or --teach N)")
-    config = EvalConfig(window=args.window, loglik_gate=not args.no_loglik_gate)
+    config = EvalConfig(window=args.window, loglik_gate=not args.no_loglik_gate,
+                        min_contact_samples=int(round(args.dwell_s / 0.02)))
     result = evaluate(library, familiar, unfamiliar, config)
     result["library"] = str(args.library)
     if args.robot:
@@ -294,7 +299,9 @@ def add_parser(sub) -> None:
     ev.add_argument("--robot", type=int, default=0, metavar="N",
                     help="also classify N of the robot's own first contacts per shape (in process, as the "
                     "'auto' goal decides: --dwell-s after contact; --seed seeds the starts)")
-    ev.add_argument("--dwell-s", type=float, default=0.3, help="'auto' dwell after contact for --robot (s)")
+    ev.add_argument("--dwell-s", type=float, default=1.8,
+                    help="'auto' dwell after first contact, for demonstrations and --robot (s; the executor's "
+                    "dwell_s: settle + probe)")
     ev.add_argument("--window", type=int, default=50)
     ev.add_argument("--no-loglik-gate", action="store_true", help="the paper's TM decision only (no likelihood floor)")
     ev.add_argument("--verbose-rows", action="store_true", help="include every demonstration's decision")

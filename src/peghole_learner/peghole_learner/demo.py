@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 SHAPES = ("rect", "triangle", "pentagon", "hexagon", "star")
-PHASE_COLOURS = {"approach": "#999999", "press": "#1f77b4", "tilt": "#2ca02c", "slide": "#17becf",
+PHASE_COLOURS = {"approach": "#999999", "press": "#1f77b4", "probe": "#bcbd22", "tilt": "#2ca02c", "slide": "#17becf",
                  "two_point": "#ff7f0e", "align": "#9467bd", "upright": "#d62728", "push": "#8c564b",
                  "done": "#000000", "failed": "#e377c2"}
 

@@ -274,7 +274,6 @@ def skill_outcome(result, rewards_rows: np.ndarray, request: RolloutRequest, rea
 def run_rollout(context: RolloutContext, request: RolloutRequest, cell=None) -> RolloutOutcome:
     """One episode of ``context`` for ``request`` (see the module docstring)."""
     from peghole_dmp.execution import SkillExecutor, run_skill_in_process
-    from peghole_dmp.rotations import matrix_from_quaternion
     from peghole_learner.skills import execution_config, random_start
 
     cell = cell if cell is not None else _cell()
@@ -321,8 +320,8 @@ def run_rollout(context: RolloutContext, request: RolloutRequest, cell=None) -> 
             info.update(status="stage_failed", reason=f"fixed hole search: {r1.status} {r1.reason}",
                         success=False, steps=0, dmp_samples=0)
             return empty_outcome(dmp, request, floor, info)
-        surface = float(r1.log.tcp_position[0][2])
-        vertical = matrix_from_quaternion(np.asarray(r1.log.tcp_quaternion)[0])
+        vertical, upright_position = hs.upright_pose
+        surface = float(upright_position[2])
         pi = SkillExecutor("peg_insertion", dmp, tcp, n_steps=length, goal=target, config=config,
                            exploration=request.exploration, initial_command=cell.last_command,
                            rotation_reference=vertical, surface_height=surface)
@@ -362,10 +361,10 @@ def run_rollout(context: RolloutContext, request: RolloutRequest, cell=None) -> 
         return skill_outcome(r1, rows, request, False, context.verification_penalty, info)
     rl = r1.log.rl_state
     rows = reward(rl[:, :3], rl[:, 3:6], rl[:, 6:9])
-    vertical = matrix_from_quaternion(np.asarray(r1.log.tcp_quaternion)[0])
+    vertical, upright_position = hs.upright_pose
     pi = SkillExecutor("peg_insertion", partner.dmp, tcp, n_steps=partner.length, goal=partner.target,
                        config=config, initial_command=cell.last_command, rotation_reference=vertical,
-                       surface_height=float(r1.log.tcp_position[0][2]))
+                       surface_height=float(upright_position[2]))
     full = cell.spec.depth - 0.0005
     verify_depth = min(full, float(context.verify_depth_mm) * 1e-3) if context.verify_depth_mm > 0 else full
     r2 = run_skill_in_process(cell, pi, skill_time_limit(partner.length, config, context.max_time),

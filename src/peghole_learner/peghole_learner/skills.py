@@ -26,9 +26,14 @@ from peghole_dmp.kinematics import flange_transform
 from peghole_learner.imitation import N_WEIGHTS, SMOOTHING_HZ, cluster_initial_reactions, fit_skill_dmp
 from peghole_learner.library import MotorSkill, SkillLibrary
 
-SKILL_OF_PHASE = {"press": "hole_search", "tilt": "hole_search", "slide": "hole_search",
+SKILL_OF_PHASE = {"press": "hole_search", "probe": "hole_search", "tilt": "hole_search", "slide": "hole_search",
                   "two_point": "peg_insertion", "align": "peg_insertion", "upright": "peg_insertion",
                   "push": "peg_insertion"}
+#: Hole-search phases in which the hand holds the peg at the contact (the press, the probe's
+#: wobble). The robot's executor does these itself before the DMP starts (``contact_settle``,
+#: ``contact_probe_deg``), so the DMP learns the motion after them; the HMMs learn the whole
+#: reaction, contact phases included (the classifier names the direction from them).
+CONTACT_PHASES = ("press", "probe")
 RATE_HZ = 50.0
 #: Wrench components the clustering uses: all but fz. How hard the peg is pressed down is the
 #: demonstrator's choice (8.5-11.5 N here, a person's variability), not the geometry; once
@@ -78,6 +83,18 @@ class Demonstration:
                 return True
         return False
 
+    def motion_segment(self, skill: str) -> slice:
+        """The samples of the skill's motion: its :meth:`segment` without the leading contact
+        phases (:data:`CONTACT_PHASES`, hole search only), what the DMP is fitted to."""
+        seg = self.segment(skill)
+        start = seg.start
+        if skill == "hole_search":
+            while start < seg.stop and self.phase[start] in CONTACT_PHASES:
+                start += 1
+        if seg.stop - start < 3:
+            raise ValueError(f"demonstration seed {self.seed}: no {skill} motion after its contact phases")
+        return slice(start, seg.stop)
+
     def segment(self, skill: str) -> slice:
         """The samples of the skill's last contiguous run of phases (after a retry, the earlier
         runs are the failed attempts)."""
@@ -108,13 +125,14 @@ def resample_trace(t: np.ndarray, q: np.ndarray, wrench: np.ndarray, phase: np.n
 
 
 def dmp_states(demo: Demonstration, tcp: np.ndarray, skill: str) -> np.ndarray:
-    """The DMP state trajectory of one skill segment (Table 1), as the executor measures it.
+    """The DMP state trajectory of one skill's motion (Table 1, :meth:`Demonstration.motion_segment`),
+    as the executor measures it.
 
     Returns
     -------
     ndarray, shape (T, 3) for hole search (rotation), (T, 6) for insertion (force, rotation)
     """
-    seg = demo.segment(skill)
+    seg = demo.motion_segment(skill)
     q, w = demo.q[seg], demo.wrench[seg]
     flanges = [flange_transform(qi) for qi in q]
     # Both skills measure rotation from the vertical peg at the start of the hole search, so
@@ -153,7 +171,9 @@ def search_reaction_of_run(log, contact_force: float = 3.0, pre: int = PRE_CONTA
 
 
 def search_reaction_of_demo(demo: Demonstration, pre: int = PRE_CONTACT_SAMPLES) -> np.ndarray:
-    """The hole-search reaction (n, 6) of a demonstration, with ``pre`` samples before contact."""
+    """The hole-search reaction (n, 6) of a demonstration, with ``pre`` samples before contact:
+    the press, the probe and the search (the robot's :func:`search_reaction_of_run` has the same
+    parts: contact settle, probe, DMP)."""
     seg = demo.segment("hole_search")
     return demo.wrench[max(0, seg.start - pre):seg.stop]
 
@@ -166,8 +186,10 @@ def execution_config() -> ExecutionConfig:
     lateral damping, so the force the demonstrations recorded while sliding (just friction)
     slides the robot's peg too; in the hole, a gentle upright, an 8 N push floor and the
     overrun that lets it reach the bottom after the DMP's horizon. A hole search first presses
-    the peg flat for 0.4 s (``contact_settle``): the reaction the classifier names the direction
-    from (the teaching hand presses as long before it tilts). The moment limit is 6 N m:
+    the peg flat for 0.4 s (``contact_settle``), then wobbles it once around a 1.5 degree cone in
+    1 s (``contact_probe_deg``): the reaction the classifier names the direction from (pressed
+    flat, the yaw error's sign moves the reaction as far as a change of direction; see
+    ExecutionConfig.contact_probe_deg). The moment limit is 6 N m:
     the FT300 sits 0.22 m above the peg tip, so the default 3 N m stops the arm at 14 N of side
     force at the tip, far below the 40 N force limit (two-point contact presses the corner
     into the wall with that much); 6 N m is 27 N at the tip. On the rim the insertion holds
@@ -182,7 +204,8 @@ def execution_config() -> ExecutionConfig:
     return replace(cfg, gains=gains, insertion_rotational_stiffness=np.array([8.0, 8.0, 0.05]),
                    friction_compensation=0.2, insertion_lateral_damping=300.0,
                    deep_rotational_stiffness=np.array([6.0, 6.0, 0.05]), deep_push_force=8.0,
-                   insertion_overrun_steps=250, contact_settle=0.4, rim_yaw_stiffness=2.0, rim_rock_deg=3.5,
+                   insertion_overrun_steps=250, contact_settle=0.4, contact_probe_deg=1.5,
+                   contact_probe_period=1.0, contact_probe_ramp=0.2, rim_yaw_stiffness=2.0, rim_rock_deg=3.5,
                    deep_upright_first_deg=2.0, safety=replace(cfg.safety, max_moment=6.0))
 
 
@@ -230,12 +253,10 @@ def run_skill_pair(cell, search: MotorSkill, insertion: MotorSkill, config: Exec
     def reached_bottom(c, _executor) -> bool:
         return c.insertion_depth_m() >= depth_goal
 
-    from peghole_dmp.rotations import matrix_from_quaternion
-
-    vertical = matrix_from_quaternion(np.asarray(r1.log.tcp_quaternion)[0])
+    vertical, surface = hs.upright_pose
     pi = SkillExecutor("peg_insertion", insertion.dmp, tcp, n_steps=insertion.length, goal=insertion.target,
                        config=config, initial_command=cell.last_command, rotation_reference=vertical,
-                       surface_height=float(r1.log.tcp_position[0][2]))
+                       surface_height=float(surface[2]))
     r2 = run_skill_in_process(cell, pi, insertion_time, stop_condition=reached_bottom)
     ok = r2.success and cell.peg_in_hole()
     reason = "" if ok else (f"insertion: {r2.status} {r2.reason}" if not r2.success else

@@ -3,8 +3,11 @@
 It performs the paper's two strategies, with a person's variability:
 
 * hole search (tilt search): the peg, resting on the plate next to the hole with a 5-10 mm
-  offset, is pressed down and tilted (about 10 degrees) so that the corner facing the hole
-  leads, without moving its position, until that corner drops into the hole;
+  offset, is pressed down, wobbled once around a small cone (about 1.5 degrees: the side over
+  the hole finds no support, which tells the direction whatever the yaw error; the robot's
+  executor probes the contact the same way, ExecutionConfig.contact_probe_deg), and tilted
+  (about 10 degrees) so that the corner facing the hole leads, without moving its position,
+  until that corner drops into the hole;
 * peg insertion (two-point contact): a lateral push toward the hole centre wedges the
   lowered corner into the hole's corner (two walls fix x and y) while the opposite side
   rests on the rim; the peg is tilted back upright with the arm compliant in x, y, z and
@@ -28,6 +31,7 @@ import numpy as np
 from peghole_dmp.kinematics import cross3
 
 from peghole_dmp.kinematics import IKError, flange_transform, inverse_kinematics
+from peghole_dmp.probe import probe_tilt
 from peghole_sim_bridge.freedrive import AdmittanceGains, CartesianAdmittance, contact_wrench_at_tcp
 from peghole_sim_bridge.shapes import ShapeSpec, signed_distance
 from peghole_sim_bridge.transforms import rot_from_rotvec, rotz
@@ -36,6 +40,7 @@ from peghole_sim_bridge.transforms import rot_from_rotvec, rotz
 PHASE_SKILL = {
     "approach": None,
     "press": "hole_search",
+    "probe": "hole_search",
     "tilt": "hole_search",
     "slide": "hole_search",
     "two_point": "peg_insertion",
@@ -46,6 +51,8 @@ PHASE_SKILL = {
     "failed": None,
 }
 CONTROL_DT = 0.002  # 500 Hz, the UR's command rate
+PROBE_RAMP_S = 0.2  # the wobble's tilt grows (and shrinks back) over this long
+
 
 
 @dataclass(frozen=True)
@@ -76,6 +83,10 @@ class TeachingPlan:
     corner_depth_m : float
         How deep (m, scaled by tan of the corner's half angle) the leading corner goes in before
         the tilt stops growing.
+    probe_deg : float
+        Half-angle (degrees) of the wobble after the press (0: none).
+    probe_period : float
+        Seconds of the wobble's one revolution (ramped in and out over 0.2 s each).
     keep_offset : bool
         Start the tilt search where the peg is when its leading corner already hangs at least
         ``corner_inside_m`` inside the hole (staged demonstrations: the robot will start 5-10 mm
@@ -99,6 +110,8 @@ class TeachingPlan:
     insert_press_ratio: float = 0.4
     two_point_speed: float = 0.0025
     corner_depth_m: float = 0.002
+    probe_deg: float = 1.5
+    probe_period: float = 1.0
     keep_offset: bool = False
 
     @classmethod
@@ -116,6 +129,9 @@ class TeachingPlan:
             lateral_force=float(rng.uniform(3.5, 4.5)),
             upright_time=float(rng.uniform(1.3, 1.8)),
             push_force=float(rng.uniform(13.0, 17.0)),
+            # Drawn last, so the draws above are those of plans from before the probe.
+            probe_deg=float(rng.uniform(1.3, 1.7)),
+            probe_period=float(rng.uniform(0.9, 1.1)),
         )
 
 
@@ -319,6 +335,15 @@ class ScriptedTeacher:
             f_hand[2] = -min(p.press_force, 6.0 + (p.press_force - 6.0) * tp / 0.3)
             hand_pos[:2] = self._anchor_xy
             if tp > 0.4:
+                self._enter("probe" if p.probe_deg > 0.0 else "tilt", obs.t)
+        elif self.phase == "probe":
+            f_hand[2] = -p.press_force
+            hand_pos[:2] = self._anchor_xy
+            tilt, done = probe_tilt(tp, np.radians(p.probe_deg), p.probe_period, PROBE_RAMP_S)
+            hand_rot = rot_from_rotvec(self.R_vertical @ tilt) @ self.R_vertical
+            k_rot = np.array([12.0, 12.0, 2.0])
+            w_max = 0.25  # the wobble turns the tilt at 0.16 rad/s
+            if done:
                 self._enter("tilt", obs.t)
         elif self.phase in ("tilt", "slide"):
             f_hand[2] = -p.press_force
