@@ -1109,12 +1109,22 @@ def run_skill_in_process(
     *,
     stop_condition: Callable[[object, SkillExecutor], bool] | None = None,
     on_tick: Callable[[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray], None] | None = None,
+    velocity_feed_forward: bool = False,
 ) -> ExecutionResult:
     """Run a skill against the simulated cell in this process, faster than real time.
 
     Each tick reads the joints and the FT reading at the cell's time, calls
-    :meth:`SkillExecutor.tick`, sends the setpoint (with velocity feed-forward) and advances
-    the physics by one command period. Deterministic for a seeded cell.
+    :meth:`SkillExecutor.tick`, sends the setpoint and advances the physics by one command
+    period. Deterministic for a seeded cell.
+
+    The setpoint goes to the servo as a position only, as on the node graph: the UR's
+    forward_position_controller takes positions, and the sim bridge (its stand-in) gives the
+    servo no velocity. With ruckig's velocity fed forward (``velocity_feed_forward=True``) the
+    arm follows the admittance differently in contact: measured, the contact probe's reaction
+    in process was then a quarter-turn out of phase with the same probe on the graph, and
+    HMMs trained on in-process self-reproductions named a neighbouring direction there (4 of 7
+    'auto' goals wrong); without it the traces agree and the skills succeed as often (17/20
+    both ways, `skills run` seed 5).
 
     Parameters
     ----------
@@ -1130,6 +1140,9 @@ def run_skill_in_process(
         "stop_requested"), e.g. the peg reached the hole's bottom.
     on_tick : callable(t, q, wrench, q_command, qd_command), optional
         Observer called every tick (tests, benchmarks).
+    velocity_feed_forward : bool
+        Also give the servo the setpoint's velocity (not what the real robot's position
+        interface or the bridge does; see above).
 
     Returns
     -------
@@ -1162,7 +1175,7 @@ def run_skill_in_process(
         q = cell.joint_positions()
         wrench = cell.wrench()
         q_command, qd_command = executor.tick(t, q, wrench)
-        cell.command_joint_positions(q_command, qd_command)
+        cell.command_joint_positions(q_command, qd_command if velocity_feed_forward else None)
         if on_tick is not None:
             on_tick(t, q, wrench, q_command, qd_command)
         try:

@@ -245,9 +245,14 @@ class Runner:
         # Every finished run is written here (atomically) and read back on the next start with
         # the same settings: an interrupted reproduction resumes where it stopped.
         self.cache_dir = Path(cache_dir) if cache_dir is not None else None
+        # The skills' execution settings are part of it: a run executed differently (the contact
+        # probe, a new insertion regime) is not the same result.
+        from peghole_learner.skills import execution_config_dict
+
         self.fingerprint = hashlib.sha256(json.dumps(
             {"learner": self.config.to_dict(), "iterations": settings.iterations, "eval_starts": settings.eval_starts,
-             "learning_yaml": settings.learning_yaml, "format": 5}, sort_keys=True, default=str).encode()).hexdigest()[:16]
+             "learning_yaml": settings.learning_yaml, "execution": execution_config_dict(), "format": 6},
+            sort_keys=True, default=str).encode()).hexdigest()[:16]
         if self.cache_dir is not None and self.cache_dir.is_dir():
             for path in sorted(self.cache_dir.glob("*.json")):
                 try:

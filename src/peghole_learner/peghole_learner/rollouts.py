@@ -378,13 +378,18 @@ def run_rollout(context: RolloutContext, request: RolloutRequest, cell=None) -> 
 def skill_time_limit(n_steps: int, config, floor_s: float, dt: float = 0.02) -> float:
     """Simulated seconds a skill of ``n_steps`` DMP samples may run before a timeout stop: its
     horizon, the insertion's overrun (``config.insertion_overrun_steps``), the approach
-    (``config.approach_timeout``) and 2 s for the stop, and never less than ``floor_s``.
+    (``config.approach_timeout``), the hole search's flat settle and contact probe and 2 s for
+    the stop, and never less than ``floor_s``.
 
     An insertion of the initial library is 650-690 samples (13-14 s at 50 Hz); a fixed 12 s
     bound cut every rollout that ran its horizon (the fixed-length PoWER of Figure 8, gPoWER)
     as a "timeout", so none of them could count as a success."""
+    from peghole_dmp.probe import probe_duration
+
     horizon = (int(n_steps) + int(config.insertion_overrun_steps)) * float(dt)
-    return max(float(floor_s), horizon + float(config.approach_timeout) + 2.0)
+    contact = float(config.contact_settle) + (
+        probe_duration(config.contact_probe_period, config.contact_probe_ramp) if config.contact_probe_deg > 0 else 0.0)
+    return max(float(floor_s), horizon + float(config.approach_timeout) + contact + 2.0)
 
 
 @dataclass(frozen=True)
