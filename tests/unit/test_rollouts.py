@@ -286,3 +286,24 @@ def test_a_fixed_length_insertion_is_judged_by_depth_not_cut_by_a_timeout(librar
     long = insertion.length + 150  # past the old fixed 12 s bound even without the overrun
     outcome = CellRollout(RolloutContext(path, insertion.skill_id))(_request(insertion, 5, length=long, stop=False))
     assert outcome.info["status"] != "timeout", outcome.info["reason"]
+
+
+def test_a_worker_sees_a_skill_committed_after_its_first_rollout(library, tmp_path):
+    # The per-process library copy follows the index: a skill added (and saved) later is found.
+    import shutil
+    from dataclasses import replace
+
+    from peghole_learner.library import SkillLibrary
+    from peghole_learner.rollouts import _library
+
+    path, search, _insertion = library
+    root = tmp_path / "lib"
+    shutil.copytree(path, root)
+    first = _library(str(root))
+    assert "hole_search_new" not in first.skills
+    lib = SkillLibrary.load(root)
+    lib.put(replace(lib[search.skill_id], skill_id="hole_search_new"), "test: a new skill")
+    lib.save()
+    again = _library(str(root))
+    assert "hole_search_new" in again.skills and again.version == first.version + 1
+    assert _library(str(root)) is again  # unchanged index: the same copy

@@ -169,11 +169,19 @@ def _cell():
 
 
 def _library(path: str):
-    key = str(Path(path).resolve())
+    """The library at ``path``, loaded once per process and again whenever its index changed
+    (every save replaces library.json atomically: a new inode and mtime). Without the reload a
+    worker that ran rollouts before a new skill was committed looked the new skill up in the
+    stale copy (found when a demo generalised twice in one process)."""
+    root = Path(path).resolve()
+    index = (root / "library.json").stat()
+    key = (str(root), index.st_ino, index.st_mtime_ns, index.st_size)
     if key not in _LIBRARIES:
         from peghole_learner.library import SkillLibrary
 
-        _LIBRARIES[key] = SkillLibrary.load(key)
+        for stale in [k for k in _LIBRARIES if k[0] == key[0]]:
+            del _LIBRARIES[stale]
+        _LIBRARIES[key] = SkillLibrary.load(root)
     return _LIBRARIES[key]
 
 
