@@ -37,3 +37,26 @@ def test_trials_on_the_node_graph_report_every_result(library):
     # Every node process ended (stopped by PID by the CLI itself).
     leftover = subprocess.run(["pgrep", "-f", f"skill_executor.*{library}"], capture_output=True, text=True)
     assert leftover.stdout.strip() == "", leftover.stdout
+
+
+def test_auto_trials_start_the_classifier_and_record_its_choice(library):
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    proc = subprocess.run([str(ROOT / ".venv" / "bin" / "peghole"), "skills", "run", "--library", str(library),
+                           "--trials", "2", "--seed", "11", "--runner", "graph", "--auto", "--json", "--quiet"],
+                          capture_output=True, text=True, timeout=600, env=env, cwd=ROOT)
+    assert proc.returncode in (0, 1), proc.stderr[-3000:]
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert result["goal"] == "auto" and result["trials"] == 2
+    right, total = (int(x) for x in result["chosen_correct"].split("/"))
+    assert total == 2 and 0 <= right <= 2
+    hole_searches = {f"hole_search_d{d:03d}" for d in (30, 120, 210, 300)}
+    for f in result["failures"]:  # a failed goal still says what the classifier chose (or that it chose nothing)
+        assert f["skills"] == "auto" and (f["chosen_skill"] in hole_searches or f["chosen_skill"] == "")
+    leftover = subprocess.run(["pgrep", "-f", f"classifier.*{library}"], capture_output=True, text=True)
+    assert leftover.stdout.strip() == "", leftover.stdout
+
+
+def test_auto_needs_the_graph_runner(library):
+    proc = subprocess.run([str(ROOT / ".venv" / "bin" / "peghole"), "skills", "run", "--library", str(library),
+                           "--trials", "1", "--auto"], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert proc.returncode != 0 and "--auto needs --runner graph" in proc.stderr

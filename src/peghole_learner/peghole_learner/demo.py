@@ -169,9 +169,11 @@ def _skills_part(args: argparse.Namespace, out: Path, lines: list) -> dict:
     print(f"\n  The robot's own skills in process (random 5-10 mm starts, vision error): "
           f"{inproc['successes']}/{inproc['trials']} inserted, per direction {inproc['per_direction']}, "
           f"mean {inproc['mean_steps']} steps at 50 Hz")
-    print("  ... and on the node graph (sim bridge + skill-execution node, ExecuteSkill goals, real time):")
-    graph = run_trials_on_graph(lib_dir, "rect", 4, seed=args.seed + 20, quiet=False)
-    print(f"  {graph['successes']}/{graph['trials']} inserted on the graph, per direction {graph['per_direction']}")
+    print("  ... and on the node graph (sim bridge + classifier + skill-execution node, real time): goal 'auto',")
+    print("  the classifier names the hole search from the reaction at first contact (press, one wobble):")
+    graph = run_trials_on_graph(lib_dir, "rect", 4, seed=args.seed + 20, quiet=False, auto=True)
+    print(f"  {graph['successes']}/{graph['trials']} inserted on the graph, per direction {graph['per_direction']}; "
+          f"the classifier named the direction {graph['chosen_correct']}")
     lines += ["", "## The robot's own skills (imitation learning)", "",
               f"Cluster purity {report['cluster_purity']:.2f}; library in `library/`.", "",
               "| skill | length (50 Hz) | DMP error (% of range) | self-reproduction | HMM states |",
@@ -180,7 +182,8 @@ def _skills_part(args: argparse.Namespace, out: Path, lines: list) -> dict:
         lines.append(f"| {sid} | {e['length']} | {e['dmp_reproduction_max_percent']:.2f} | "
                      f"{e['self_reproduction_successes']} | {e['hmm_states']} |")
     lines += ["", f"In process: {inproc['successes']}/{inproc['trials']} inserted ({inproc['per_direction']}); "
-              f"on the node graph: {graph['successes']}/{graph['trials']} ({graph['per_direction']}).", ""]
+              f"on the node graph with goal 'auto': {graph['successes']}/{graph['trials']} ({graph['per_direction']}), "
+              f"the classifier named the direction {graph['chosen_correct']} at first contact.", ""]
     result = {"learn": {k: v for k, v in report.items() if k != "skills"}, "inprocess": inproc, "graph": graph}
     if getattr(args, "self_learning", True):
         from peghole_learner.demo_learning import self_learning_part

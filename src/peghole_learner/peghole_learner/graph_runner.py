@@ -27,7 +27,11 @@ from peghole_learner.recorder import WRENCH_TOPIC
 
 
 def run_trials_on_graph(library: str | Path, shape: str, trials: int, seed: int, quiet: bool = False,
-                        realtime_priority: int = 10, goal_timeout_s: float = 90.0) -> dict:
+                        realtime_priority: int = 10, goal_timeout_s: float = 90.0, auto: bool = False) -> dict:
+    """Trial i: reset toward direction i % 4 (+-8 deg, 5-10 mm), then one ExecuteSkill goal: the
+    direction's pair, or with ``auto`` the goal "auto" with the classifier node running (it names
+    the hole search at first contact; each row records ``chosen_skill`` and whether it is the
+    direction's, ``chosen_correct``)."""
     from peghole_learner.library import SkillLibrary
     from peghole_learner.skills_cli import pair_for_direction
     from peghole_sim_bridge.ros_processes import CONFIG_DIR, clean_fastdds_shm, lease_domain_id, start_node
@@ -51,7 +55,12 @@ def run_trials_on_graph(library: str | Path, shape: str, trials: int, seed: int,
                                 CONFIG_DIR / "skill_executor.yaml",
                                 parameters={"library": str(library), "realtime_priority": realtime_priority},
                                 max_lifetime_s=trials * goal_timeout_s + 300))
-        rows = _client(lib, shape, trials, seed, quiet, goal_timeout_s, pair_for_direction)
+        if auto:
+            procs.append(start_node("classifier", "classifier", lease.domain_id, log_dir,
+                                    CONFIG_DIR / "classifier.yaml",
+                                    parameters={"library": str(library), "realtime_priority": realtime_priority},
+                                    max_lifetime_s=trials * goal_timeout_s + 300))
+        rows = _client(lib, shape, trials, seed, quiet, goal_timeout_s, pair_for_direction, auto)
     finally:
         for proc in reversed(procs):
             proc.stop()
@@ -59,8 +68,9 @@ def run_trials_on_graph(library: str | Path, shape: str, trials: int, seed: int,
         clean_fastdds_shm()
     ok = [r for r in rows if r["success"]]
     return {
-        "shape": shape, "trials": trials, "seed": seed, "runner": "graph",
+        "shape": shape, "trials": trials, "seed": seed, "runner": "graph", "goal": "auto" if auto else "pair",
         "successes": len(ok),
+        **({"chosen_correct": f"{sum(r['chosen_correct'] for r in rows)}/{len(rows)}"} if auto else {}),
         "per_direction": {f"{int(d)}": f"{sum(r['success'] for r in rows if r['direction_deg'] == d)}/"
                                        f"{sum(r['direction_deg'] == d for r in rows)}" for d in DIRECTIONS_DEG},
         "mean_steps": round(float(np.mean([r["steps"] for r in ok])), 1) if ok else None,
@@ -73,7 +83,7 @@ def run_trials_on_graph(library: str | Path, shape: str, trials: int, seed: int,
     }
 
 
-def _client(lib, shape, trials, seed, quiet, goal_timeout_s, pair_for_direction) -> list:
+def _client(lib, shape, trials, seed, quiet, goal_timeout_s, pair_for_direction, auto=False) -> list:
     import rclpy
     from geometry_msgs.msg import WrenchStamped
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -114,14 +124,20 @@ def _client(lib, shape, trials, seed, quiet, goal_timeout_s, pair_for_direction)
             search, _insertion = pair_for_direction(lib, direction)
             tag = search.skill_id.split("_")[-1]
             peak[0] = 0.0
-            outcome = client.execute(client.ExecuteSkill.Goal(skill_id=f"pair:{tag}"), goal_timeout_s)
-            rows.append({"trial": i, "direction_deg": direction, "azimuth_deg": round(azimuth, 2),
-                         "offset_mm": round(radius, 2), "skills": f"pair:{tag}", "success": bool(outcome.success),
-                         "steps": int(outcome.steps), "reason": outcome.reason,
-                         "max_force_n": round(peak[0], 1)})
+            goal = "auto" if auto else f"pair:{tag}"
+            outcome = client.execute(client.ExecuteSkill.Goal(skill_id=goal), goal_timeout_s)
+            row = {"trial": i, "direction_deg": direction, "azimuth_deg": round(azimuth, 2),
+                   "offset_mm": round(radius, 2), "skills": goal, "success": bool(outcome.success),
+                   "steps": int(outcome.steps), "reason": outcome.reason, "max_force_n": round(peak[0], 1)}
+            chosen = ""
+            if auto:
+                row.update(chosen_skill=outcome.chosen_skill, chosen_correct=outcome.chosen_skill == search.skill_id)
+                chosen = f"classifier chose {outcome.chosen_skill or '(none)'}" + (
+                    "" if row["chosen_correct"] else f" (the direction's: {search.skill_id})") + ", "
+            rows.append(row)
             if not quiet:
-                print(f"trial {i}: {direction:.0f} deg {radius:.1f} mm -> {outcome.reason} ({outcome.steps} steps)",
-                      file=sys.stderr)
+                print(f"trial {i}: {direction:.0f} deg {radius:.1f} mm -> {chosen}{outcome.reason} "
+                      f"({outcome.steps} steps)", file=sys.stderr)
     finally:
         rclpy.try_shutdown()
         spinner.join(5.0)

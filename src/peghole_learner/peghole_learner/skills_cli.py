@@ -167,8 +167,11 @@ def run(args: argparse.Namespace) -> dict:
     if args.runner == "graph":
         from peghole_learner.graph_runner import run_trials_on_graph
 
-        result = run_trials_on_graph(args.library, args.shape, args.trials, args.seed, quiet=args.quiet)
+        result = run_trials_on_graph(args.library, args.shape, args.trials, args.seed, quiet=args.quiet,
+                                     auto=args.auto)
     else:
+        if args.auto:
+            raise ValueError("--auto needs --runner graph (the classifier node chooses the skill)")
         result = run_trials(library, args.shape, args.trials, args.seed, quiet=args.quiet)
     result["library"] = str(args.library)
     if not args.json:
@@ -218,6 +221,9 @@ def add_parser(sub) -> None:
     rp.add_argument("--seed", type=int, default=11)
     rp.add_argument("--runner", choices=["inprocess", "graph"], default="inprocess",
                     help="inprocess: MuJoCo directly, faster than real time; graph: bridge + execution nodes, real time")
+    rp.add_argument("--auto", action="store_true",
+                    help="graph runner: goal 'auto' with the classifier node, which names the hole search at "
+                    "first contact (each trial records the skill it chose)")
     rp.add_argument("--quiet", action="store_true")
     rp.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     rp.set_defaults(func=run)
