@@ -170,7 +170,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--trials", type=int, default=2, help="teaching episodes per shape (real time, ~15 s each)")
     demo.add_argument("--seed", type=int, default=1)
     demo.add_argument("--out", default="runs/demo", help="run directory for the report")
-    demo.add_argument("--skills", type=int, default=4, metavar="N",
+    demo.add_argument("--skills", type=int, default=10, metavar="N",
                       help="then learn the robot's skills from N demonstrations per direction and run them "
                       "in process and on the node graph (0: teaching only)")
     demo.add_argument("--no-self-learning", dest="self_learning", action="store_false",

@@ -157,7 +157,10 @@ def _skills_part(args: argparse.Namespace, out: Path, lines: list) -> dict:
     print("  self-reproduction by the robot, HMMs chosen by BIC ...")
     demos = teach_demonstrations("rect", args.skills, args.seed, quiet=True)
     lib_dir = out / "library"
-    report = learn_initial_skills(demos, lib_dir, seed=args.seed, self_reproductions=3)
+    # 5 reproductions per cluster (the HMMs' robot data): with 4 demonstrations and 3 reproductions
+    # per direction the graph's 'auto' goals named the direction 1 time in 4 (measured), with 12
+    # and 5 (the library of `skills learn`) 8 in 8.
+    report = learn_initial_skills(demos, lib_dir, seed=args.seed, self_reproductions=5)
     print(f"  cluster purity {report['cluster_purity']:.2f} ({report['used']} of {report['demonstrations']} "
           f"demonstrations used)")
     print(f"  {'skill':22s} {'length':>6s} {'DMP err %':>9s} {'self-repr.':>10s} {'HMM states':>10s}")
