@@ -225,7 +225,8 @@ def evaluate_robot(library, familiar: list[dict], unfamiliar: list[dict], dwell_
         "direction_accuracy": round(sum(r.best_skill == nearest_skill(directions, c["direction_deg"]) for c, r in rows) / n, 4) if n else None,
         "familiar_rate": round(sum(r.decision == "familiar" for _c, r in rows) / n, 4) if n else None,
         "unfamiliar_rate": round(sum(r.decision != "familiar" for r in others) / m, 4) if m else None,
-        "definition": "the robot's own approach (executor, peg pressed flat for the skills' contact_settle), "
+        "definition": "the robot's own approach (executor, peg pressed flat for the skills' contact_settle, then "
+                      "wobbled once: contact_probe_deg), "
                       f"decided {dwell_samples} samples after the first 3 N contact as the 'auto' goal does",
     }
 
