@@ -292,6 +292,13 @@ class ExecutionConfig:
     joint_limits: JointLimits = field(default_factory=lambda: UR3_LIMITS)
     ik_guard: IKGuard = field(default_factory=lambda: IKGuard(max_joint_jump=0.05))
 
+    @property
+    def contact_phase_s(self) -> float:
+        """Seconds a hole search holds the contact before its DMP starts: the flat settle and
+        the contact probe (when there is one), counted from the first contact."""
+        probe = probe_duration(self.contact_probe_period, self.contact_probe_ramp) if self.contact_probe_deg > 0 else 0.0
+        return self.contact_settle + probe
+
     def __post_init__(self):
         for name, may_be_zero in (("command_period", False), ("press_force", True), ("force_damping", False),
                                   ("insertion_lateral_damping", False), ("insertion_max_speed", False),
@@ -777,10 +784,8 @@ class SkillExecutor:
     def _start_dmp(self, T_tcp: np.ndarray) -> None:
         """Start the DMP at the current (commanded) pose."""
         adm = self.admittance
-        if self.config.contact_settle > 0.0 and self.state == _APPROACH and self._probe_start is None:
-            # Keep the command continuous: the flat hold's correction becomes part of the pose.
-            adm.reset(adm.position, self._orientation_hold.update(adm.rotation, T_tcp[:3, :3]),
-                      adm.velocity, adm.angular_velocity)
+        if self.state == _APPROACH and self._probe_start is None:
+            self._release_flat_hold(T_tcp)
         # Hold the position and orientation the DMP starts from (the commanded pose, which
         # the stiff servo tracks to within its small error).
         self._hold_position = adm.position.copy()
@@ -823,6 +828,14 @@ class SkillExecutor:
             self._rotational_stiffness[2] = self.config.rim_yaw_stiffness
         self.state = _RUNNING
 
+    def _release_flat_hold(self, T_tcp: np.ndarray) -> None:
+        """End the settle's flat hold with the command continuous: its correction becomes part
+        of the admittance's pose (what the probe or the DMP then starts from)."""
+        if self.config.contact_settle > 0.0:
+            adm = self.admittance
+            adm.reset(adm.position, self._orientation_hold.update(adm.rotation, T_tcp[:3, :3]),
+                      adm.velocity, adm.angular_velocity)
+
     def _probe_tilt(self, t: float, T_tcp: np.ndarray) -> np.ndarray | None:
         """The contact probe's tilt (rotation vector (3,) in the held pose's frame) at ``t``, or
         None when there is no probe or it has ended."""
@@ -830,13 +843,9 @@ class SkillExecutor:
         if cfg.contact_probe_deg <= 0.0:
             return None
         if self._probe_start is None:
-            # From the flat hold's last command: fold its correction into the pose (as _start_dmp).
-            adm = self.admittance
-            if cfg.contact_settle > 0.0:
-                adm.reset(adm.position, self._orientation_hold.update(adm.rotation, T_tcp[:3, :3]),
-                          adm.velocity, adm.angular_velocity)
+            self._release_flat_hold(T_tcp)
             self._probe_start = t
-            self._probe_reference = adm.rotation.copy()
+            self._probe_reference = self.admittance.rotation.copy()
             self._upright_pose = (T_tcp[:3, :3].copy(), T_tcp[:3, 3].copy())
         tilt, done = probe_tilt(t - self._probe_start, math.radians(cfg.contact_probe_deg),
                                 cfg.contact_probe_period, cfg.contact_probe_ramp)
@@ -853,8 +862,7 @@ class SkillExecutor:
     def contact_probe_s(self) -> float:
         """Seconds the contact probe lasts (0 without one): settle + this after the first contact,
         the hole search's DMP starts."""
-        cfg = self.config
-        return probe_duration(cfg.contact_probe_period, cfg.contact_probe_ramp) if cfg.contact_probe_deg > 0.0 else 0.0
+        return self.config.contact_phase_s - self.config.contact_settle
 
     def _begin_stop(self, t: float, status: str, reason: str) -> None:
         if self.stopping:
@@ -991,22 +999,20 @@ class SkillExecutor:
             # The plate pushes back up (world +z) with the force the peg presses with.
             if self._contact_time is None and contact_force[2] >= cfg.contact_force:
                 self._contact_time = t
-            probe_tilt = None
+            tilt = None
             if self._contact_time is not None and t - self._contact_time >= cfg.contact_settle:
-                probe_tilt = self._probe_tilt(t, T_tcp)
-                if probe_tilt is None:
-                    self._start_dmp(T_tcp)
-            if probe_tilt is not None:
+                tilt = self._probe_tilt(t, T_tcp)
+                if tilt is None:
+                    self._start_dmp(T_tcp)  # -> _RUNNING, handled below
+            if tilt is not None:
                 # The contact probe (see ExecutionConfig.contact_probe_deg): the search's dynamics.
-                reference_rotation = self._probe_reference @ rotation_matrix_from_rotvec(probe_tilt)
+                reference_rotation = self._probe_reference @ rotation_matrix_from_rotvec(tilt)
                 exerted = self._press
-            elif self.state == _RUNNING:
-                pass
-            elif self._contact_time is None and t - self._approach_start > cfg.approach_timeout:
-                self._begin_stop(t, STATUS_NO_CONTACT,
-                                 f"no contact within {cfg.approach_timeout:.1f} s of approach")
-                return self._stop_command(t)
-            else:
+            elif self.state == _APPROACH:
+                if self._contact_time is None and t - self._approach_start > cfg.approach_timeout:
+                    self._begin_stop(t, STATUS_NO_CONTACT,
+                                     f"no contact within {cfg.approach_timeout:.1f} s of approach")
+                    return self._stop_command(t)
                 max_speed = cfg.approach_speed
                 reference_rotation = self._hold_rotation
                 exerted = self._press

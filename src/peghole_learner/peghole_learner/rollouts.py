@@ -392,12 +392,8 @@ def skill_time_limit(n_steps: int, config, floor_s: float, dt: float = 0.02) -> 
     An insertion of the initial library is 650-690 samples (13-14 s at 50 Hz); a fixed 12 s
     bound cut every rollout that ran its horizon (the fixed-length PoWER of Figure 8, gPoWER)
     as a "timeout", so none of them could count as a success."""
-    from peghole_dmp.probe import probe_duration
-
     horizon = (int(n_steps) + int(config.insertion_overrun_steps)) * float(dt)
-    contact = float(config.contact_settle) + (
-        probe_duration(config.contact_probe_period, config.contact_probe_ramp) if config.contact_probe_deg > 0 else 0.0)
-    return max(float(floor_s), horizon + float(config.approach_timeout) + contact + 2.0)
+    return max(float(floor_s), horizon + float(config.approach_timeout) + config.contact_phase_s + 2.0)
 
 
 @dataclass(frozen=True)

@@ -240,9 +240,7 @@ def run_skill_pair(cell, search: MotorSkill, insertion: MotorSkill, config: Exec
     """
     config = config or execution_config()
     dt = search.dmp.dt
-    from peghole_learner.rollouts import skill_time_limit
-
-    search_time = max_time or skill_time_limit(search.length, replace(config, insertion_overrun_steps=0), 0.0, dt)
+    search_time = max_time or (config.approach_timeout + config.contact_phase_s + search.length * dt + 2.0)
     insertion_time = max_time or ((insertion.length + config.insertion_overrun_steps) * dt + 2.0)
     tcp = cell.tcp_transform
     hs = SkillExecutor("hole_search", search.dmp, tcp, n_steps=search.length, goal=search.target, config=config)

@@ -54,7 +54,6 @@ CONTROL_DT = 0.002  # 500 Hz, the UR's command rate
 PROBE_RAMP_S = 0.2  # the wobble's tilt grows (and shrinks back) over this long
 
 
-
 @dataclass(frozen=True)
 class TeachingPlan:
     """One demonstration's intent and a person's variability.
