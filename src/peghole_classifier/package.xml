@@ -14,6 +14,7 @@
   <exec_depend>peghole_interfaces</exec_depend>
   <exec_depend>peghole_dmp</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-numba</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-sklearn</exec_depend>
 

@@ -209,7 +209,12 @@ def test_non_finite_samples_are_skipped_and_counted():
             skipped = scorer.update(bad)
             assert not skipped.accepted and skipped.skipped_reason == "non_finite"
             np.testing.assert_array_equal(skipped.skill_logliks, dirty[-1].skill_logliks)
+        if i == 9:
+            # Finite but absurd: its squared distance overflows, no model has any density of it.
+            skipped = scorer.update(np.full(6, 1e200))
+            assert not skipped.accepted and skipped.skipped_reason == "out_of_range"
     assert scorer.counters["non_finite"] == 3 and scorer.counters["accepted"] == 30
+    assert scorer.counters["out_of_range"] == 1
     for a, b in zip(clean, dirty):
         np.testing.assert_array_equal(a.skill_logliks, b.skill_logliks)
 

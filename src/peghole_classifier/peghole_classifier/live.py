@@ -110,4 +110,6 @@ class LiveClassifier:
 
     @property
     def counters(self) -> dict:
-        return dict(self.classifier.resampler.counters)
+        """The resampler's counters plus the 50 Hz samples the scorer could not score."""
+        return {**self.classifier.resampler.counters,
+                "out_of_range": self.classifier.scorer.counters["out_of_range"]}

@@ -8,12 +8,11 @@ vector: dropping the oldest sample needs the joint over the oldest state. So the
 scaled (renormalised periodically) with its log scale accumulated separately. Per new
 sample x_t:
 
-1. Emission log-densities of every state of every skill are computed once (one
-   ``(C*D, D) @ (D,)`` product over all C Gaussian components, full covariances; diagonal
-   models are expanded to full, so the covariance type costs nothing here); the TM's states
-   are copies, so it reuses them.
+1. Log densities of every Gaussian component of every skill are computed once (full
+   covariances; diagonal models are expanded to full, so the covariance type costs nothing
+   here); the TM's states are copies, so it reuses them.
 2. Skill models (padded to a common state count, layout (K, N, W)):
-   ``alpha <- (A^T * b(x_t)) @ alpha`` for all W rows of all models in one batched matmul;
+   ``alpha[:, j, w] <- b_j(x_t) sum_i A_ij alpha[:, i, w]`` for all W rows of all models;
    the row whose window fell out restarts as ``pi * b(x_t)``.
 3. TM: its transitions are ``diag(u) + r 1^T`` (both variants), so
    ``alpha @ A = alpha * u + (alpha @ r) 1^T``: O(W N_TM) instead of O(W N_TM^2). The
@@ -21,21 +20,27 @@ sample x_t:
    so its window log-likelihood is a sliding sum of ``log mean_j b_j(x_t)``: O(N_TM).
 4. Window log-likelihood = log(sum of the oldest row) + its accumulated log scale.
 
-True complexity per sample: O(C D^2) emissions + O(W sum_k N_k^2) for the skills (one batched
-BLAS call) + O(W N_TM) for the Lee-Kim TM (O(N_TM + W) for the uniform one); memory O(W (sum_k N_k + N_TM)). Not O(N^2): an exact
-sliding window needs the W offsets. (A two-stack aggregation of transfer matrices would be
-amortised O(N^3) per model, ~N_TM^3 = 40^3 for the TM, and needs log-space products.)
+Steps 1, 2 and 4 of the skills run in compiled loops (:mod:`.scorer_kernels`, numba): as numpy
+calls the same few thousand flops cost ~30 dispatches, 60-80 us per sample on a 2-core VM,
+compiled ~15-20 us (``peghole bench classifier``). The exact log-space path and the Lee-Kim TM
+below stay numpy (less common; slower but simple).
 
-Numerics: probabilities are scaled by the per-model maximum emission (so at least one b is
-1). Scaled recursions lose paths whose probability falls below ~1e-308 of the row's total,
+True complexity per sample: O(C D^2) emissions + O(W sum_k N_k^2) for the skills + O(W N_TM)
+for the Lee-Kim TM (O(N_TM + W) for the uniform one); memory O(W (sum_k N_k + N_TM)). Not
+O(N^2): an exact sliding window needs the W offsets. (A two-stack aggregation of transfer
+matrices would be amortised O(N^3) per model, ~N_TM^3 = 40^3 for the TM, and needs log-space
+products.)
+
+Numerics: probabilities are scaled by each model's largest component density (so its best
+state has b >= 1). Scaled recursions lose paths whose probability falls below ~1e-308 of the row's total,
 which matters when such a path later becomes the best one (a strict left-to-right chain keeps
 its states apart: measured errors of 40 % on off-model data). If every transition is
 >= a_min (skills trained with ``transition_floor``, the TM by construction), every state is
 re-entered with >= a_min of the row's mass each step, so a row's total shrinks by at most
 a_min per step and what is dropped is < 1e-308 / a_min relative. Rows are therefore
 renormalised only every ``floor(100 / log10(1 / a_min))`` steps (<= W), which keeps totals
-above 1e-130; normalising is the costliest broadcast. Relative emissions below e^-300 are
-raised to e^-300 (relative effect < N e^-300 / a_min): with the bounded totals entries stay
+above 1e-130. Relative component densities below e^-300 are
+raised to e^-300 (relative effect < N M e^-300 / a_min): with the bounded totals entries stay
 clear of subnormal numbers, whose arithmetic is ~100x slower on x86. Models with a transition
 below 1e-30 (e.g. strict left-to-right ones loaded from disk) are scored by an exact
 log-space recursion instead (O(W N^2) exps per sample per model: slower, never wrong).
@@ -50,11 +55,13 @@ start: windows anchored at the skill's onset).
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Optional, Sequence
 
 import numpy as np
 
 from .hmm_model import SkillHMM
+from .scorer_kernels import LOG_B_FLOOR as _LOG_B_FLOOR, component_log_densities, fast_forward_step
 from .threshold_model import (START_DISTRIBUTIONS, ThresholdModel, build_threshold_model, check_library,
                               window_start_distribution)
 
@@ -64,8 +71,7 @@ from .threshold_model import (START_DISTRIBUTIONS, ThresholdModel, build_thresho
 _MIN_FAST_TRANSITION = 1e-30
 # A new row started as start * b has total >= min(start) when the start has no tiny entries.
 _MIN_SAFE_START = 1e-30
-# Relative emissions below e^-300 are raised to it (see update()).
-_LOG_B_FLOOR = -300.0
+# Relative emissions below e^_LOG_B_FLOOR (-300) are raised to it (see update()).
 _LOG_2PI = float(np.log(2.0 * np.pi))
 
 
@@ -206,52 +212,68 @@ class FamiliarityDecision:
 
 
 class _EmissionBank:
-    """Log emission densities of all states of all skills, raw units, computed in one shot."""
+    """Log densities of every Gaussian component of every skill, raw units (compiled kernel).
+
+    Components are laid out padded by model, shape (K, Nmax * Mmax) (model k, state i, mixture
+    component j at column ``i * Mmax + j``), so the per-model recursions need no gather.
+    Padding components have a constant of -inf: zero density. Diagonal models are expanded to
+    full covariances, so the covariance type costs nothing here.
+    """
 
     def __init__(self, skills: Sequence[SkillHMM]):
         parts = [m.raw_emissions() for m in skills]
         n_features = skills[0].n_features
+        self.n_models = len(skills)
         self.n_mix_max = max(m.n_mix for m in skills)
+        self.n_states_max = max(m.n_states for m in skills)
         self.n_states = sum(m.n_states for m in skills)
-        n_comp = self.n_states * self.n_mix_max
-        const = np.full((self.n_states, self.n_mix_max), -np.inf)
-        whiten = np.tile(np.eye(n_features), (n_comp, 1, 1))
-        centre = np.zeros((n_comp, n_features))
-        row = 0
-        for (weights, means, covars), model in zip(parts, skills):
+        shape = (self.n_models, self.n_states_max, self.n_mix_max)
+        whiten = np.zeros(shape + (n_features, n_features))
+        centre = np.zeros(shape + (n_features,))
+        const = np.full(shape, -np.inf)
+        root_half = np.sqrt(0.5)   # folds the -1/2 of the Gaussian exponent into the squares
+        for k, ((weights, means, covars), model) in enumerate(zip(parts, skills)):
             for i in range(model.n_states):
                 for j in range(model.n_mix):
                     chol = np.linalg.cholesky(covars[i, j])
-                    inv_chol = np.linalg.inv(chol)
-                    comp = (row + i) * self.n_mix_max + j
-                    whiten[comp] = inv_chol
-                    centre[comp] = inv_chol @ means[i, j]
+                    inv_chol = np.tril(np.linalg.inv(chol))
+                    whiten[k, i, j] = inv_chol * root_half
+                    centre[k, i, j] = inv_chol @ means[i, j] * root_half
                     with np.errstate(divide="ignore"):
-                        const[row + i, j] = (np.log(weights[i, j]) - 0.5 * n_features * _LOG_2PI
-                                             - np.log(np.diag(chol)).sum())
-            row += model.n_states
-        # y_c = (L_c^-1 x - L_c^-1 mu_c) / sqrt(2) for all components c: one matrix-vector
-        # product; the 1/sqrt(2) folds the -1/2 of the Gaussian exponent in.
-        root_half = np.sqrt(0.5)
-        self.whiten = whiten.reshape(n_comp * n_features, n_features) * root_half
-        self.centre = centre.reshape(n_comp * n_features) * root_half
-        self.const = const
+                        const[k, i, j] = (np.log(weights[i, j]) - 0.5 * n_features * _LOG_2PI
+                                          - np.log(np.diag(chol)).sum())
+        n_comp = self.n_models * self.n_states_max * self.n_mix_max
+        self.whiten = np.ascontiguousarray(whiten.reshape(n_comp, n_features, n_features))
+        self.centre = np.ascontiguousarray(centre.reshape(n_comp, n_features))
+        self.const = np.ascontiguousarray(const.reshape(n_comp))
         self.n_features = n_features
-        self._ones = np.ones(n_features)
-        self._comp_shape = (self.n_states, self.n_mix_max, n_features)
+        self.state_shape = shape
+        self.log_comp = np.empty((self.n_models, self.n_states_max * self.n_mix_max))
+        self.shift = np.empty(self.n_models)
+        real = np.zeros((self.n_models, self.n_states_max), dtype=bool)
+        for k, model in enumerate(skills):
+            real[k, :model.n_states] = True
+        self.real_states = real.ravel()
+
+    def evaluate(self, x: np.ndarray) -> float:
+        """Fill ``log_comp`` (K, Nmax * Mmax) and ``shift`` (K,) for x (n_features,), C-contiguous float64.
+
+        Returns log of the summed density of all components, NaN when x cannot be scored.
+        """
+        return component_log_densities(x, self.whiten, self.centre, self.const, self.log_comp, self.shift)
+
+    def state_log_emissions(self, log_comp: np.ndarray) -> np.ndarray:
+        """log b of every state from component log densities: (K, Nmax), padding states -inf."""
+        per_state = log_comp.reshape(self.state_shape)
+        if self.n_mix_max == 1:
+            return per_state[..., 0].copy()
+        with np.errstate(invalid="ignore"):   # -inf - -inf inside logaddexp for padding states
+            return np.logaddexp.reduce(per_state, axis=2)
 
     def log_emissions(self, x: np.ndarray) -> np.ndarray:
-        """x (n_features,) -> log b_s(x) for all states s, shape (n_states,)."""
-        y = self.whiten @ x
-        y -= self.centre
-        y *= y
-        # Sums over short trailing axes are slow in numpy; a product with ones is a BLAS call.
-        log_comp = self.const - y.reshape(self._comp_shape) @ self._ones
-        if self.n_mix_max == 1:
-            return log_comp[:, 0]
-        if self.n_mix_max == 2:
-            return np.logaddexp(log_comp[:, 0], log_comp[:, 1])  # one ufunc call, the common case
-        return np.logaddexp.reduce(log_comp, axis=1)
+        """x (n_features,) -> log b_s(x) for all states s in library order, shape (n_states,)."""
+        self.evaluate(np.ascontiguousarray(x, dtype=np.float64))
+        return self.state_log_emissions(self.log_comp).ravel()[self.real_states]
 
 
 def _renormalisation_period(min_transition: float, window: int) -> int:
@@ -294,22 +316,22 @@ class OnlineScorer:
         self._emissions = _EmissionBank(self.skills)
         self._decider = FamiliarityDecision(self.config)
         self._setup_models()
-        self.counters = {"accepted": 0, "non_finite": 0, "resets": 0}
+        self.counters = {"accepted": 0, "non_finite": 0, "out_of_range": 0, "resets": 0}
         self.reset()
         self.counters["resets"] = 0
 
     # ---------------------------------------------------------------- setup
     def _setup_models(self) -> None:
         window = self.config.window
-        total = self._emissions.n_states
+        bank = self._emissions
         # Scaled forward is exact only when every state can be re-entered with probability
         # >= a_min (see module docstring); models with (near-)zero transitions, e.g. strict
         # left-to-right ones, go through the exact log-space path instead.
         self._fast = [k for k, m in enumerate(self.skills) if m.transmat_.min() >= _MIN_FAST_TRANSITION]
         self._slow = [k for k, m in enumerate(self.skills) if m.transmat_.min() < _MIN_FAST_TRANSITION]
-        offsets = np.cumsum([0] + [m.n_states for m in self.skills])
-        self._fast_gather, self._fast_transmat, self._fast_start = self._padded(self._fast, offsets, log=False)
-        self._slow_gather, self._slow_log_transmat, self._slow_log_start = self._padded(self._slow, offsets, log=True)
+        self._all_fast = not self._slow
+        self._fast_transmat, self._fast_start = self._padded(self._fast, log=False)
+        self._slow_log_transmat, self._slow_log_start = self._padded(self._slow, log=True)
         self._fast_idx = np.array(self._fast, dtype=int)
         self._slow_idx = np.array(self._slow, dtype=int)
 
@@ -323,10 +345,7 @@ class OnlineScorer:
         self._tm_diag_minus_off = tm.self_transition_ - tm.off_diagonal_
         self._tm_off = tm.off_diagonal_.copy()
         self._tm_ones = np.ones(tm.n_states)
-        self._fast_ones = np.ones(self._fast_transmat.shape[-1])
-        # Column layout (K, N, W): new[:, j, w] = b_j sum_i A_ij alpha[:, i, w] = ((A^T * b) @ alpha)[:, j, w].
-        self._fast_transmat_t = np.ascontiguousarray(np.swapaxes(self._fast_transmat, 1, 2))
-        # Each step multiplies a row's total by >= a_min (its best state has b = 1 and is
+        # Each step multiplies a row's total by >= a_min (its best state has b >= 1 and is
         # entered with >= a_min), so rows may go `period` steps unnormalised while staying
         # above 1e-130 (start >= 1e-30 times a_min**period >= 1e-100); normalising is the
         # costliest broadcast, done once per period.
@@ -334,36 +353,35 @@ class OnlineScorer:
             min([self.skills[k].transmat_.min() for k in self._fast], default=1.0), window)
         self._tm_period = _renormalisation_period(tm.off_diagonal_.min(), window)
         # Padding entries of the start are 0 by design; only real states matter.
-        real = self._fast_gather < total
+        real = bank.real_states.reshape(bank.n_models, bank.n_states_max)[self._fast_idx]
         self._fast_start_safe = bool(np.all(self._fast_start[real] >= _MIN_SAFE_START))
         self._tm_start_safe = bool(np.all(self._tm_start >= _MIN_SAFE_START))
         self._tm_iid = bool(np.all(tm.transmat_ == tm.transmat_[0, 0]) and np.all(self._tm_start == self._tm_start[0]))
         with np.errstate(divide="ignore"):
             self._fast_log_start = np.log(self._fast_start)
             self._tm_log_start = np.log(self._tm_start)
-        self._logb_ext = np.full(total + 1, -np.inf)
+        self._tm_log_start_0 = float(self._tm_log_start[0])
+        self._fast_ll = np.empty(len(self._fast))
+        self._b_work = np.empty((len(self._fast), bank.n_states_max))
 
-    def _padded(self, indices: list, offsets: np.ndarray, log: bool):
-        """Gather map (n, Nmax), transition (n, Nmax, Nmax) and start (n, Nmax) arrays of a group.
+    def _padded(self, indices: list, log: bool):
+        """Transition (n, Nmax, Nmax) and start (n, Nmax) arrays of a group, padded to the bank's Nmax.
 
-        Padding states have zero start probability and zero emission (gathered from the -inf
-        slot), so they never carry mass; identity rows keep the padded matrices stochastic.
+        Padding states have zero start probability, so they never carry mass (their tiny
+        floored emission only ever multiplies zero); identity rows keep the matrices stochastic.
         """
-        n_max = max([self.skills[k].n_states for k in indices], default=1)
-        total = self._emissions.n_states
-        gather = np.full((len(indices), n_max), total, dtype=int)
+        n_max = self._emissions.n_states_max
         transmat = np.tile(np.eye(n_max), (len(indices), 1, 1))
         start = np.zeros((len(indices), n_max))
         for row, k in enumerate(indices):
             model = self.skills[k]
             n = model.n_states
-            gather[row, :n] = np.arange(offsets[k], offsets[k] + n)
             transmat[row, :n, :n] = model.transmat_
             start[row, :n] = window_start_distribution(model.startprob_, model.transmat_, self.config.start)
         if log:
             with np.errstate(divide="ignore"):
-                return gather, np.log(transmat), np.log(start)
-        return gather, transmat, start
+                return np.log(transmat), np.log(start)
+        return transmat, start
 
     def reset(self) -> None:
         """Forget all samples (e.g. after a gap in the input stream or a new skill execution)."""
@@ -383,7 +401,7 @@ class OnlineScorer:
         self._tm_alpha = np.repeat(self._tm_start[None, :], window, axis=0)        # (W, N_tm)
         self._tm_alpha_next = np.empty_like(self._tm_alpha)
         self._tm_row_scale = np.zeros(window)
-        self._tm_terms = np.zeros(window)
+        self._tm_terms = [0.0] * window       # a list: Python's sum of 50 floats beats a numpy call
         self._tm_base = 0.0
         self._tm_since_norm = 0
         self._skill_ll = np.empty(len(self.skills))
@@ -404,20 +422,25 @@ class OnlineScorer:
         Returns
         -------
         ScoreResult
-            Non-finite samples are skipped (``accepted=False``, ``skipped_reason="non_finite"``,
-            counted in ``counters``); the window is unchanged.
+            Samples that cannot be scored are skipped (``accepted=False``, counted in
+            ``counters``) and leave the window unchanged: ``skipped_reason="non_finite"`` for
+            NaN or inf, ``"out_of_range"`` for a finite wrench so large (|x| ~ 1e150) that a
+            model's density of it is 0 in floating point.
 
         Raises
         ------
         ValueError
             If ``sample`` does not have shape (n_features,).
         """
-        x = np.asarray(sample, dtype=np.float64)
+        x = np.ascontiguousarray(sample, dtype=np.float64)
         if x.shape != (self.n_features,):
             raise ValueError(f"sample must have shape ({self.n_features},), got {x.shape}")
-        if not np.isfinite(x).all():
-            self.counters["non_finite"] += 1
-            return self._skipped("non_finite")
+        bank = self._emissions
+        log_total = bank.evaluate(x)           # fills bank.log_comp (K, Nmax * Mmax), bank.shift (K,)
+        if not math.isfinite(log_total):
+            reason = "non_finite" if not np.isfinite(x).all() else "out_of_range"
+            self.counters[reason] += 1
+            return self._skipped(reason)
         self.counters["accepted"] += 1
         window = self.config.window
         self._t += 1
@@ -425,66 +448,48 @@ class OnlineScorer:
         slot = t % window
         oldest = 0 if t < window else (t + 1) % window
 
-        logb = self._emissions.log_emissions(x)
-        self._logb_ext[:-1] = logb
-        tm_shift = logb.max()
-
         if self._fast:
-            # Scale by each model's best state so at least one b is 1.
-            padded = self._logb_ext[self._fast_gather]                     # (K, Nmax)
-            shift = padded.max(axis=1)                                     # (K,)
-            # Clamp relative emissions at e^-300: keeps every entry far from subnormal numbers
-            # (x86 arithmetic on them is ~100x slower) at a relative cost < N e^-300 / a_min.
-            b = np.exp(np.maximum(padded - shift[:, None], _LOG_B_FLOOR))
-            alpha = np.matmul(self._fast_transmat_t * b[:, :, None], self._alpha, out=self._alpha_next)
-            if self._fast_start_safe:
-                alpha[:, :, slot] = self._fast_start * b                   # the recycled row restarts
-                self._row_scale[:, slot] = -self._base
-            else:
-                # A start with (near-)zero entries may sit on states whose b underflows: scale
-                # the new row by its own largest term instead of the model's best state.
-                terms = self._fast_log_start + padded
-                row_shift = terms.max(axis=1)
-                alpha[:, :, slot] = np.exp(terms - row_shift[:, None])
-                self._row_scale[:, slot] = row_shift - shift - self._base
-            self._base += shift
-            self._alpha_next, self._alpha = self._alpha, alpha
             self._since_norm += 1
-            if self._since_norm >= self._fast_period:
-                self._renormalise_fast()
-            total = alpha[:, :, oldest] @ self._fast_ones
-            fast_ll = np.log(total)
-            fast_ll += self._row_scale[:, oldest]
-            fast_ll += self._base
+            renormalise = self._since_norm >= self._fast_period
+            if renormalise:
+                self._since_norm = 0
+            fast_forward_step(bank.log_comp, bank.shift, self._fast_idx, bank.n_mix_max, self._fast_transmat,
+                              self._fast_start, self._fast_log_start, self._fast_start_safe, self._alpha,
+                              self._alpha_next, self._row_scale, self._base, self._b_work, slot, oldest,
+                              renormalise, self._fast_ll)
+            self._alpha_next, self._alpha = self._alpha, self._alpha_next
         if self._slow:
-            if self._fast:
-                self._skill_ll[self._fast_idx] = fast_ll
-            self._update_slow(slot, oldest)
+            self._skill_ll[self._fast_idx] = self._fast_ll
+            self._update_slow(bank.log_comp, slot, oldest)
             skill_ll = self._skill_ll.copy()
         else:
-            skill_ll = fast_ll
+            skill_ll = self._fast_ll.copy()
 
         if self._tm_iid:
             # Uniform TM with a uniform start: its states are i.i.d. uniform, so the window
-            # log-likelihood is a sliding sum of log(mean_j b_j(x_t)).
-            self._tm_terms[slot] = np.log(np.exp(logb - tm_shift).sum()) + tm_shift + self._tm_log_start[0]
-            tm_ll = float(self._tm_terms.sum())  # unused slots are 0 until the window fills
+            # log-likelihood is a sliding sum of log(mean_j b_j(x_t)) = log(sum over every
+            # component of every state) + log(1 / N_TM).
+            self._tm_terms[slot] = log_total + self._tm_log_start_0
+            tm_ll = sum(self._tm_terms)  # unused slots are 0 until the window fills
         else:
-            tm_ll = self._update_tm(logb, tm_shift, slot, oldest)
+            top = float(bank.shift.max())
+            per_state = bank.state_log_emissions(bank.log_comp).ravel()[bank.real_states]
+            tm_b = np.exp(np.maximum(per_state - top, _LOG_B_FLOOR))
+            tm_ll = self._update_tm(tm_b, top, slot, oldest)
 
         n_window = min(t + 1, window)
-        best = int(np.argmax(skill_ll))
-        margin = float(skill_ll[best] - tm_ll)
-        decision = self._decider.update(margin, n_window, float(skill_ll[best]))
+        best = int(skill_ll.argmax())
+        best_ll = float(skill_ll[best])
+        margin = best_ll - tm_ll
+        decision = self._decider.update(margin, n_window, best_ll)
         result = ScoreResult(True, None, t, n_window, n_window == window, self.skill_ids, skill_ll, tm_ll,
                              best, self.skill_ids[best], margin, decision)
         self._last = result
         return result
 
-    def _update_tm(self, logb: np.ndarray, tm_shift: float, slot: int, oldest: int) -> float:
-        """Scaled forward step of a general TM; returns the window log-likelihood."""
+    def _update_tm(self, tm_b: np.ndarray, tm_shift: float, slot: int, oldest: int) -> float:
+        """Scaled forward step of a general TM, tm_b (N_TM,) relative to tm_shift; returns the window log-likelihood."""
         # TM: transitions diag(u) + r 1^T, so alpha @ A = alpha * u + (alpha @ r) 1^T.
-        tm_b = np.exp(np.maximum(logb - tm_shift, _LOG_B_FLOOR))
         tm_prev = self._tm_alpha
         tm_alpha = np.multiply(tm_prev, self._tm_diag_minus_off * tm_b, out=self._tm_alpha_next)
         tm_alpha += np.multiply.outer(tm_prev @ self._tm_off, tm_b)
@@ -492,25 +497,16 @@ class OnlineScorer:
             tm_alpha[slot] = self._tm_start * tm_b
             self._tm_row_scale[slot] = -self._tm_base
         else:
-            terms = self._tm_log_start + logb
+            terms = self._tm_log_start + np.log(tm_b)
             row_shift = terms.max()
             tm_alpha[slot] = np.exp(terms - row_shift)
-            self._tm_row_scale[slot] = row_shift - tm_shift - self._tm_base
+            self._tm_row_scale[slot] = row_shift - self._tm_base
         self._tm_base += tm_shift
         self._tm_alpha_next, self._tm_alpha = tm_prev, tm_alpha
         self._tm_since_norm += 1
         if self._tm_since_norm >= self._tm_period:
             self._renormalise_tm()
         return float(np.log(tm_alpha[oldest] @ self._tm_ones) + self._tm_row_scale[oldest] + self._tm_base)
-
-    def _renormalise_fast(self) -> None:
-        """Scale every row to sum 1 and fold the shift base into the offsets."""
-        norm = self._fast_ones @ self._alpha                               # (K, W)
-        self._alpha /= norm[:, None, :]
-        self._row_scale += np.log(norm)
-        self._row_scale += self._base[:, None]
-        self._base[:] = 0.0
-        self._since_norm = 0
 
     def _renormalise_tm(self) -> None:
         norm = self._tm_alpha @ self._tm_ones                              # (W,)
@@ -519,9 +515,12 @@ class OnlineScorer:
         self._tm_base = 0.0
         self._tm_since_norm = 0
 
-    def _update_slow(self, slot: int, oldest: int) -> None:
+    def _update_slow(self, log_comp: np.ndarray, slot: int, oldest: int) -> None:
         """Exact log-space forward step for models with zero transitions, O(W N^2) exps per model."""
-        lb = self._logb_ext[self._slow_gather]                             # (K, Nmax)
+        bank = self._emissions
+        per_state = log_comp.reshape(bank.state_shape)[self._slow_idx]   # (K_slow, Nmax, Mmax)
+        with np.errstate(invalid="ignore"):   # padding states: -inf - -inf inside logaddexp
+            lb = np.logaddexp.reduce(per_state, axis=2)                    # (K_slow, Nmax)
         # log sum_i exp(la_i + log A_ij), shifted per target state j: no path is ever dropped.
         terms = self._log_alpha[:, :, :, None] + self._slow_log_transmat[:, None, :, :]
         peak = terms.max(axis=2)
