@@ -155,6 +155,7 @@ def test_demo_self_learning_part_classifies_learns_and_versions_the_library(lear
         for phase in ("before", "after"):
             # A failed run of this tiny library's skills scores ~0 (eq. 8 terms near their floor).
             assert r[phase]["trials"] == 1 and 0.0 <= r[phase]["return"] <= 1.0
+            assert 0.0 <= r[phase]["return_rows_mean"] <= 1.0 and "hold" in r[phase]["return_definition"]
             assert r[phase]["successes"] in (0, 1) and r[phase]["steps"] > 0
     assert any(line.startswith("| rect |") for line in lines) and any(line.startswith("| star |") for line in lines)
     with pytest.raises(ValueError, match="no wrench sample"):

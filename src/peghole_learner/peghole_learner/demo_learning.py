@@ -87,22 +87,34 @@ def _search_reaction(lib_dir: Path, skill_id: str, shape: str, seed: int) -> tup
     return np.asarray(logs[0].log.wrench), dict(outcome.info, reached_target=bool(outcome.reached_target))
 
 
-def _trials(lib_dir: Path, skill_id: str, shape: str, params, seeds, stop_at_target: bool) -> dict:
-    """Noise-free runs of (weights, target, T) from ``seeds``: full insertion counts as success."""
-    from peghole_learner.rollouts import RolloutContext, run_rollout
-    from peghole_learner.self_learning import RolloutRequest
+def _trials(lib_dir: Path, skill_id: str, shape: str, params, seeds, stop_at_target: bool, horizon: int) -> dict:
+    """Noise-free runs of (weights, target, T) from ``seeds``: full insertion counts as success.
 
+    ``return`` is the learner's own objective (PoWER's return of config/learning.yaml's
+    ``q_normalisation``; with "hold" every run is held at its last reward up to ``horizon``, the
+    skill's initial T_0, so reaching the target sooner scores higher). ``return_rows_mean`` is
+    the plain mean reward per execution row, which a shorter skill lowers by having fewer
+    near-target rows: it is kept for comparison, not what iPoWER maximises.
+    """
+    from peghole_learner.power import reward_to_go
+    from peghole_learner.rollouts import RolloutContext, run_rollout
+    from peghole_learner.self_learning import LearnerConfig, RolloutRequest
+
+    normalisation = LearnerConfig.from_yaml().power.q_normalisation
     weights, target, length = params
     context = RolloutContext(str(lib_dir), skill_id, shape=shape, direction_deg=DEMO_DIRECTION, verify_depth_mm=0.0)
-    infos = []
+    infos, returns = [], []
     for s in seeds:
         o = run_rollout(context, RolloutRequest(weights=np.asarray(weights), exploration=None, length=int(length),
                                                 target=np.asarray(target), seed=int(s), stop_at_target=stop_at_target,
                                                 stop_tolerance=1e-3, iteration=0, index=0))
         infos.append(dict(o.info, reached_target=bool(o.reached_target)))
+        returns.append(float(reward_to_go(o.rewards, normalisation, max(int(horizon), len(o.rewards)))[0]))
     ok = [i for i in infos if i["reached_target"]]
     return {"trials": len(infos), "successes": len(ok),
-            "return": round(float(np.mean([i["return_rows"] for i in infos])), 3),
+            "return": round(float(np.mean(returns)), 3), "return_definition": f"PoWER return, q_normalisation "
+            f"{normalisation!r}, horizon {int(horizon)}",
+            "return_rows_mean": round(float(np.mean([i["return_rows"] for i in infos])), 3),
             "steps": round(float(np.mean([i["steps"] for i in infos])), 1),
             "steps_successful": round(float(np.mean([i["steps"] for i in ok])), 1) if ok else None}
 
@@ -180,11 +192,14 @@ def self_learning_part(lib_dir: Path, seed: int, lines: list, say=print, improve
     wrench, _info = _search_reaction(lib_dir, skill_id, "rect", seed)
     rect = classify_reaction(library, wrench, skill_id)
     say(f"  reaction: best skill {rect['best_skill']}, {rect['decision']} (margin over the TM {rect['margin']:.1f})")
-    before = _trials(lib_dir, skill_id, "rect", (base.dmp.weights_, base.target, base.length), seeds, True)
+    before = _trials(lib_dir, skill_id, "rect", (base.dmp.weights_, base.target, base.length), seeds, True,
+                     base.length)
     learned = _learn(lib_dir, rect, "rect", improve_iterations, seed, say)
-    after = _trials(lib_dir, learned["from_skill"], "rect", learned["params"], seeds, learned["stop_at_target"])
+    after = _trials(lib_dir, learned["from_skill"], "rect", learned["params"], seeds, learned["stop_at_target"],
+                    base.length)
     say(f"  {learned['skill']}: T {learned['initial_length']} -> {learned['final_length']} steps, return "
-        f"{before['return']} -> {after['return']}, inserted {before['successes']}/{trials} -> "
+        f"{before['return']} -> {after['return']} (the learner's objective: held to T {base.length}; mean per "
+        f"row {before['return_rows_mean']} -> {after['return_rows_mean']}), inserted {before['successes']}/{trials} -> "
         f"{after['successes']}/{trials} (library version {learned['library_version']}"
         + ("" if learned["committed"] else "; the learned parameters, NOT committed") + ")")
     out["rect"] = {"classification": {k: v for k, v in rect.items() if k != "log_likelihoods"},
@@ -192,8 +207,10 @@ def self_learning_part(lib_dir: Path, seed: int, lines: list, say=print, improve
 
     say("\n  A peg the library has never seen: the star. The rectangle skills first ...")
     library = SkillLibrary.load(lib_dir)
+    star_before_length = library[skill_id].length
     star_before = _trials(lib_dir, skill_id, "star", (library[skill_id].dmp.weights_, library[skill_id].target,
-                                                     library[skill_id].length), seeds, False)
+                                                     library[skill_id].length), seeds, False,
+                          library[skill_id].length)
     say(f"  rectangle skills on the star: {star_before['successes']}/{trials} inserted")
     wrench, _info = _search_reaction(lib_dir, skill_id, "star", seed + 1)
     star = classify_reaction(library, wrench, skill_id)
@@ -202,7 +219,7 @@ def self_learning_part(lib_dir: Path, seed: int, lines: list, say=print, improve
            else "") + ")")
     learned_star = _learn(lib_dir, star, "star", generalise_iterations, seed + 1, say)
     star_after = _trials(lib_dir, learned_star["from_skill"], "star", learned_star["params"], seeds,
-                         learned_star["stop_at_target"])
+                         learned_star["stop_at_target"], star_before_length)
     say(f"  {learned_star['skill']} ({learned_star['process']}): inserted {star_before['successes']}/{trials} -> "
         f"{star_after['successes']}/{trials} on the star (library version {learned_star['library_version']}"
         + ("" if learned_star["committed"] else "; the learned parameters, NOT committed") + ")")
@@ -213,13 +230,16 @@ def self_learning_part(lib_dir: Path, seed: int, lines: list, say=print, improve
     lines += ["", "## Self-learning (Algorithm 1)", "",
               f"Budgets: {improve_iterations} / {generalise_iterations} iterations of one exploration rollout "
               f"(the paper runs up to 300: `peghole reproduce`). Trials: {trials} noise-free runs from the same "
-              "random 5-10 mm starts before and after, success = full insertion depth.", "",
+              "random 5-10 mm starts before and after, success = full insertion depth. Return: the learner's "
+              "objective (PoWER's return, each run held at its last reward to the initial T); in brackets the "
+              "mean reward per execution row.", "",
               "| case | reaction classified | process | skill | T | return | inserted |", "|---|---|---|---|---|---|---|"]
     for name, r in out.items():
         c, lr = r["classification"], r["learning"]
         lines.append(f"| {name} | {c['best_skill']}, {c['decision']} | {lr['process']} from {lr['from_skill']} | "
                      f"{lr['skill']} | {lr['initial_length']} -> {lr['final_length']} | "
-                     f"{r['before']['return']} -> {r['after']['return']} | "
+                     f"{r['before']['return']} -> {r['after']['return']} ({r['before']['return_rows_mean']} -> "
+                     f"{r['after']['return_rows_mean']}) | "
                      f"{r['before']['successes']}/{trials} -> {r['after']['successes']}/{trials} |")
     if not math.isfinite(float(out["rect"]["after"]["return"])):
         raise ValueError("non-finite return in the demo's self-learning part")
