@@ -329,10 +329,9 @@ class OnlineScorer:
         # left-to-right ones, go through the exact log-space path instead.
         self._fast = [k for k, m in enumerate(self.skills) if m.transmat_.min() >= _MIN_FAST_TRANSITION]
         self._slow = [k for k, m in enumerate(self.skills) if m.transmat_.min() < _MIN_FAST_TRANSITION]
-        self._all_fast = not self._slow
         self._fast_transmat, self._fast_start = self._padded(self._fast, log=False)
         self._slow_log_transmat, self._slow_log_start = self._padded(self._slow, log=True)
-        self._fast_idx = np.array(self._fast, dtype=int)
+        self._fast_idx = np.array(self._fast, dtype=np.int64)
         self._slow_idx = np.array(self._slow, dtype=int)
 
         tm = self.tm
