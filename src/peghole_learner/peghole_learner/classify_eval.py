@@ -121,6 +121,47 @@ def decide(scorer, demo, config: EvalConfig) -> dict:
             "search_samples": int(seg.stop - seg.start), "skill_at_search_end": end[0], "familiar_at_search_end": end[1], "margin_at_search_end": end[2]}
 
 
+def separability(familiar_margins, unfamiliar_margins) -> dict:
+    """How far apart the familiar and unfamiliar margins (best skill - TM, nats) lie.
+
+    A diagnostic, not a tuned figure: ``best_delta_in_hindsight`` is the threshold that, chosen
+    on this very data, maximises familiar_rate + unfamiliar_rate of the margin alone (no
+    likelihood gate, no hysteresis). If even it misses the goals, no setting of
+    ``ScorerConfig.delta`` can meet them: the statistic itself does not separate the shapes.
+
+    Parameters
+    ----------
+    familiar_margins, unfamiliar_margins : array_like, shape (n,) and (m,)
+
+    Returns
+    -------
+    dict
+        Quantiles (5, 50, 95 %) of both, and the hindsight threshold with its two rates (None
+        when either side is empty).
+    """
+    fam = np.asarray(familiar_margins, dtype=float).ravel()
+    unf = np.asarray(unfamiliar_margins, dtype=float).ravel()
+    if np.isnan(fam).any() or np.isnan(unf).any():
+        raise ValueError("margins must not be NaN (+-inf is allowed: a model that gives the window no density)")
+
+    def quantiles(x):
+        # Clipped so that the JSON stays valid when a model gave a window no density (-inf).
+        return [round(float(q), 2) for q in np.quantile(np.clip(x, -1e12, 1e12), [0.05, 0.5, 0.95])] if x.size else None
+
+    out = {"margin_familiar_q05_q50_q95": quantiles(fam), "margin_unfamiliar_q05_q50_q95": quantiles(unf),
+           "best_delta_in_hindsight": None, "familiar_rate_in_hindsight": None, "unfamiliar_rate_in_hindsight": None}
+    if fam.size and unf.size:
+        finite = np.concatenate([fam, unf])
+        finite = finite[np.isfinite(finite)]
+        candidates = np.concatenate([finite, [finite.min() - 1.0 if finite.size else 0.0]])
+        scores = [((fam > d).mean() + (unf <= d).mean(), -abs(d), d) for d in candidates]
+        _score, _tie, best = max(scores)
+        out.update(best_delta_in_hindsight=round(float(best), 2),
+                   familiar_rate_in_hindsight=round(float((fam > best).mean()), 4),
+                   unfamiliar_rate_in_hindsight=round(float((unf <= best).mean()), 4))
+    return out
+
+
 def evaluate(library, familiar_demos: list, unfamiliar_demos: list, config: EvalConfig | None = None) -> dict:
     """Figures of issue 4 on demonstrations (see the module docstring)."""
     config = config or EvalConfig()
@@ -160,6 +201,7 @@ def evaluate(library, familiar_demos: list, unfamiliar_demos: list, config: Eval
         "decision_latency_samples_median": float(np.median(latencies)) if latencies else None,
         "decision_latency_samples_max": int(max(latencies)) if latencies else None,
         "settled_fraction": round(float(np.mean([r["settled"] for r in rows + other])), 4) if latencies else None,
+        "separability": separability([r["margin"] for r in rows], [r["margin"] for r in other]),
         "config": config.__dict__, "min_loglik_per_sample": floor,
         "definitions": {k: v for k, v in (
             ("first_contact", "first sample of the hole-search segment (3 N push-back)"),
@@ -225,6 +267,7 @@ def evaluate_robot(library, familiar: list[dict], unfamiliar: list[dict], dwell_
         "direction_accuracy": round(sum(r.best_skill == nearest_skill(directions, c["direction_deg"]) for c, r in rows) / n, 4) if n else None,
         "familiar_rate": round(sum(r.decision == "familiar" for _c, r in rows) / n, 4) if n else None,
         "unfamiliar_rate": round(sum(r.decision != "familiar" for r in others) / m, 4) if m else None,
+        "separability": separability([r.margin for _c, r in rows], [r.margin for r in others]),
         "definition": "the robot's own approach (executor, peg pressed flat for the skills' contact_settle, then "
                       "wobbled once: contact_probe_deg), "
                       f"decided {dwell_samples} samples after the first 3 N contact as the 'auto' goal does",
