@@ -41,10 +41,12 @@ passes on to the environment, so F_world = R_sensor @ reading[:3]. Use
 :func:`measured_dmp_state` to turn recorded demonstrations into DMP states: the executor's
 logs use the same function, so fitting and execution agree by construction.
 
-Cost: about 90 us of CPU per tick on this machine (FK 5, contact wrench 9, admittance 21,
-IK 31, smoother 7 in pass-through / 40 when ruckig shapes, safety 18, the rest bookkeeping);
-the cell's two physics steps and FT sample cost about as much again, so an in-process rollout
-runs ~10x faster than real time on one core. The executor holds no global state and draws no
+Cost, measured on a quiet 2-core VM (12-18, one hole search + insertion, 6675 ticks): 185 us of
+CPU per executor tick; the cell's two physics steps take 71 us, its FT sample 37 us and the
+command 19 us, so an in-process rollout runs ~6x faster than real time on one core. (An
+earlier breakdown, 90 us per tick: FK 5, contact wrench 9, admittance 21, IK 31, smoother 7 in
+pass-through / 40 when ruckig shapes, safety 18; the contact probe and the insertion's rim and
+deep phases have been added since.) The executor holds no global state and draws no
 random numbers: a seeded cell gives bit-identical logs.
 
 The 50 Hz log (:class:`ExecutionLog`) holds one row per DMP sample: time, joints, FT reading,
