@@ -123,6 +123,35 @@ def test_ipower_shortens_the_length_when_the_target_is_reached_early():
     assert history[-1].expected_return > history[0].expected_return
 
 
+def _ratchet_fn(request: RolloutRequest) -> RolloutOutcome:
+    """Stops one sample early at any T (the DMP is always near X^g just before T), but a
+    rollout shorter than 30 samples misses (too fast to find the hole): the ratchet's case."""
+    T = request.length
+    n = T - 1 if request.stop_at_target else T
+    reached = T >= 30
+    rewards = np.full(n, 0.9 if reached else 1e-3)
+    return RolloutOutcome(rewards=rewards, activations=np.ones((n, 6)) / 6.0, states=np.zeros((n, 1)),
+                          reached_target=reached)
+
+
+@pytest.mark.parametrize("recovery", [0, 3])
+def test_ipower_length_recovery_pushes_back_from_a_too_short_length(recovery):
+    config = LearnerConfig(sigma0=0.1, sigma0_scale="absolute", rollouts_per_iteration=1, patience=1000,
+                           length_update="iteration", length_recovery=recovery)
+    learner = IPoWER(_ratchet_fn, np.full((1, 6), 0.5), [1.0], 40, seed=0, config=config)
+    lengths = [m.length for m in learner.run(40)]
+    assert min(lengths) >= 29        # a rollout of T < 30 is never collected, so T never goes below 29
+    tail = lengths[-20:]
+    if recovery == 0:
+        # The paper's rule: T ratchets down to the edge, then every rollout misses and it stays.
+        assert all(b <= a for a, b in zip(lengths, lengths[1:])) and tail == [29] * 20
+    else:
+        # A miss at 29 lengthens T by 3, the next successes shorten it again: it hovers at the edge.
+        assert max(tail) == 32 and 29 in tail and learner.length_ <= 40
+    with pytest.raises(ValueError, match="length_recovery"):
+        LearnerConfig(length_recovery=-1)
+
+
 def test_ipower_hold_returns_pad_to_the_initial_length():
     # With q_normalisation "hold" every return is on the horizon T_0 = 60 (the held last reward
     # fills the rest), however short T_k has become: reaching the target sooner is worth more.

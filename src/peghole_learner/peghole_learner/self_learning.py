@@ -30,7 +30,9 @@ Definitions the paper leaves open, as chosen here (state them with any reported 
   rollouts (with K = 1, the paper's T~ itself; T stays when none was collected); with
   ``"pool"`` the return-weighted mean over the rollouts PoWER uses (the best ``n_best`` of all
   iterations: a slower, smoothed shortening, anchored by the old long rollouts of the pool).
-  Never above T_k (iPoWER only shortens) nor below ``min_length``.
+  Never above T_k (iPoWER only shortens) nor below ``min_length``; with ``length_recovery`` > 0
+  an iteration whose rollouts all missed the target lengthens T by that many samples instead
+  (up to T_0: ours, against the ratchet described there).
 - **Returns with** ``q_normalisation="hold"``: iPoWER pads every rollout to the initial length
   T_0 with its last reward (the robot holds at the target), one horizon for the whole run, so
   that a rollout reaching the target earlier is worth more; ``"mean"`` (mean reward per executed
@@ -241,6 +243,14 @@ class LearnerConfig:
         iPoWER: what to do with rollouts that did not reach the target.
     min_length : int
         Lower bound on T.
+    length_recovery : int
+        iPoWER: samples T grows back (never above T_0) after an iteration in which every
+        exploration rollout missed the target. 0: the paper's rule, T only shortens. Why: a
+        rollout is collected, and proposes its stop step as the next T, only if it reached the
+        target; the failures that a too-short T causes are discarded and never push back, so T
+        ratchets down one stop step per iteration until most rollouts fail (measured,
+        ``reproduce table2`` 60 iterations, hole search seed 0: T 61 -> 11, J 0.54 -> 0.11,
+        successes 4/4 -> 1/4).
     max_length_factor : float
         Upper bound on T as a multiple of the initial length (gPoWER grows T).
     evaluate_every : int
@@ -271,6 +281,7 @@ class LearnerConfig:
     stop_tolerance: float = 1e-3
     failure_policy: str = "discard"
     min_length: int = 5
+    length_recovery: int = 0
     max_length_factor: float = 4.0
     evaluate_every: int = 1
     length_update: str = "pool"
@@ -286,6 +297,10 @@ class LearnerConfig:
             object.__setattr__(self, name, int(value))
         if self.min_length < 2:
             raise ValueError(f"min_length must be >= 2 (a rollout needs one action), got {self.min_length}")
+        if isinstance(self.length_recovery, bool) or int(self.length_recovery) != self.length_recovery \
+                or self.length_recovery < 0:
+            raise ValueError(f"length_recovery must be an integer >= 0, got {self.length_recovery!r}")
+        object.__setattr__(self, "length_recovery", int(self.length_recovery))
         for name, low in (("sigma0", None), ("weight_tolerance", 0.0), ("target_tolerance", 0.0),
                           ("stop_tolerance", 0.0), ("max_length_factor", 1.0)):
             value = float(getattr(self, name))
@@ -765,7 +780,9 @@ class IPoWER(SelfLearner):
     def _collect(self, requests, outcomes, evaluation):
         n = 0
         collected = []
+        missed = 0
         for request, outcome in zip(requests[1:], outcomes[1:]):
+            missed += not outcome.reached_target
             if not outcome.reached_target and self.config.failure_policy == "discard":
                 continue
             # T~ = the step the stop signal fired (or T_k when it fired only at the end).
@@ -774,9 +791,14 @@ class IPoWER(SelfLearner):
                                     length=outcome.n_steps)
             collected.append((self._return(outcome, request.length), outcome.n_steps))
             n += 1
-        return n, {"collected": collected}
+        return n, {"collected": collected, "all_missed": missed > 0 and missed == len(outcomes) - 1}
 
     def _after_update(self, info, chosen):
+        if chosen.get("all_missed") and self.config.length_recovery > 0:
+            # Every rollout at T_k missed the target: T_k is too short, not just unlucky once
+            # (see LearnerConfig.length_recovery).
+            self.length_ = min(int(self.initial_length), self.length_ + self.config.length_recovery)
+            return
         if self.config.length_update == "iteration":
             pairs = chosen.get("collected", [])
             returns = np.array([r for r, _ in pairs], dtype=float)
