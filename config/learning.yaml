@@ -59,6 +59,11 @@ self_learning:                  # iPoWER / gPoWER (peghole_learner.self_learning
   stop_tolerance: 1.0e-3        # iPoWER stop signal: |X^g - X| <= 0.001 (the paper's X^g +- 0.001)
   failure_policy: discard       # iPoWER: rollouts that miss the target are discarded (Alg. 2 line 9)
   min_length: 5                 # T never below 5 samples (0.1 s at 50 Hz)
+  length_recovery: 4            # iPoWER: +4 samples (<= T_0) after an iteration whose rollouts all missed
+                                # the target (the paper: T only shortens). Collected rollouts each stop a
+                                # sample early, misses never push back: T ratchets down until most fail.
+                                # reproduce table2, 60 iterations, hole search seed 0: without it T 61 -> 11,
+                                # J 0.54 -> 0.11, 1/4 found; with 4: T 61 -> 16, J 0.54 -> 0.32, 3/4
   max_length_factor: 4.0        # gPoWER grows T by eps_T in [1, T/4]: cap at 4 T_0
   evaluate_every: 1             # the noise-free evaluation rollout every n iterations (and at k = 0)
   length_update: pool           # iPoWER T_{k+1}: "iteration" = this iteration's T~ (Algorithm 2 line 16
