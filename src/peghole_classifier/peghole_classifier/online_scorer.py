@@ -457,9 +457,11 @@ class OnlineScorer:
                               self._alpha_next, self._row_scale, self._base, self._b_work, slot, oldest,
                               renormalise, self._fast_ll)
             self._alpha_next, self._alpha = self._alpha, self._alpha_next
+        # Per-state log emissions only for the numpy paths (the compiled one works on components).
+        state_log = bank.state_log_emissions(bank.log_comp) if (self._slow or not self._tm_iid) else None
         if self._slow:
             self._skill_ll[self._fast_idx] = self._fast_ll
-            self._update_slow(bank.log_comp, slot, oldest)
+            self._update_slow(state_log[self._slow_idx], slot, oldest)
             skill_ll = self._skill_ll.copy()
         else:
             skill_ll = self._fast_ll.copy()
@@ -472,7 +474,7 @@ class OnlineScorer:
             tm_ll = sum(self._tm_terms)  # unused slots are 0 until the window fills
         else:
             top = float(bank.shift.max())
-            per_state = bank.state_log_emissions(bank.log_comp).ravel()[bank.real_states]
+            per_state = state_log.ravel()[bank.real_states]
             tm_b = np.exp(np.maximum(per_state - top, _LOG_B_FLOOR))
             tm_ll = self._update_tm(tm_b, top, slot, oldest)
 
@@ -514,12 +516,11 @@ class OnlineScorer:
         self._tm_base = 0.0
         self._tm_since_norm = 0
 
-    def _update_slow(self, log_comp: np.ndarray, slot: int, oldest: int) -> None:
-        """Exact log-space forward step for models with zero transitions, O(W N^2) exps per model."""
-        bank = self._emissions
-        per_state = log_comp.reshape(bank.state_shape)[self._slow_idx]   # (K_slow, Nmax, Mmax)
-        with np.errstate(invalid="ignore"):   # padding states: -inf - -inf inside logaddexp
-            lb = np.logaddexp.reduce(per_state, axis=2)                    # (K_slow, Nmax)
+    def _update_slow(self, lb: np.ndarray, slot: int, oldest: int) -> None:
+        """Exact log-space forward step for models with zero transitions, O(W N^2) exps per model.
+
+        ``lb`` (K_slow, Nmax): the slow models' log emissions, padding states -inf.
+        """
         # log sum_i exp(la_i + log A_ij), shifted per target state j: no path is ever dropped.
         terms = self._log_alpha[:, :, :, None] + self._slow_log_transmat[:, None, :, :]
         peak = terms.max(axis=2)
