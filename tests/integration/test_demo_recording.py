@@ -82,12 +82,12 @@ def test_recorder_node_records_the_bridge_streams_at_their_rates(ros_graph, tmp_
         # gap, bounded below, not a different rate; messages lost here and there would lower it ...
         assert abs(stats.stream_rate_hz / rate - 1.0) < RATE_TOLERANCE, f"{topic}: {stats.stream_rate_hz:.1f} Hz"
         assert stats.gap_s < 0.5, f"{topic}: {stats.gap_s:.3f} s missing of about 3 s"
-        # ... and the recorder kept up with it: received over the same span as it was stamped, but
-        # for the stamps' own gap (a fresh clone measured a 333 ms stall of the machine: stamp span
-        # 3.05 s, receive span 2.72 s, the messages before the stall delivered after it).
-        stamp_span, receive_span = (stats.count - 1) / stats.header_rate_hz, (stats.count - 1) / stats.rate_hz
-        assert abs(receive_span - stamp_span) <= RATE_TOLERANCE * stamp_span + stats.gap_s, \
-            f"{topic}: received at {stats.rate_hz:.1f} Hz, stamped at {stats.header_rate_hz:.1f} Hz"
+        # ... and the recorder kept up with it: by the end it had not fallen behind the stamps. Not
+        # the receive span against the stamp span: a backlog queued while the recorder opened its
+        # file arrives in a burst (CI measured 158 ms: stamps over 3.116 s, received over 2.958 s),
+        # and a stall of the machine delays messages without losing them; neither is falling behind.
+        assert stats.lag_growth_s < 0.3, \
+            f"{topic}: the recorder was {stats.lag_growth_s:.3f} s behind the stamps at the end"
     # The bag stores the QoS the bridge's publishers offer, as the ROS graph reports it (the
     # graph carries no history depth: rosbag2 records "unknown"/0 the same way).
     (offered,) = report.topics[JOINT_STATES].offered_qos

@@ -90,10 +90,12 @@ def wrench_at(t: float) -> np.ndarray:
 
 def write_synthetic_demo(root: Path, demo_id: str = "rect_d30_0", js_rate: float = 500.0, w_rate: float = 500.0,
                          pose_rate: float = 100.0, end: bool = True, direction: float = 30.0,
-                         stall: tuple[float, float] | None = None, lose_every: int = 0) -> Path:
+                         stall: tuple[float, float] | None = None, lose_every: int = 0,
+                         receive_delay=lambda t: 0.0) -> Path:
     """A demonstration bag with known motion, written through DemoRecorder like the node does.
     ``stall``: (start, end) s in which the publishers publish nothing (a stalled machine);
-    ``lose_every``: every n-th joint state is lost."""
+    ``lose_every``: every n-th joint state is lost; ``receive_delay(t)``: s by which the message
+    stamped ``t`` s is received later than the 0.2 ms transport latency."""
     recorder = rec.DemoRecorder(root, rec.default_topics(js_rate, w_rate, pose_rate))
     recorder.handle_marker(rec.serialize_marker("start", demo_id, T0_NS, shape="rect", direction_deg=direction,
                                                 seed=3), T0_NS)
@@ -106,20 +108,21 @@ def write_synthetic_demo(root: Path, demo_id: str = "rect_d30_0", js_rate: float
     streams.sort(key=lambda item: item[0])
     for t, kind in streams:
         ns = T0_NS + int(round(t * 1e9))
+        received = ns + 200_000 + int(round(receive_delay(t) * 1e9))
         if stall is not None and stall[0] <= t < stall[1] and kind in ("js", "w", "pose"):
             continue
         if lose_every and kind == "js" and round(t * js_rate) % lose_every == lose_every - 1:
             continue
         if kind == "js":
-            recorder.handle_message(rec.JOINT_STATES_TOPIC, _joint_state(ns, np.full(6, t)), ns + 200_000)
+            recorder.handle_message(rec.JOINT_STATES_TOPIC, _joint_state(ns, np.full(6, t)), received)
         elif kind == "w":
-            recorder.handle_message(rec.WRENCH_TOPIC, _wrench(ns, wrench_at(t)), ns + 200_000)
+            recorder.handle_message(rec.WRENCH_TOPIC, _wrench(ns, wrench_at(t)), received)
         elif kind == "pose":
             q = quaternion_multiply(Q_DOWN, quaternion_from_rotvec(np.array([tilt_about_tool_x(t), 0.0, 0.0])))
-            recorder.handle_message(rec.TCP_POSE_TOPIC, _pose(ns, np.array([0.3, 0.1, tcp_z(t)]), q), ns + 200_000)
+            recorder.handle_message(rec.TCP_POSE_TOPIC, _pose(ns, np.array([0.3, 0.1, tcp_z(t)]), q), received)
         else:
             _, phase, skill = kind
-            recorder.handle_marker(rec.serialize_marker("phase", demo_id, ns, phase=phase, skill=skill), ns + 200_000)
+            recorder.handle_marker(rec.serialize_marker("phase", demo_id, ns, phase=phase, skill=skill), received)
     if end:
         ns = T0_NS + int(INSERT[1] * 1e9)
         recorder.handle_marker(rec.serialize_marker("end", demo_id, ns, success=True), ns + 200_000)
@@ -186,6 +189,7 @@ def test_round_trip_every_message_deserialises_with_counts_and_rates(demo_bag):
     assert report.topics["/joint_states"].header_rate_hz == pytest.approx(500.0, rel=1e-6)
     assert report.topics["/joint_states"].period_rate_hz == pytest.approx(500.0, rel=1e-6)
     assert report.topics["/joint_states"].gap_s == 0.0
+    assert report.topics["/joint_states"].lag_growth_s == pytest.approx(0.0, abs=1e-9)
     assert report.topics["/tcp_pose_broadcaster/pose"].rate_hz == pytest.approx(100.0, rel=1e-6)
     assert report.rate_problems() == []
 
@@ -214,6 +218,22 @@ def test_messages_lost_here_and_there_are_a_rate_problem(tmp_path):
     assert js.stream_rate_hz == pytest.approx(375.0, rel=2e-3)
     (problem,) = report.rate_problems()
     assert problem.startswith("/joint_states: 375")
+
+
+def test_a_backlog_delivered_in_a_burst_is_not_falling_behind(tmp_path):
+    """The first 158 ms of messages received together at 158 ms (a recorder opening its file, as
+    CI measured): the receive span is 5 % short of the stamp span, yet nothing lags at the end."""
+    report = rec.inspect_bag(write_synthetic_demo(tmp_path, receive_delay=lambda t: max(0.0, 0.158 - t)))
+    js = report.topics["/joint_states"]
+    assert js.rate_hz > 1.02 * js.header_rate_hz
+    assert js.lag_growth_s == pytest.approx(0.0, abs=1e-9)
+
+
+def test_a_receiver_that_cannot_keep_up_lags_more_and_more(tmp_path):
+    """Receiving 5 % slower than the stream is published: behind by 5 % of the recording at the end."""
+    report = rec.inspect_bag(write_synthetic_demo(tmp_path, receive_delay=lambda t: 0.05 * t))
+    assert report.topics["/joint_states"].lag_growth_s == pytest.approx(0.05 * DURATION, rel=1e-3)
+    assert report.topics["/tcp_pose_broadcaster/pose"].lag_growth_s == pytest.approx(0.05 * DURATION, rel=1e-3)
 
 
 def test_joint_state_with_empty_effort_round_trips(demo_bag):

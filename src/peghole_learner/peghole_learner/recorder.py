@@ -398,6 +398,12 @@ class TopicStats:
     gap_s : float
         Time missing from the stream: the intervals longer than 3 median periods, each less one
         median period (0 for a stream without gaps; NaN without stamps).
+    lag_growth_s : float
+        How far the receiver had fallen behind by the end: the last message's receive-minus-stamp
+        time less the smallest such difference of the topic (which removes the clocks' offset
+        and the transport's latency). A backlog delivered in a burst at the start (the receiver
+        busy opening its file) leaves it near 0; a receiver that cannot keep up makes it grow
+        with the recording's length. NaN without stamps.
 
     Header stamps of zero (a publisher that does not stamp) are left out of the stamp figures.
     """
@@ -412,6 +418,7 @@ class TopicStats:
     expected_rate_hz: float | None = None
     period_rate_hz: float = float("nan")
     gap_s: float = float("nan")
+    lag_growth_s: float = float("nan")
 
     @property
     def stream_rate_hz(self) -> float:
@@ -428,6 +435,7 @@ class TopicStats:
         return {"type": self.msgtype, "count": self.count,
                 "rate_hz": _rounded(self.rate_hz, 2), "header_rate_hz": _rounded(self.header_rate_hz, 2),
                 "period_rate_hz": _rounded(self.period_rate_hz, 2), "gap_s": _rounded(self.gap_s, 4),
+                "lag_growth_s": _rounded(self.lag_growth_s, 4),
                 "stream_rate_hz": _rounded(self.stream_rate_hz, 2),
                 "expected_rate_hz": self.expected_rate_hz, "type_hash": self.type_hash}
 
@@ -535,6 +543,15 @@ def _period_and_gaps(stamps_ns: Sequence[int]) -> tuple[float, float]:
     return 1.0 / period, float(np.sum(long - period))
 
 
+def _lag_growth(log_times_ns: Sequence[int], stamps_ns: Sequence[int]) -> float:
+    """The last message's receive lag less the smallest one (see ``TopicStats.lag_growth_s``)."""
+    pairs = [(log, stamp) for log, stamp in zip(log_times_ns, stamps_ns) if stamp > 0]
+    if not pairs:
+        return float("nan")
+    lag = np.array([log - stamp for log, stamp in pairs], dtype=np.int64)
+    return float(lag[-1] - lag.min()) * 1e-9
+
+
 @dataclass(frozen=True)
 class Marker:
     """A DemoMarker as read from a bag (times in seconds from the bag's ``t_ref_ns``)."""
@@ -636,6 +653,8 @@ def _scan(path: Path, on_message: Callable[[object, int, object], None] | None =
         # Marker stamps are event times, not a publishing clock: no header rate for them.
         if header is not None and connection.msgtype != MARKER_TYPE:
             stamps.setdefault(connection.topic, []).append(_stamp_ns(header))
+        else:
+            stamps.setdefault(connection.topic, []).append(0)  # aligned with log_times, left out below
         if on_message is not None:
             on_message(connection, log_ns, msg)
     stats = {}
@@ -644,7 +663,8 @@ def _scan(path: Path, on_message: Callable[[object, int, object], None] | None =
         period_rate, gap = _period_and_gaps(stamped) if stamped else (float("nan"), float("nan"))
         stats[topic] = TopicStats(topic, msgtype, len(log_times[topic]), digest, offered.get(topic, []),
                                   _rate(log_times[topic]), _rate(stamped) if stamped else float("nan"),
-                                  expected.get(topic), period_rate, gap)
+                                  expected.get(topic), period_rate, gap,
+                                  _lag_growth(log_times[topic], stamps.get(topic, [])))
     errors = []
     for t in meta.get("topics_with_message_count", []):
         name, n = t["topic_metadata"]["name"], int(t["message_count"])
