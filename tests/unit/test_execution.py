@@ -382,3 +382,32 @@ def test_orientation_hold_removes_a_static_deflection_and_stays_bounded():
             OrientationHold(**bad)
     with pytest.raises(ValueError, match="contact_settle"):
         ExecutionConfig(contact_settle=-0.1)
+
+
+def test_each_logged_wrench_is_the_mean_of_its_ticks_as_the_classifier_resamples(cell, tilt_dmp):
+    """A 50 Hz row carries the mean of the ticks' FT readings since the previous row (a 20 ms
+    boxcar, as the classifier node's Resampler and the demonstrations' loader), not every tenth
+    reading: HMMs trained on these rows must see the reaction the node scores live."""
+    seen = []
+
+    def watch(t, q, wrench, q_command, qd_command):
+        seen.append((t, np.array(wrench, dtype=float)))
+
+    _executor, result = _search(cell, tilt_dmp, on_tick=watch)
+    assert result.success, result.reason
+    log = result.log
+    times = np.array([t for t, _ in seen])
+    readings = np.array([w for _, w in seen])
+    rows = np.concatenate([log.approach_time, log.time])
+    logged = np.vstack([log.approach_wrench, log.wrench])
+    assert len(rows) > 50
+    counts = []
+    for k in range(1, len(rows)):
+        ticks = (times > rows[k - 1] + 1e-9) & (times <= rows[k] + 1e-9)
+        counts.append(int(ticks.sum()))
+        np.testing.assert_allclose(logged[k], readings[ticks].mean(axis=0), rtol=0, atol=1e-12)
+    # Ten 2 ms ticks per row, but for the DMP's first row: it starts on the tick of the contact,
+    # off the approach's grid, and averages the ticks since the approach's last row.
+    assert counts.count(10) == len(counts) - 1 and 1 <= min(counts), counts
+    # The mean is not a point sample: the readings within a row differ (sensor noise).
+    assert np.ptp(readings[(times > rows[-2] + 1e-9) & (times <= rows[-1] + 1e-9)], axis=0).max() > 0.0

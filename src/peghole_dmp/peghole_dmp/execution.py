@@ -351,9 +351,14 @@ class ExecutionLog:
     q : ndarray, shape (n, 6)
         Measured joints (rad).
     wrench : ndarray, shape (n, 6)
-        FT reading (sensor frame, N and N m).
-    tcp_position : ndarray, shape (n, 3)
-        TCP position from the measured joints (world, m).
+        FT reading (sensor frame, N and N m): the mean of the command ticks' readings since the
+        previous row (a 20 ms boxcar at 500 Hz), as the classifier node resamples the sensor
+        stream (:class:`peghole_classifier.resampler.Resampler`) and demonstrations are loaded
+        (:func:`peghole_learner.skills.resample_trace`). Not every tenth reading: a point sample
+        carries the full sensor noise, so HMMs trained on the robot's own executions saw a
+        noisier reaction than the node scores live (measured: the node's log-likelihoods of the
+        same first contacts ~100 nats above an in-process scoring of point samples, enough to
+        swap two directions' skills).
     tcp_quaternion : ndarray, shape (n, 4)
         TCP orientation (w, x, y, z), world.
     dmp_setpoint : ndarray, shape (n, n_dims)
@@ -367,7 +372,8 @@ class ExecutionLog:
         Hole search with ``start_on_contact``: tick times of the 50 Hz samples before the DMP
         started (approach and contact settle).
     approach_wrench : ndarray, shape (m, 6)
-        Their FT readings: the reaction the classifier sees before the skill moves.
+        Their FT readings (bin means, as ``wrench``): the reaction the classifier sees before the
+        skill moves.
     """
 
     skill_type: str
@@ -629,6 +635,10 @@ class SkillExecutor:
         self._filtered_wrench: np.ndarray | None = None
         self._approach_log: tuple[list, list] = ([], [])
         self._approach_ticks = 0
+        # The wrench of the ticks since the last 50 Hz sample, summed: what a sample logs is their
+        # mean (see ExecutionLog.wrench).
+        self._wrench_bin = np.zeros(6)
+        self._wrench_bin_ticks = 0
         self._contact_time: float | None = None
         self._probe_start: float | None = None
         self._probe_reference: np.ndarray | None = None
@@ -881,14 +891,22 @@ class SkillExecutor:
         self._previous_command = position
         return position, velocity
 
+    def _sample_wrench(self) -> np.ndarray:
+        """The mean wrench (6,) of the ticks since the previous 50 Hz sample; starts a new bin."""
+        mean = self._wrench_bin / max(self._wrench_bin_ticks, 1)
+        self._wrench_bin = np.zeros(6)
+        self._wrench_bin_ticks = 0
+        return mean
+
     def _advance_dmp(self, t, q, wrench, T_flange, T_tcp, sensor_rotation) -> bool:
-        """At a 50 Hz sample tick: log sample k and step the DMP. False when it has ended."""
+        """At a 50 Hz sample tick: log sample k (``wrench``: the bin's mean) and step the DMP.
+        False when it has ended."""
         runner = self.runner
         measured = measured_dmp_state(self.skill_type, T_tcp[:3, :3], wrench, sensor_rotation, self._reference)
         log = self._log
         log["time"].append(float(t))
         log["q"].append(q.copy())
-        log["wrench"].append(np.array(wrench, dtype=float))
+        log["wrench"].append(wrench)
         log["tcp_position"].append(T_tcp[:3, 3].copy())
         log["tcp_rotation"].append(T_tcp[:3, :3].copy())
         log["dmp_setpoint"].append(runner.position.copy())
@@ -978,6 +996,8 @@ class SkillExecutor:
             self._begin_stop(t, STATUS_SAFETY, reason)
             return self._stop_command(t)
         sensor = T_flange if self._sensor_at_flange else T_flange @ cfg.sensor_in_flange
+        self._wrench_bin += wrench
+        self._wrench_bin_ticks += 1
         if cfg.wrench_filter < 1.0:
             if self._filtered_wrench is None:
                 self._filtered_wrench = wrench.copy()
@@ -996,7 +1016,7 @@ class SkillExecutor:
         if self.state == _APPROACH:
             if self._approach_ticks % self._ticks_per_sample == 0:
                 self._approach_log[0].append(float(t))
-                self._approach_log[1].append(np.array(wrench, dtype=float))
+                self._approach_log[1].append(self._sample_wrench())
             self._approach_ticks += 1
             # The plate pushes back up (world +z) with the force the peg presses with.
             if self._contact_time is None and contact_force[2] >= cfg.contact_force:
@@ -1024,7 +1044,8 @@ class SkillExecutor:
                     contact_moment = np.zeros(3)
         if self.state == _RUNNING:
             phase_tick = self._run_tick % self._ticks_per_sample
-            if phase_tick == 0 and not self._advance_dmp(t, q, wrench, T_flange, T_tcp, sensor_rotation):
+            if phase_tick == 0 and not self._advance_dmp(t, q, self._sample_wrench(), T_flange, T_tcp,
+                                                         sensor_rotation):
                 self._begin_stop(t, STATUS_COMPLETED, f"DMP horizon of {self.runner.n_steps} samples reached")
                 return self._stop_command(t)
             self._run_tick += 1
