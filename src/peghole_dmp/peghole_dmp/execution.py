@@ -356,9 +356,10 @@ class ExecutionLog:
         stream (:class:`peghole_classifier.resampler.Resampler`) and demonstrations are loaded
         (:func:`peghole_learner.skills.resample_trace`). Not every tenth reading: a point sample
         carries the full sensor noise, so HMMs trained on the robot's own executions saw a
-        noisier reaction than the node scores live (measured: the node's log-likelihoods of the
-        same first contacts ~100 nats above an in-process scoring of point samples, enough to
-        swap two directions' skills).
+        noisier reaction than the node scores live (measured on 8 first contacts recorded from
+        the node graph: scored as point samples, each skill's log-likelihood of the 50-sample
+        window 60-220 nats below the same stream's bin means). The DMP's first row averages the
+        ticks since the approach's last row (the DMP starts on the contact's tick, off the grid).
     tcp_quaternion : ndarray, shape (n, 4)
         TCP orientation (w, x, y, z), world.
     dmp_setpoint : ndarray, shape (n, n_dims)
