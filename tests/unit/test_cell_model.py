@@ -136,6 +136,37 @@ def test_wrench_is_payload_compensated_tared_and_noisy(cell):
     assert np.abs(cell.true_wrench()).max() < 1e-6
 
 
+def test_ft_reading_averages_the_two_physics_steps_of_a_500_hz_period():
+    """CellConfig.ft_average_steps = 2 (the default): each reading is the mean of this physics
+    step's sensor values and the previous one's, so a reading does not depend on which of the two
+    steps of a command period it falls on. Checked open loop (the reading does not act on the
+    physics) against the raw per-step sensor of an identical cell, with the arm accelerating so
+    that the tool's inertial wrench changes every step."""
+    from dataclasses import replace
+
+    readings = {}
+    for steps in (1, 2):
+        c = Cell(replace(CellConfig.from_yaml(), ft_average_steps=steps))
+        c.reset(shape="rect", seed=4)
+        q0 = c.joint_positions()
+        out = []
+        for k in range(200):
+            c.command_joint_positions(q0 + 0.03 * np.sin(2 * np.pi * 3.0 * k * 0.002) * np.ones(6))
+            for _ in range(2):
+                c.step(1)
+                out.append(c.true_wrench().copy())
+        readings[steps] = np.array(out)
+        c.close()
+    raw, averaged = readings[1], readings[2]
+    # The inertial wrench changes from step to step by far more than the tolerance below ...
+    assert np.abs(np.diff(raw[:, :3], axis=0)).max() > 0.1
+    # ... and the averaged reading is the two steps' mean, up to the payload compensation (it
+    # uses the current pose for both halves: millinewtons at this speed).
+    np.testing.assert_allclose(averaged[1:], 0.5 * (raw[1:] + raw[:-1]), rtol=1e-3, atol=0.01)
+    with pytest.raises(ValueError, match="ft_average_steps"):
+        CellConfig(ft_average_steps=3)
+
+
 @pytest.mark.parametrize("force,height", [((5.0, 0.0, 0.0), 0.0), ((0.0, 4.0, 0.0), 0.03), ((0.0, 0.0, 6.0), 0.0)])
 def test_contact_wrench_at_tcp_recovers_an_external_force(cell, force, height):
     """An external force applied on the tool is read back, with its moment about the TCP."""

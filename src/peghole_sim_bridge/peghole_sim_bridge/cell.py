@@ -53,6 +53,20 @@ class CellConfig:
     camera_width: int = 320
     camera_height: int = 240
     servo_damping_ratio: float = 1.0
+    # The FT reading averages the sensor over this many physics steps (1 ms each): 2 = one
+    # 500 Hz output period. Why: the servo takes a new setpoint every 2 ms, and in contact the
+    # force alternates between the two physics steps of that period; a point reading then
+    # depends on which step it falls on. The bridge's publishing step and the command's
+    # arrival have no fixed phase, so the same contact read differently on the node graph and
+    # in process (measured on the robot's probe, 8 starts: force std over the decision window
+    # fx/fy/fz 0.9/0.75/1.4 N read on the command's step, 0.5/0.5/0.8 N one step later, as on
+    # the graph; HMMs trained on the one named the other's direction 4 of 8 times). A real
+    # FT300 filters internally as well. 1 = the raw step (the earlier behaviour).
+    ft_average_steps: int = 2
+
+    def __post_init__(self):
+        if isinstance(self.ft_average_steps, bool) or self.ft_average_steps not in (1, 2):
+            raise ValueError(f"ft_average_steps must be 1 or 2, got {self.ft_average_steps!r}")
 
     @classmethod
     def from_yaml(cls, path: str | Path = DEFAULT_CELL_YAML) -> "CellConfig":
@@ -188,6 +202,7 @@ class Cell:
         self._adr_contact = int(m.sensor_adr[m.sensor("peg_contact").id])
         # Cached views into MjData: attribute access costs microseconds per call from Python.
         self._sensordata = self.data.sensordata
+        self._ft_previous = np.zeros(6)  # the FT sensor's raw values of the previous physics step
         self._warning_counts = self.data.warning.number
         self._qvel = self.data.qvel
         self._tcp = np.eye(4)
@@ -205,6 +220,8 @@ class Cell:
         self.data.ctrl[:] = q0
         self._last_command = q0.copy()
         mujoco.mj_forward(self.model, self.data)
+        self._ft_previous[:3] = self.data.sensordata[self._adr_force:self._adr_force + 3]
+        self._ft_previous[3:] = self.data.sensordata[self._adr_torque:self._adr_torque + 3]
         self._ft = FTSensorModel(cfg.noise, np.random.default_rng([self.seed, 0xF7]))
         self._sensor_cache_step = -1
         self._sensor_cache = np.zeros(6)
@@ -295,7 +312,10 @@ class Cell:
         limit = self.config.max_penetration_m
         worst = self.max_penetration_m
         sd, adr, step = self._sensordata, self._adr_contact, mujoco.mj_step
+        prev, fa, ta = self._ft_previous, self._adr_force, self._adr_torque
         for _ in range(n):
+            prev[:3] = sd[fa:fa + 3]
+            prev[3:] = sd[ta:ta + 3]
             step(m, d)
             # sensordata[adr] = number of peg contacts, [adr + 1] = the smallest distance.
             if sd[adr] > 0.0 and -sd[adr + 1] > worst:
@@ -337,7 +357,8 @@ class Cell:
         """Noise-free wrench at the sensor (force the flange exerts on the tool), shape (6,).
 
         The tool is gravity-compensated in the model, as a UR with its payload set reports a
-        payload-compensated wrench; pressing the peg down onto a surface reads +Fz.
+        payload-compensated wrench; pressing the peg down onto a surface reads +Fz. Averaged
+        over the last ``config.ft_average_steps`` physics steps (see :class:`CellConfig`).
         """
         d = self.data
         R = d.site_xmat[self._sid_ft].reshape(3, 3)
@@ -346,8 +367,13 @@ class Cell:
         # does with the payload set on the pendant.
         com_sensor = (d.subtree_com[self._bid_tool] - d.site_xpos[self._sid_ft]) @ R
         weight_sensor = (self._payload_mass * self.model.opt.gravity) @ R
-        force = d.sensordata[self._adr_force:self._adr_force + 3] + weight_sensor
-        torque = d.sensordata[self._adr_torque:self._adr_torque + 3] + cross3(com_sensor, weight_sensor)
+        force = d.sensordata[self._adr_force:self._adr_force + 3]
+        torque = d.sensordata[self._adr_torque:self._adr_torque + 3]
+        if self.config.ft_average_steps == 2:  # this step and the one before (CellConfig.ft_average_steps)
+            force = 0.5 * (force + self._ft_previous[:3])
+            torque = 0.5 * (torque + self._ft_previous[3:])
+        force = force + weight_sensor
+        torque = torque + cross3(com_sensor, weight_sensor)
         return np.concatenate([force, torque])
 
     def wrench(self) -> np.ndarray:
