@@ -123,3 +123,44 @@ def test_bad_inputs_raise_value_error():
         JointSmoother(np.zeros(6), synchronization="fast")
     with pytest.raises(ValueError, match="jerk"):
         JointLimits(jerk=np.zeros(6))
+
+
+def test_a_state_at_the_acceleration_limit_that_ruckig_raises_on_is_still_tracked():
+    """Ruckig 0.19 raises RuckigError ("error in step 1") on this state, recorded in `make demo`
+    (joint 6 at its 24 rad/s^2 limit, target 21.6): the smoother must plan on (the current
+    acceleration clipped 0.1 % inside the limit), not raise out of the command path."""
+    from ruckig import InputParameter, OutputParameter, Ruckig, RuckigError
+
+    current = dict(
+        position=[2.548246258057323, -1.713429298785604, 2.201751975495283, -2.092737822403275,
+                  -1.441707338566356, -2.075796732827128],
+        velocity=[0.006258909773759702, 0.01191027359861051, -0.003430012845103414, -0.007249152044636806,
+                  -0.003202828818040559, -0.02101137182210987],
+        acceleration=[0.0, -3.066188244614273, 2.483535535387136, 0.0, 0.0, 24.0])
+    target = dict(
+        position=[2.548273946744322, -1.713423806913355, 2.201762026424058, -2.092772510563231,
+                  -1.441726236970488, -2.075729872217939],
+        velocity=[0.01003853751169181, -0.009065374662498016, 0.01009846630650735, -0.01321320974989604,
+                  -0.008053585594192114, 0.06014281918653719],
+        acceleration=[0.9608916842207549, -6.058203917636007, 4.070556307800288, -1.505282682945364,
+                      -1.241099123694411, 21.6])
+    # The planner itself raises on it (so the check below is not vacuous) ...
+    otg, inp, out = Ruckig(6, 0.002), InputParameter(6), OutputParameter(6)
+    inp.max_velocity = UR3_LIMITS.velocity.tolist()
+    inp.max_acceleration = UR3_LIMITS.acceleration.tolist()
+    inp.max_jerk = UR3_LIMITS.jerk.tolist()
+    inp.minimum_duration = 0.002
+    for key in ("position", "velocity", "acceleration"):
+        setattr(inp, f"current_{key}", current[key])
+        setattr(inp, f"target_{key}", target[key])
+    with pytest.raises(RuckigError):
+        otg.update(inp, out)
+    # ... and the smoother, in that state, tracks the target on.
+    smoother = JointSmoother(current["position"], UR3_LIMITS, pass_through=False)
+    smoother.velocity = np.array(current["velocity"])
+    smoother.acceleration = np.array(current["acceleration"])
+    smoother._continuous = True  # the state at the end of a shaped tick, as in the demo
+    position, velocity = smoother.update(target["position"], target["velocity"], target["acceleration"])
+    assert smoother.fault == "" and not smoother.stopping
+    assert np.all(np.isfinite(position)) and np.all(np.abs(smoother.acceleration) <= UR3_LIMITS.acceleration + 1e-9)
+    assert np.abs(position - np.array(current["position"])).max() < 1e-3

@@ -47,7 +47,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig, Synchronization
+from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig, RuckigError, Synchronization
 
 from peghole_dmp.kinematics import JOINT_LOWER, JOINT_UPPER, JOINT_VELOCITY_MAX
 
@@ -339,15 +339,15 @@ class JointSmoother:
         inp.target_position = q.tolist()
         inp.target_velocity = v.tolist()
         inp.target_acceleration = a.tolist()
-        result = self._otg.update(inp, self._output)
+        result = self._tracking_update(inp)
         if int(result) < 0:
             # A target state the limits cannot hold (velocity near its limit with an
             # acceleration pushing beyond it): drop the acceleration, then the velocity.
             inp.target_acceleration = [0.0] * 6
-            result = self._otg.update(inp, self._output)
+            result = self._tracking_update(inp)
             if int(result) < 0:
                 inp.target_velocity = [0.0] * 6
-                result = self._otg.update(inp, self._output)
+                result = self._tracking_update(inp)
         if int(result) < 0:
             self.fault = f"ruckig tracking failed ({result.name}); braking"
             return self.stop_step()
@@ -361,6 +361,29 @@ class JointSmoother:
         self._discrete_velocity = velocity.tolist()
         self._position_list = self.position.tolist()
         return self.position, self.velocity
+
+    def _tracking_update(self, inp: InputParameter):
+        """``Ruckig.update`` that returns an error Result instead of raising.
+
+        Ruckig 0.19 raises RuckigError ("error in step 1") for some states with a joint's
+        current acceleration exactly at its limit, where the previous shaped tick left it
+        (measured in ``make demo``: joint 6 at 24 rad/s^2 = its limit, target 21.6; the same
+        input with the current acceleration 0.1 % inside the limit plans normally). Such a
+        state is retried once with the current accelerations clipped to 0.999 of the limits;
+        any other failure becomes ``Result.ErrorExecutionTimeCalculation`` for the caller's
+        fallbacks (drop the target's acceleration, then its velocity, then brake), so a
+        numerical corner of the planner never escapes the command path as an exception.
+        """
+        try:
+            return self._otg.update(inp, self._output)
+        except RuckigError:
+            pass
+        inp.current_acceleration = [max(-0.999 * a_max, min(0.999 * a_max, a))
+                                    for a, a_max in zip(inp.current_acceleration, self._a_list)]
+        try:
+            return self._otg.update(inp, self._output)
+        except RuckigError:
+            return Result.ErrorExecutionTimeCalculation
 
     _STATE = ("position", "velocity", "acceleration", "_discrete_velocity", "_discrete_acceleration",
               "_position_list", "_history", "_n_targets", "_continuous", "_settled")
