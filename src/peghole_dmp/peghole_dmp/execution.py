@@ -895,7 +895,7 @@ class SkillExecutor:
     def _sample_wrench(self) -> np.ndarray:
         """The mean wrench (6,) of the ticks since the previous 50 Hz sample; starts a new bin."""
         mean = self._wrench_bin / max(self._wrench_bin_ticks, 1)
-        self._wrench_bin = np.zeros(6)
+        self._wrench_bin.fill(0.0)
         self._wrench_bin_ticks = 0
         return mean
 

@@ -315,10 +315,13 @@ class Cell:
         limit = self.config.max_penetration_m
         worst = self.max_penetration_m
         sd, adr, step = self._sensordata, self._adr_contact, mujoco.mj_step
-        prev, fa, ta = self._ft_previous, self._adr_force, self._adr_torque
+        # The previous step's raw FT values, kept only when the reading averages them.
+        prev = self._ft_previous if self.config.ft_average_steps == 2 else None
+        fa, ta = self._adr_force, self._adr_torque
         for _ in range(n):
-            prev[:3] = sd[fa:fa + 3]
-            prev[3:] = sd[ta:ta + 3]
+            if prev is not None:
+                prev[:3] = sd[fa:fa + 3]
+                prev[3:] = sd[ta:ta + 3]
             step(m, d)
             # sensordata[adr] = number of peg contacts, [adr + 1] = the smallest distance.
             if sd[adr] > 0.0 and -sd[adr + 1] > worst:
