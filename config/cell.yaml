@@ -7,8 +7,8 @@ max_penetration_m: 0.0001           # the per-side gap; deeper penetration fails
 start_height_m: 0.03                # peg tip above the plate at reset
 camera_width: 320
 camera_height: 240
-ft_average_steps: 1                 # 2: FT reading = mean of the last 2 physics steps (one 500 Hz period),
-                                    # phase-independent in contact (see CellConfig); not yet the default
+ft_average_steps: 2                 # FT reading = mean of the last 2 physics steps (one 500 Hz period),
+                                    # phase-independent in contact (see CellConfig); 1 = the raw step
 vision:                             # the paper's vision error
   enabled: true
   pos_min_mm: 5.0

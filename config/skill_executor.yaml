@@ -60,7 +60,7 @@ skill_executor:
     press_force_n: 10.0               # hole search: press force on the plate (N)
     force_damping: 800.0              # damping of the force-controlled axes (N s/m)
     search_stiffness_xy: 2000.0       # hole search: x, y held at the start (N/m)
-    search_rotational_stiffness: [12.0, 12.0, 2.0]      # hole search (N m/rad)
+    search_rotational_stiffness: [20.0, 20.0, 2.0]      # hole search (N m/rad)
     insertion_rotational_stiffness: [8.0, 8.0, 0.05]    # insertion: yaw nearly free (N m/rad)
     rotational_damping: [1.5, 1.5, 0.3]                 # admittance (N m s/rad)
     contact_force_n: 3.0              # push-back that counts as first contact (N)

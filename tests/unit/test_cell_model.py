@@ -137,7 +137,7 @@ def test_wrench_is_payload_compensated_tared_and_noisy(cell):
 
 
 def test_ft_reading_averages_the_two_physics_steps_of_a_500_hz_period():
-    """CellConfig.ft_average_steps = 2 (not yet the default, see CellConfig): each reading is the mean of this physics
+    """CellConfig.ft_average_steps = 2 (the default, see CellConfig): each reading is the mean of this physics
     step's sensor values and the previous one's, so a reading does not depend on which of the two
     steps of a command period it falls on. Checked open loop (the reading does not act on the
     physics) against the raw per-step sensor of an identical cell, with the arm accelerating so

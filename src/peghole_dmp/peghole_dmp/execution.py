@@ -261,7 +261,7 @@ class ExecutionConfig:
     press_force: float = 10.0
     force_damping: float = 800.0
     search_stiffness_xy: float = 2000.0
-    search_rotational_stiffness: np.ndarray = field(default_factory=lambda: np.array([12.0, 12.0, 2.0]))
+    search_rotational_stiffness: np.ndarray = field(default_factory=lambda: np.array([20.0, 20.0, 2.0]))
     insertion_rotational_stiffness: np.ndarray = field(default_factory=lambda: np.array([8.0, 8.0, 2.0]))
     start_on_contact: bool = True
     contact_force: float = 3.0

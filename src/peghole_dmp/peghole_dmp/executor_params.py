@@ -57,7 +57,7 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "press_force_n": (10.0, "hole search: force pressing the peg on the plate (N)"),
     "force_damping": (800.0, "damping on the force-controlled axes (N s/m)"),
     "search_stiffness_xy": (2000.0, "hole search: stiffness holding x, y (N/m)"),
-    "search_rotational_stiffness": ([12.0, 12.0, 2.0], "hole search: rotational stiffness (N m/rad)"),
+    "search_rotational_stiffness": ([20.0, 20.0, 2.0], "hole search: rotational stiffness (N m/rad)"),
     "insertion_rotational_stiffness": ([8.0, 8.0, 0.05], "insertion: rotational stiffness (N m/rad), yaw nearly free"),
     "rotational_damping": ([1.5, 1.5, 0.3], "admittance rotational damping (N m s/rad)"),
     "contact_force_n": (3.0, "push-back that counts as contact (N)"),

@@ -61,11 +61,10 @@ class CellConfig:
     # in process (measured on the robot's probe, 8 starts: force std over the decision window
     # fx/fy/fz 0.9/0.75/1.4 N read on the command's step, 0.5/0.5/0.8 N one step later, as on
     # the graph; HMMs trained on the one named the other's direction 4 of 8 times). A real
-    # FT300 filters internally as well. 1 = the raw step, still the default: the executor's
-    # gains and three tests were tuned on it, and with 2 the hole search tilts 0.51 degrees short
-    # of a 6 degree command (tolerance 0.5), the probe's cone peaks at 1.11 of 1.5 degrees
-    # (test: > 1.2) and 8 taught demonstrations cluster with purity 0.875; to be re-tuned.
-    ft_average_steps: int = 1
+    # FT300 filters internally as well. 1 = the raw step (the reading the gains were first tuned
+    # on: read on the command's step it overstates contact moments about 1.6 fold, so the hole
+    # search's and the teacher's rotational stiffness went from 12 to 20 N m/rad with 2).
+    ft_average_steps: int = 2
 
     def __post_init__(self):
         if isinstance(self.ft_average_steps, bool) or self.ft_average_steps not in (1, 2):

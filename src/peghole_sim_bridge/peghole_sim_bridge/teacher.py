@@ -149,6 +149,20 @@ class TeacherLog:
     phase: list = field(default_factory=list)
 
 
+#: The hand's rotational stiffness (N m/rad) while it probes, tilts, slides and holds the tilt
+#: on the rim. 20 with the cell's phase-free FT reading (CellConfig.ft_average_steps = 2); it
+#: was 12 on the raw reading, which, read on the command's physics step, overstated the contact
+#: moment about 1.6 fold, so the hand yielded less than its nominal gain says (the executor's
+#: search stiffness moved the same way; measured: a 6 deg tilt 0.51 deg short at 12).
+SEARCH_K_ROT = np.array([20.0, 20.0, 2.0])
+#: How much harder than the two-point slide the hand pushes the corner into the hole's corner
+#: while the walls turn the yaw free peg into alignment. 1.0 sufficed on the raw reading, whose
+#: step-to-step alternation dithered the contact; with the phase-free reading rim friction held
+#: a hexagon's yaw 2-3 deg off in 3 of 20 episodes (it then stuck on the rim); 1.5 pushes a
+#: pentagon's corner through the wall (penetration 1.7 mm).
+ALIGN_PUSH_RATIO = 1.25
+
+
 class ScriptedTeacher:
     """The scripted hand. Call :meth:`tick` every :data:`CONTROL_DT` seconds.
 
@@ -340,7 +354,7 @@ class ScriptedTeacher:
             hand_pos[:2] = self._anchor_xy
             tilt, done = probe_tilt(tp, np.radians(p.probe_deg), p.probe_period, PROBE_RAMP_S)
             hand_rot = rot_from_rotvec(self.R_vertical @ tilt) @ self.R_vertical
-            k_rot = np.array([12.0, 12.0, 2.0])
+            k_rot = SEARCH_K_ROT
             w_max = 0.25  # the wobble turns the tilt at 0.16 rad/s
             if done:
                 self._enter("tilt", obs.t)
@@ -348,7 +362,7 @@ class ScriptedTeacher:
             f_hand[2] = -p.press_force
             self._tilt = min(p.tilt, self._tilt + p.tilt / p.tilt_time * CONTROL_DT)
             hand_rot = rot_from_rotvec(self.tilt_axis * self._tilt) @ self.R_vertical
-            k_rot = np.array([12.0, 12.0, 2.0])
+            k_rot = SEARCH_K_ROT
             if self.phase == "tilt":
                 hand_pos[:2] = self._anchor_xy
             else:  # slide slowly toward the hole when the tilt alone did not find it
@@ -379,7 +393,7 @@ class ScriptedTeacher:
                 self._tilt = min(p.tilt, self._tilt + p.tilt / p.tilt_time * CONTROL_DT)
             hand_rot = rot_from_rotvec(self.tilt_axis * self._tilt) @ self.R_vertical
             # Yaw stays stiff while sliding: rim friction would otherwise twist the peg.
-            k_rot = np.array([12.0, 12.0, 2.0])
+            k_rot = SEARCH_K_ROT
             # 5 s: a staged start 10 mm off slides about 8 mm at 2.5 mm/s before the corner meets the wall.
             if (tp > 0.6 and np.linalg.norm(adm.vel[:2]) < 0.002) or tp > 5.0:
                 self._enter("align", obs.t)
@@ -387,7 +401,7 @@ class ScriptedTeacher:
             # The corner sits in the hole's corner; pushed into it with the yaw free, the walls
             # touching the two edges next to the corner turn the peg into alignment.
             f_hand[2] = -p.insert_press_ratio * p.press_force
-            f_hand[:2] = self.c[:2] * p.lateral_force
+            f_hand[:2] = self.c[:2] * p.lateral_force * ALIGN_PUSH_RATIO
             k_lin = np.array([0.0, 0.0, 0.0])
             hand_rot = rot_from_rotvec(self.tilt_axis * self._tilt) @ self.R_vertical
             k_rot = np.array([12.0, 12.0, 0.0])
