@@ -75,7 +75,8 @@ skill_executor:
       insertion_lateral_damping: 300.0    # insertion: lateral damping (N s/m)
       deep_rotational_stiffness: [6.0, 6.0, 0.05]   # in the hole: gentle upright (N m/rad)
       deep_push_force: 8.0                # in the hole: push floor (N)
-      insertion_overrun_steps: 250        # samples allowed past the DMP horizon to reach the bottom
+      insertion_overrun_steps: 750        # samples allowed past the DMP horizon to reach the bottom
+      insertion_overrun_stall_steps: 250  # ... ended early after this many without 1 mm of descent
       contact_settle: 0.4                 # hole search: press the peg flat this long after contact (s)
       contact_probe_deg: 1.5              # hole search: then wobble it once around a cone this wide (deg)
       contact_probe_period: 1.0           # ... in this long (s)

@@ -411,3 +411,37 @@ def test_each_logged_wrench_is_the_mean_of_its_ticks_as_the_classifier_resamples
     assert counts.count(10) == len(counts) - 1 and 1 <= min(counts), counts
     # The mean is not a point sample: the readings within a row differ (sensor noise).
     assert np.ptp(readings[(times > rows[-2] + 1e-9) & (times <= rows[-1] + 1e-9)], axis=0).max() > 0.0
+
+
+@pytest.mark.parametrize("stall", [0, 40])
+def test_the_insertion_overrun_ends_once_the_peg_stops_getting_deeper(cell, stall):
+    """A peg pressed onto the plate beside the hole rocks there (it earns the overrun) and never
+    gets deeper: with a stall window the overrun ends that many samples after T, without one it
+    runs its whole budget."""
+    from dataclasses import replace
+
+    push = np.zeros((60, 6))
+    push[:, 2] = -8.0
+    push_dmp = DMP(6, 10).fit(push)
+    flat = DMP(3, 10).fit(np.zeros((20, 3)))
+    config = replace(ExecutionConfig(), rim_rock_deg=3.5, insertion_overrun_steps=150,
+                     insertion_overrun_stall_steps=stall, safety=replace(ExecutionConfig().safety, max_moment=6.0))
+    cell.reset("rect", seed=3, start_offset_xy=OFFSET)
+    search = run_skill_in_process(cell, SkillExecutor("hole_search", flat, cell.tcp_transform, n_steps=10,
+                                                      config=config), 3.0)
+    assert search.status == "completed", search.reason
+    insertion = SkillExecutor("peg_insertion", push_dmp, cell.tcp_transform, config=config,
+                              initial_command=cell.last_command,
+                              surface_height=float(search.log.tcp_position[0][2]))
+    result = run_skill_in_process(cell, insertion, 12.0)
+    assert result.status == "completed", result.reason
+    assert cell.insertion_depth_m() < 0.0005  # still on the plate
+    # Rows: the 60 DMP samples, then the overrun (the first overrun row records the stall start).
+    assert result.n_steps == 60 + (stall if stall else 150)
+
+
+def test_overrun_settings_must_be_non_negative_ints():
+    with pytest.raises(ValueError, match="insertion_overrun_stall_steps"):
+        ExecutionConfig(insertion_overrun_stall_steps=-1)
+    with pytest.raises(ValueError, match="insertion_overrun_steps"):
+        ExecutionConfig(insertion_overrun_steps=2.5)

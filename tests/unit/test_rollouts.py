@@ -273,10 +273,10 @@ def test_a_skill_gets_its_horizon_and_overrun_before_a_timeout():
     from peghole_learner.skills import execution_config
 
     config = execution_config()
-    # An initial insertion of 686 samples plus the 250-sample overrun: 18.7 s, longer than 12 s.
+    # An initial insertion of 686 samples plus the overrun (750 samples): 28.7 s, longer than 12 s.
     limit = skill_time_limit(686, config, 12.0)
     assert limit >= (686 + config.insertion_overrun_steps) * 0.02 + config.approach_timeout
-    assert skill_time_limit(10, config, 20.0) == 20.0  # the floor for short skills
+    assert skill_time_limit(10, config, 40.0) == 40.0  # the floor for short skills
 
 
 def test_a_fixed_length_insertion_is_judged_by_depth_not_cut_by_a_timeout(library):

@@ -94,6 +94,9 @@ __all__ = [
 SKILL_TYPES = ("hole_search", "peg_insertion")
 #: DMP dimensions per skill type (Table 1: rotation; force and rotation).
 SKILL_DIMS = {"hole_search": 3, "peg_insertion": 6}
+#: Peg insertion: how much deeper (m) the peg must get to count as progress in the overrun
+#: (ExecutionConfig.insertion_overrun_stall_steps): far above the servo's jitter in z.
+OVERRUN_PROGRESS_M = 0.001
 
 # Executor states.
 _INIT, _APPROACH, _RUNNING, _STOPPING, _DONE = "init", "approach", "running", "stopping", "done"
@@ -191,6 +194,13 @@ class ExecutionConfig:
         Peg insertion: samples the executor may run past the horizon T, once the peg is in the
         hole (see ``surface_height``), holding the DMP's goal, for a stop condition (the
         bottom) to end it (0 = stop at T). They count as execution time steps.
+    insertion_overrun_stall_steps : int
+        Peg insertion: end the overrun early when the peg got less than
+        :data:`OVERRUN_PROGRESS_M` deeper over this many overrun samples (0 = never: the whole
+        ``insertion_overrun_steps``). Why: a peg that wedged slightly on the way down creeps
+        to the bottom at about 1 mm/s (measured, in process with a 3 ms sensor delay as on the
+        node graph: -11 to -19.5 mm in 6.8 s), which a fixed budget short enough for a peg stuck
+        on the rim cuts off; with this the budget can be long while a stuck peg still stops.
     insertion_max_speed : float
         Peg insertion: TCP speed cap (m/s) on the rim, as a person slides a tilted peg slowly
         (the teaching stand-in's 2.5 mm/s): the corner meets the far wall without an impact.
@@ -276,6 +286,7 @@ class ExecutionConfig:
     insertion_lateral_damping: float = 800.0
     insertion_max_speed: float = 0.0025
     insertion_overrun_steps: int = 0
+    insertion_overrun_stall_steps: int = 0
     insertion_max_angular_speed: float = 0.1
     deep_insertion_depth: float = 0.002
     deep_stiffness_xy: float = 800.0
@@ -329,6 +340,11 @@ class ExecutionConfig:
                            _triple(self.rim_rock_stiffness, "ExecutionConfig.rim_rock_stiffness"))
         object.__setattr__(self, "deep_rotational_stiffness",
                            _triple(self.deep_rotational_stiffness, "ExecutionConfig.deep_rotational_stiffness"))
+        for name in ("insertion_overrun_steps", "insertion_overrun_stall_steps"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+                raise ValueError(f"ExecutionConfig.{name} must be a non-negative int, got {value!r}")
+            object.__setattr__(self, name, int(value))
         alpha = float(self.wrench_filter)
         if not 0.0 < alpha <= 1.0:
             raise ValueError(f"ExecutionConfig.wrench_filter must be in (0, 1], got {self.wrench_filter!r}")
@@ -829,6 +845,8 @@ class SkillExecutor:
         self._sample_velocity = self.runner.velocity.copy()
         self._run_tick = 0
         self._overrun_steps = 0
+        self._overrun_best_z = np.inf  # the lowest TCP height of the overrun's last progress
+        self._overrun_progress_step = 0
         self._deep = False
         self._deep_upright = None
         self._best_depth = -np.inf
@@ -920,6 +938,12 @@ class SkillExecutor:
                 # Past T the transformation system settles on the goal (a constant set-point):
                 # keep pushing with the goal force (or rocking on the rim) until the caller's
                 # stop condition (the bottom of the hole) or the overrun budget ends it.
+                z = float(T_tcp[2, 3])
+                if z < self._overrun_best_z - OVERRUN_PROGRESS_M:
+                    self._overrun_best_z, self._overrun_progress_step = z, self._overrun_steps
+                elif cfg.insertion_overrun_stall_steps and \
+                        self._overrun_steps - self._overrun_progress_step >= cfg.insertion_overrun_stall_steps:
+                    return False  # stalled: no millimetre of progress in the stall window
                 self._overrun_steps += 1
                 self._hermite[:] = 0.0
                 self._hermite[0] = runner.position

@@ -185,7 +185,8 @@ def execution_config() -> ExecutionConfig:
     error; a stiff yaw jams it); friction compensation 0.2 (the cell's friction) and a light
     lateral damping, so the force the demonstrations recorded while sliding (just friction)
     slides the robot's peg too; in the hole, a gentle upright, an 8 N push floor and the
-    overrun that lets it reach the bottom after the DMP's horizon. A hole search first presses
+    overrun that lets it reach the bottom after the DMP's horizon (up to 15 s while it gets a
+    millimetre deeper every 5 s). A hole search first presses
     the peg flat for 0.4 s (``contact_settle``), then wobbles it once around a 1.5 degree cone in
     1 s (``contact_probe_deg``): the reaction the classifier names the direction from (pressed
     flat, the yaw error's sign moves the reaction as far as a change of direction; see
@@ -204,8 +205,8 @@ def execution_config() -> ExecutionConfig:
     return replace(cfg, gains=gains, insertion_rotational_stiffness=np.array([8.0, 8.0, 0.05]),
                    friction_compensation=0.2, insertion_lateral_damping=300.0,
                    deep_rotational_stiffness=np.array([6.0, 6.0, 0.05]), deep_push_force=8.0,
-                   insertion_overrun_steps=250, contact_settle=0.4, contact_probe_deg=1.5,
-                   contact_probe_period=1.0, contact_probe_ramp=0.2, rim_yaw_stiffness=2.0, rim_rock_deg=3.5,
+                   insertion_overrun_steps=750, insertion_overrun_stall_steps=250,
+                   contact_settle=0.4, contact_probe_deg=1.5, contact_probe_period=1.0, contact_probe_ramp=0.2, rim_yaw_stiffness=2.0, rim_rock_deg=3.5,
                    deep_upright_first_deg=2.0, safety=replace(cfg.safety, max_moment=6.0))
 
 
