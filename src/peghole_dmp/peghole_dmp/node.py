@@ -84,6 +84,11 @@ STOP_TOPIC = "/peghole/skill_executor/stop"
 HIGH_RATE_DEPTH = 100
 #: CPython's GIL hand-over interval while this node runs (default 5 ms).
 SWITCH_INTERVAL_S = 0.0005
+#: How long a new goal waits for joint states and a wrench received after it before its first
+#: setpoint (s). Why longer than the stale-input timeouts: an episode reset pauses the bridge's
+#: streams (measured: the wrench 335 ms old at the first goal after bring-up, which aborted it
+#: with 0 steps), and before the first setpoint nothing moves. Once running, the timeouts apply.
+START_INPUT_WAIT_S = 1.0
 
 
 def _stamp_s(stamp) -> float:
@@ -316,9 +321,10 @@ class SkillExecutorNode(Node):
                                                 or ws[0] < run.start_mono):
             # The first setpoint comes from inputs received after the goal: a joint state from
             # before an episode reset would make it a jump. Wait for them (a tick or two at
-            # 500 Hz); past the input timeouts the sequence's first tick reports them stale.
+            # 500 Hz, up to START_INPUT_WAIT_S: nothing is commanded yet, so waiting is safe);
+            # after that the sequence's first tick reports them stale.
             limits = seq.settings.config.safety
-            if t - run.start_mono <= max(limits.joint_state_timeout, limits.wrench_timeout):
+            if t - run.start_mono <= max(limits.joint_state_timeout, limits.wrench_timeout, START_INPUT_WAIT_S):
                 return True
         if js is None or ws is None:
             q, q_recv = np.full(6, np.nan), None
