@@ -123,6 +123,16 @@ def test_the_robot_presses_flat_and_its_hole_search_hmms_learned_that_contact(le
     result = evaluate_robot(SkillLibrary.load(out), contacts, contacts[:1], dwell_samples=15)
     assert result["contacts"] == 2 and result["unfamiliar_contacts"] == 1
     assert 0.0 <= result["direction_accuracy"] <= 1.0 and 0.0 <= result["unfamiliar_rate"] <= 1.0
+    # Every contact's decision (familiar ones first), consistent with the rates.
+    rows = result["rows"]
+    assert len(rows) == 3 and result["familiar_rate"] == round(sum(r["familiar"] for r in rows[:2]) / 2, 4)
+    # A threshold above every margin (the margin is best skill - TM, before delta) rejects them all.
+    from peghole_learner.classify_eval import EvalConfig
+
+    strict = evaluate_robot(SkillLibrary.load(out), contacts, contacts[:1], dwell_samples=15,
+                            config=EvalConfig(delta=max(r["margin"] for r in rows) + 10.0))
+    assert strict["familiar_rate"] == 0.0 and strict["unfamiliar_rate"] == 1.0
+    assert [r["margin"] for r in strict["rows"]] == [r["margin"] for r in rows]
 
 
 def test_demo_self_learning_part_classifies_learns_and_versions_the_library(learned, tmp_path):

@@ -262,6 +262,9 @@ def evaluate_robot(library, familiar: list[dict], unfamiliar: list[dict], dwell_
     rows = [(c, decide_contact(c)) for c in familiar]
     others = [decide_contact(c) for c in unfamiliar]
     n, m = len(rows), len(others)
+    per_contact = [{"shape": c["shape"], "direction_deg": c["direction_deg"], "skill": r.best_skill,
+                    "familiar": r.decision == "familiar", "margin": float(r.margin)}
+                   for c, r in [*rows, *zip(unfamiliar, others)]]
     return {
         "contacts": n, "unfamiliar_contacts": m, "decision_latency_samples": dwell_samples,
         "direction_accuracy": round(sum(r.best_skill == nearest_skill(directions, c["direction_deg"]) for c, r in rows) / n, 4) if n else None,
@@ -271,6 +274,7 @@ def evaluate_robot(library, familiar: list[dict], unfamiliar: list[dict], dwell_
         "definition": "the robot's own approach (executor, peg pressed flat for the skills' contact_settle, then "
                       "wobbled once: contact_probe_deg), "
                       f"decided {dwell_samples} samples after the first 3 N contact as the 'auto' goal does",
+        "rows": per_contact,
     }
 
 
@@ -291,6 +295,8 @@ def cmd_eval(args: argparse.Namespace) -> dict:
 
     if args.robot < 0 or not (0.0 < args.dwell_s <= 5.0):
         raise ValueError(f"--robot must be >= 0 and --dwell-s in (0, 5] s, got {args.robot} and {args.dwell_s}")
+    if not math.isfinite(args.delta):
+        raise ValueError(f"--delta must be a finite number of nats, got {args.delta}")
     library = SkillLibrary.load(args.library)
     familiar = _load(args.demos, args.teach, ["rect"], args.seed, args.quiet)
     unfamiliar = _load(args.unfamiliar_demos, args.teach, args.unfamiliar_shapes.split(","), args.seed, args.quiet)
@@ -298,7 +304,7 @@ def cmd_eval(args: argparse.Namespace) -> dict:
     unfamiliar += extra
     if not familiar:
         raise ValueError("no rectangle demonstrations to evaluate (give --demos DIR or --teach N)")
-    config = EvalConfig(window=args.window, loglik_gate=not args.no_loglik_gate,
+    config = EvalConfig(window=args.window, loglik_gate=not args.no_loglik_gate, delta=float(args.delta),
                         min_contact_samples=int(round(args.dwell_s / 0.02)))
     result = evaluate(library, familiar, unfamiliar, config)
     result["library"] = str(args.library)
@@ -315,6 +321,7 @@ def cmd_eval(args: argparse.Namespace) -> dict:
     if not args.verbose_rows:
         result.pop("rows")
         result.pop("unfamiliar_rows")
+        result.get("robot_first_contact", {}).pop("rows", None)
     if not args.json:
         print(f"direction accuracy {result['direction_accuracy']} on {result['familiar_demonstrations']} rectangle "
               f"demonstrations, familiar rate {result['familiar_rate']}, unfamiliar rate {result['unfamiliar_rate']} "
@@ -348,7 +355,12 @@ def add_parser(sub) -> None:
                     "dwell_s: settle + probe)")
     ev.add_argument("--window", type=int, default=50)
     ev.add_argument("--no-loglik-gate", action="store_true", help="the paper's TM decision only (no likelihood floor)")
-    ev.add_argument("--verbose-rows", action="store_true", help="include every demonstration's decision")
+    ev.add_argument("--delta", type=float, default=EvalConfig.delta,
+                    help="familiar when the best skill's log-likelihood exceeds the TM's by more than this (nats; "
+                    "the classifier's delta, default %(default)s): evaluate a threshold chosen on other data, "
+                    "e.g. another seed's separability.best_delta_in_hindsight")
+    ev.add_argument("--verbose-rows", action="store_true",
+                    help="include every demonstration's (and with --robot every contact's) decision")
     ev.add_argument("--quiet", action="store_true")
     ev.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     ev.set_defaults(func=cmd_eval)
