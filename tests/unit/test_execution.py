@@ -241,6 +241,17 @@ def test_insertion_settings_reject_impossible_values(field):
         ExecutionConfig(rim_rock_stiffness=np.array([4.0, 4.0]))
 
 
+def _press_then_push(cell, flat_dmp, push_dmp, config, max_time, stop_condition=None):
+    """A flat hole search (the peg pressed where it is), then the push as a peg insertion."""
+    search = run_skill_in_process(cell, SkillExecutor("hole_search", flat_dmp, cell.tcp_transform, n_steps=10,
+                                                      config=config), 3.0)
+    assert search.status == "completed", search.reason
+    insertion = SkillExecutor("peg_insertion", push_dmp, cell.tcp_transform, config=config,
+                              initial_command=cell.last_command,
+                              surface_height=float(search.log.tcp_position[0][2]))
+    return run_skill_in_process(cell, insertion, max_time, stop_condition=stop_condition)
+
+
 @pytest.mark.parametrize("seed", [4, 5])
 def test_rim_rock_drops_an_upright_peg_the_yaw_error_holds_on_the_rim(cell, seed):
     """Right over the hole, upright, at the vision's 2-3 degree yaw error: the push alone leaves
@@ -260,14 +271,8 @@ def test_rim_rock_drops_an_upright_peg_the_yaw_error_holds_on_the_rim(cell, seed
         config = replace(ExecutionConfig(), rim_rock_deg=rock, insertion_overrun_steps=250,
                          insertion_rotational_stiffness=np.array([8.0, 8.0, 2.0]),
                          safety=replace(ExecutionConfig().safety, max_moment=6.0))
-        search = run_skill_in_process(cell, SkillExecutor("hole_search", flat, cell.tcp_transform, n_steps=10,
-                                                          config=config), 3.0)
-        assert search.status == "completed", search.reason
-        insertion = SkillExecutor("peg_insertion", push_dmp, cell.tcp_transform, config=config,
-                                  initial_command=cell.last_command,
-                                  surface_height=float(search.log.tcp_position[0][2]))
-        result = run_skill_in_process(cell, insertion, 8.0,
-                                      stop_condition=lambda c, ex: c.insertion_depth_m() > 0.015)
+        result = _press_then_push(cell, flat, push_dmp, config, 8.0,
+                                  stop_condition=lambda c, ex: c.insertion_depth_m() > 0.015)
         depth[rock] = cell.insertion_depth_m()
         if rock == 0.0:  # the DMP's horizon, no overrun: the peg never got into the hole
             assert result.status == "completed" and result.n_steps == 100
@@ -427,13 +432,7 @@ def test_the_insertion_overrun_ends_once_the_peg_stops_getting_deeper(cell, stal
     config = replace(ExecutionConfig(), rim_rock_deg=3.5, insertion_overrun_steps=150,
                      insertion_overrun_stall_steps=stall, safety=replace(ExecutionConfig().safety, max_moment=6.0))
     cell.reset("rect", seed=3, start_offset_xy=OFFSET)
-    search = run_skill_in_process(cell, SkillExecutor("hole_search", flat, cell.tcp_transform, n_steps=10,
-                                                      config=config), 3.0)
-    assert search.status == "completed", search.reason
-    insertion = SkillExecutor("peg_insertion", push_dmp, cell.tcp_transform, config=config,
-                              initial_command=cell.last_command,
-                              surface_height=float(search.log.tcp_position[0][2]))
-    result = run_skill_in_process(cell, insertion, 12.0)
+    result = _press_then_push(cell, flat, push_dmp, config, 12.0)
     assert result.status == "completed", result.reason
     assert cell.insertion_depth_m() < 0.0005  # still on the plate
     # Rows: the 60 DMP samples, then the overrun (the first overrun row records the stall start).
