@@ -155,6 +155,7 @@ class TeacherLog:
 #: moment about 1.6 fold, so the hand yielded less than its nominal gain says (the executor's
 #: search stiffness moved the same way; measured: a 6 deg tilt 0.51 deg short at 12).
 SEARCH_K_ROT = np.array([20.0, 20.0, 2.0])
+SEARCH_K_ROT.setflags(write=False)  # shared by every tick: never modified in place
 #: How much harder than the two-point slide the hand pushes the corner into the hole's corner
 #: while the walls turn the yaw free peg into alignment. 1.0 sufficed on the raw reading, whose
 #: step-to-step alternation dithered the contact; with the phase-free reading rim friction held
