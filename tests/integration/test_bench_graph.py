@@ -14,7 +14,10 @@ from peghole_sim_bridge.ros_processes import fastdds_shm_files
 
 def test_bench_graph_measures_every_figure_on_a_short_run(tiny_rect_library):
     shm_before = set(fastdds_shm_files())
-    result = bench_graph(tiny_rect_library, duration=8.0, skill_id="pair:d030", realtime_priority=0)
+    # Goals are sent until the duration is over; one that runs takes ~20 s, one stopped at its first
+    # contact ~5 s. 14 s leaves room for two such stops before one that runs (a fresh-clone run with
+    # 8 s: a 53 N force-limit stop at contact, then a 101 ms stale joint state, both at 0 steps).
+    result = bench_graph(tiny_rect_library, duration=14.0, skill_id="pair:d030", realtime_priority=0)
     p50, p99 = result["wrench_to_classification_ms_p50"], result["wrench_to_classification_ms_p99"]
     assert 0.0 < p50 <= p99 < 1000.0, (p50, p99)
     assert abs(result["classification_hz"] - 50.0) < 5.0, result["classification_hz"]
@@ -24,7 +27,7 @@ def test_bench_graph_measures_every_figure_on_a_short_run(tiny_rect_library):
     assert 0.0 <= result["setpoint_jitter_ms_p99"] <= result["setpoint_jitter_ms_max"]
     assert result["dropped"] == sum(v for v in result["dropped_detail"].values() if v)
     # Every goal reports its outcome, a failed one its reason. Not every goal has to succeed: under
-    # normal scheduling on a loaded machine a goal can stop at the first contact (a fresh-clone run:
+    # normal scheduling on a loaded machine a goal can stop at the first contact (fresh-clone runs:
     # 0 steps, then the next goal ran), and the skills' success is the insertion tests' business.
     assert result["goals"], "the benchmark sent no goal"
     assert all(g["goal"] == "pair:d030" and g["steps"] >= 0 and (g["success"] or g["reason"])
