@@ -62,8 +62,8 @@ class CellConfig:
     # fx/fy/fz 0.9/0.75/1.4 N read on the command's step, 0.5/0.5/0.8 N one step later, as on
     # the graph; HMMs trained on the one named the other's direction 4 of 8 times). A real
     # FT300 filters internally as well. 1 = the raw step (the reading the gains were first tuned
-    # on: read on the command's step it overstates contact moments about 1.6 fold, so the hole
-    # search's and the teacher's rotational stiffness went from 12 to 20 N m/rad with 2).
+    # on: read on the command's step it shows less contact moment than the two steps' mean, so
+    # the hole search's and the teacher's rotational stiffness went from 12 to 20 N m/rad with 2).
     ft_average_steps: int = 2
 
     def __post_init__(self):

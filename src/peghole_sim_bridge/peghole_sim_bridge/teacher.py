@@ -151,9 +151,10 @@ class TeacherLog:
 
 #: The hand's rotational stiffness (N m/rad) while it probes, tilts, slides and holds the tilt
 #: on the rim. 20 with the cell's phase-free FT reading (CellConfig.ft_average_steps = 2); it
-#: was 12 on the raw reading, which, read on the command's physics step, overstated the contact
-#: moment about 1.6 fold, so the hand yielded less than its nominal gain says (the executor's
-#: search stiffness moved the same way; measured: a 6 deg tilt 0.51 deg short at 12).
+#: was 12 on the raw reading, which, read on the command's physics step, showed less contact
+#: moment than the two steps' mean, so the hand yielded less than its nominal gain says (12
+#: then behaved as 20 does now; the executor's search stiffness moved the same way, measured:
+#: at 12 a 6 deg tilt falls 0.51 deg short, at 20 0.03 deg).
 SEARCH_K_ROT = np.array([20.0, 20.0, 2.0])
 SEARCH_K_ROT.setflags(write=False)  # shared by every tick: never modified in place
 #: How much harder than the two-point slide the hand pushes the corner into the hole's corner
