@@ -206,7 +206,8 @@ def execution_config() -> ExecutionConfig:
                    friction_compensation=0.2, insertion_lateral_damping=300.0,
                    deep_rotational_stiffness=np.array([6.0, 6.0, 0.05]), deep_push_force=8.0,
                    insertion_overrun_steps=750, insertion_overrun_stall_steps=250,
-                   contact_settle=0.4, contact_probe_deg=1.5, contact_probe_period=1.0, contact_probe_ramp=0.2, rim_yaw_stiffness=2.0, rim_rock_deg=3.5,
+                   contact_settle=0.4, contact_probe_deg=1.5, contact_probe_period=1.0, contact_probe_ramp=0.2,
+                   rim_yaw_stiffness=2.0, rim_rock_deg=3.5,
                    deep_upright_first_deg=2.0, safety=replace(cfg.safety, max_moment=6.0))
 
 
