@@ -84,6 +84,7 @@ skill_executor:
       rim_yaw_stiffness: 2.0              # insertion: yaw held while sliding over the rim (N m/rad)
       rim_rock_deg: 3.5                   # insertion: rock the stuck upright peg +- this about its axis (deg)
       deep_upright_first_deg: 2.0         # in the hole: push lightly while more than this off vertical (deg)
+      upright_hold_speed: 0.0002          # insertion: the DMP's upright waits while the peg slides on this fast (m/s)
 
     # Safety limits (peghole_dmp.safety.SafetyLimits); any violation stops the arm through ruckig,
     # a force or moment violation within one command period of the sample's arrival.

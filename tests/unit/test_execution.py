@@ -444,3 +444,53 @@ def test_overrun_settings_must_be_non_negative_ints():
         ExecutionConfig(insertion_overrun_stall_steps=-1)
     with pytest.raises(ValueError, match="insertion_overrun_steps"):
         ExecutionConfig(insertion_overrun_steps=2.5)
+
+
+def _tilt_then_upright(n=60, lateral=6.0, tilt_deg=5.0):
+    """An insertion path: push down and sideways while tilting 5 degrees, then upright."""
+    k = np.arange(n)
+    tilt = np.radians(tilt_deg) * np.clip(np.minimum(k / 15.0, (n - 10 - k) / 15.0), 0.0, 1.0)
+    path = np.zeros((n, 6))
+    path[:, 0] = lateral
+    path[:, 2] = -8.0
+    path[:, 4] = tilt
+    return DMP(6, 15).fit(path)
+
+
+@pytest.mark.parametrize("hold_speed, lateral", [(0.0, 6.0), (0.0003, 6.0), (0.0003, 0.0)])
+def test_the_upright_waits_while_the_tilted_peg_still_slides(cell, hold_speed, lateral):
+    """upright_hold_speed: a peg pushed sideways over the plate keeps sliding, so the DMP holds
+    the sample where its tilt starts to come down for the whole hold budget (0.5 s = 25
+    samples), then goes on; off, or with a peg that does not slide, it never holds."""
+    from dataclasses import replace
+
+    flat = DMP(3, 10).fit(np.zeros((20, 3)))
+    dmp = _tilt_then_upright(lateral=lateral)
+    config = replace(ExecutionConfig(), upright_hold_speed=hold_speed, upright_hold_max_s=0.5,
+                     friction_compensation=0.2, safety=replace(ExecutionConfig().safety, max_moment=6.0))
+    cell.reset("rect", seed=3, start_offset_xy=OFFSET)
+    result = _press_then_push(cell, flat, dmp, config, 6.0)
+    assert result.status == "completed", result.reason
+    index = result.log.dmp_index
+    assert np.all(np.diff(index) >= 0) and index[-1] == 59
+    repeats = np.flatnonzero(np.diff(index) == 0)
+    if hold_speed > 0.0 and lateral > 0.0:
+        assert len(index) == 60 + 25 and len(repeats) == 25
+        held = index[repeats[0]]
+        assert np.all(index[repeats] == held)  # one hold, at one sample ...
+        tilt = np.linalg.norm(result.log.dmp_setpoint[:, 3:5], axis=1)
+        # ... just past the tilt's peak (below 0.9 of it, still well tilted) ...
+        assert 0.5 * tilt.max() < tilt[repeats[0]] < 0.9 * tilt.max()
+        # ... while the peg slid on: the TCP moved sideways during the hold.
+        moved = np.linalg.norm(result.log.tcp_position[repeats[-1], :2] - result.log.tcp_position[repeats[0], :2])
+        assert moved > 0.0003
+    else:
+        assert len(index) == 60 and len(repeats) == 0
+
+
+def test_upright_hold_settings_must_be_non_negative():
+    for name in ("upright_hold_speed", "upright_hold_max_s"):
+        with pytest.raises(ValueError, match=name):
+            ExecutionConfig(**{name: -1.0})
+        with pytest.raises(ValueError, match=name):
+            ExecutionConfig(**{name: float("nan")})

@@ -97,6 +97,14 @@ SKILL_DIMS = {"hole_search": 3, "peg_insertion": 6}
 #: Peg insertion: how much deeper (m) the peg must get to count as progress in the overrun
 #: (ExecutionConfig.insertion_overrun_stall_steps): far above the servo's jitter in z.
 OVERRUN_PROGRESS_M = 0.001
+# The upright hold acts only while the DMP's tilt set-point is above this (rad): below it the
+# peg is as good as upright and the hold would only stall the DMP's last samples.
+UPRIGHT_HOLD_MIN_TILT_RAD = math.radians(1.0)
+# ... and only once the tilt set-point is below this fraction of its peak so far: the DMP's
+# tilt plateau wiggles by a few percent, which is not the upright.
+UPRIGHT_HOLD_PEAK_FRACTION = 0.9
+# ... and only while the DMP pushes sideways with at least this force (N).
+UPRIGHT_HOLD_MIN_PUSH_N = 0.5
 
 # Executor states.
 _INIT, _APPROACH, _RUNNING, _STOPPING, _DONE = "init", "approach", "running", "stopping", "done"
@@ -257,6 +265,22 @@ class ExecutionConfig:
         tilt, jams when pushed on at full force (measured: a 40 N force-limit stop at 1-3 mm
         depth). 0 = off.
     deep_upright_press : float
+    upright_hold_speed : float
+        Peg insertion: while the tilted peg still slides over the rim at this speed (m/s) or
+        faster along the DMP's sideways push (of at least 0.5 N), the DMP does not advance into its upright (its tilt set-point
+        shrinking): it holds its sample, so the peg keeps its tilt and push until the slide
+        stops (the corner at the far wall, two-point contact) and only then uprights. Why:
+        the DMP's time course is the demonstrations' average, so from a start farther than
+        theirs the corner, sliding along the hole's side wall, was still 0.3-0.4 mm short of
+        the hole's corner when the DMP turned the peg upright, and an upright peg that far
+        off the axis stays on the rim ("peg at 0.0 mm"). Measured (``skills run``, 20 trials
+        each of seeds 5, 21, 33, 41, 57, one library): off 89/100, 0.0002 m/s 94/100 (the
+        five it gained all failed without it; it lost none), mean insertion 508 -> 560
+        samples. Held log rows repeat the DMP sample index (``ExecutionLog.dmp_index``), so
+        the rewards of PoWER map onto the samples as before. 0 = off.
+    upright_hold_max_s : float
+        The most seconds the DMP is held in all (a peg that slides on without ever meeting a
+        wall must not hold it for ever); skills' time bounds add it to the horizon.
     sensor_in_flange : ndarray, shape (4, 4)
         FT sensor frame in the flange frame (identity: the FT300 frame as tool0_controller).
     safety : SafetyLimits
@@ -300,6 +324,8 @@ class ExecutionConfig:
     rim_rock_stiffness: np.ndarray = field(default_factory=lambda: np.array([4.0, 4.0, 6.0]))
     deep_upright_first_deg: float = 0.0
     deep_upright_press: float = 2.0
+    upright_hold_speed: float = 0.0
+    upright_hold_max_s: float = 3.0
     sensor_in_flange: np.ndarray = field(default_factory=lambda: np.eye(4))
     safety: SafetyLimits = field(default_factory=SafetyLimits)
     joint_limits: JointLimits = field(default_factory=lambda: UR3_LIMITS)
@@ -325,7 +351,8 @@ class ExecutionConfig:
                                   ("contact_probe_period", False), ("contact_probe_ramp", True),
                                   ("rim_yaw_stiffness", True),
                                   ("rim_stall_speed", False), ("rim_rock_deg", True),
-                                  ("deep_upright_first_deg", True), ("deep_upright_press", True)):
+                                  ("deep_upright_first_deg", True), ("deep_upright_press", True),
+                                  ("upright_hold_speed", True), ("upright_hold_max_s", True)):
             value = float(getattr(self, name))
             if not math.isfinite(value) or value < 0.0 or (value == 0.0 and not may_be_zero):
                 raise ValueError(f"ExecutionConfig.{name} must be a finite number > 0"
@@ -853,6 +880,9 @@ class SkillExecutor:
         self._stuck_since = None
         self._rock_start = None
         self._rocked = False
+        self._upright_hold_left = int(round(self.config.upright_hold_max_s / self.dmp.dt))
+        self._upright_held = 0
+        self._peak_tilt = 0.0
         self._rim_yaw_held = self.skill_type == "peg_insertion" and self.config.rim_yaw_stiffness > 0.0
         if self._rim_yaw_held:
             self._rotational_stiffness = self.config.insertion_rotational_stiffness.copy()
@@ -949,6 +979,12 @@ class SkillExecutor:
                 self._hermite[0] = runner.position
                 return True
             return False
+        if self._holds_upright():
+            self._upright_hold_left -= 1
+            self._upright_held += 1
+            self._hermite[:] = 0.0
+            self._hermite[0] = runner.position
+            return True
         x0, v0 = runner.position.copy(), runner.velocity.copy()
         runner.step(measured if runner.phase_coupling > 0.0 else None)
         x1, v1 = runner.position, runner.velocity
@@ -962,6 +998,30 @@ class SkillExecutor:
         c[2] = 3.0 * delta - 2.0 * m0 - m1
         c[3] = -2.0 * delta + m0 + m1
         return True
+
+    def _holds_upright(self) -> bool:
+        """True when the insertion's DMP should hold this sample (see
+        ``ExecutionConfig.upright_hold_speed``): the tilted peg still slides over the rim while
+        the DMP's tilt set-point is shrinking toward upright."""
+        cfg = self.config
+        if self.skill_type != "peg_insertion" or cfg.upright_hold_speed <= 0.0:
+            return False
+        tilt = self.runner.position[3:5]
+        size = float(np.linalg.norm(tilt))
+        self._peak_tilt = max(self._peak_tilt, size)
+        if self._upright_hold_left <= 0 or self._deep or self._rocked:
+            return False
+        # Sliding = moving along the DMP's sideways push (the upright's own turn about the
+        # corner also moves the TCP sideways, and must not count).
+        push = (self._force_frame @ self.runner.position[:3])[:2]
+        size_push = math.hypot(push[0], push[1])
+        if size_push < UPRIGHT_HOLD_MIN_PUSH_N or \
+                float(self.admittance.velocity[:2] @ push) / size_push < cfg.upright_hold_speed:
+            return False
+        # Past the tilt's peak (its plateau wiggles a little: hold only once the tilt is
+        # clearly coming down) and still shrinking.
+        return bool(UPRIGHT_HOLD_MIN_TILT_RAD < size < UPRIGHT_HOLD_PEAK_FRACTION * self._peak_tilt
+                    and float(tilt @ self.runner.velocity[3:5]) < 0.0)
 
     def _rim_rock(self, t: float, T_tcp: np.ndarray) -> np.ndarray | None:
         """The rocking reference rotation while an upright peg is stuck on the rim, else None.

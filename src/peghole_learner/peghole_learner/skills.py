@@ -199,6 +199,8 @@ def execution_config() -> ExecutionConfig:
     (``rim_yaw_stiffness``, ``rim_rock_deg``, ``deep_upright_first_deg``; measured on
     `skills run` seeds 5, 11, 23 with one library: 41/60 -> 56/60; on seeds 5 and 23 without
     the held yaw 33/40, without the rock 32/40, without the upright 36/40, all three 37/40).
+    The DMP's upright waits while the tilted peg still slides along its push
+    (``upright_hold_speed`` 0.2 mm/s, at most 3 s: 89/100 -> 94/100, see ExecutionConfig).
     """
     cfg = ExecutionConfig()
     gains = replace(cfg.gains, rotational_damping=np.array([1.5, 1.5, 0.3]))
@@ -208,7 +210,8 @@ def execution_config() -> ExecutionConfig:
                    insertion_overrun_steps=750, insertion_overrun_stall_steps=250,
                    contact_settle=0.4, contact_probe_deg=1.5, contact_probe_period=1.0, contact_probe_ramp=0.2,
                    rim_yaw_stiffness=2.0, rim_rock_deg=3.5,
-                   deep_upright_first_deg=2.0, safety=replace(cfg.safety, max_moment=6.0))
+                   deep_upright_first_deg=2.0, upright_hold_speed=0.0002,
+                   safety=replace(cfg.safety, max_moment=6.0))
 
 
 def execution_config_dict(config: ExecutionConfig | None = None) -> dict:
@@ -243,7 +246,8 @@ def run_skill_pair(cell, search: MotorSkill, insertion: MotorSkill, config: Exec
     config = config or execution_config()
     dt = search.dmp.dt
     search_time = max_time or (config.approach_timeout + config.contact_phase_s + search.length * dt + 2.0)
-    insertion_time = max_time or ((insertion.length + config.insertion_overrun_steps) * dt + 2.0)
+    insertion_time = max_time or ((insertion.length + config.insertion_overrun_steps) * dt
+                                  + config.upright_hold_max_s + 2.0)
     tcp = cell.tcp_transform
     hs = SkillExecutor("hole_search", search.dmp, tcp, n_steps=search.length, goal=search.target, config=config)
     r1 = run_skill_in_process(cell, hs, search_time)
