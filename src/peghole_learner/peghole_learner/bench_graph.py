@@ -238,10 +238,14 @@ def run_client(duration: float, skill_id: str = "auto", discovery_timeout: float
     from rclpy.action import ActionClient
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.qos import QoSProfile
+    from geometry_msgs.msg import WrenchStamped
     from std_msgs.msg import Float64MultiArray
 
     from peghole_dmp.direct_intake import DirectIntake
     from peghole_learner.graph_rollout import in_executor
+    from peghole_learner.graph_runner import SETTLE_TIMEOUT_S, SETTLE_WINDOW_S
+    from peghole_learner.recorder import WRENCH_TOPIC
+    from peghole_learner.stream_settle import StreamSettle
 
     from peghole_interfaces.action import ExecuteSkill
     from peghole_interfaces.msg import Classification
@@ -311,7 +315,13 @@ def run_client(duration: float, skill_id: str = "auto", discovery_timeout: float
             if time.monotonic() > deadline:
                 raise TimeoutError(f"nodes not all seen within {discovery_timeout:g} s (diagnostics from {sorted(diag)})")
             time.sleep(0.05)
-        time.sleep(1.0)  # let diagnostics refresh after discovery
+        # The first goal waits for the freshly started graph to settle (see stream_settle); the
+        # wait also lets every node's diagnostics refresh after discovery. The wrench is watched
+        # only until then (its 500 Hz callbacks would cost this client CPU during the goals).
+        settle = StreamSettle()
+        watch = node.create_subscription(WrenchStamped, WRENCH_TOPIC, lambda _msg: settle.arrived(), 100)
+        settle.wait(SETTLE_WINDOW_S, SETTLE_TIMEOUT_S)
+        node.destroy_subscription(watch)
         before = {k: dict(v) for k, v in diag.items()}
         t_start, wall_start = time.monotonic(), time.time()
         goals = []

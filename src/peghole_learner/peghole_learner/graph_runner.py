@@ -8,7 +8,8 @@ on), sends an ExecuteSkill goal ``pair:<tag>`` of the true direction and waits f
 in real time, and records the largest |F| of the FT topic (the FT300's reading, noise
 included) from the goal to its result. Trial i uses the same direction, azimuth and offset
 draws as the in-process runner (``peghole_learner.skills_cli.run_trials``); the bridge draws
-the vision error from the trial's seed.
+the vision error from the trial's seed. The first goal waits until the freshly started graph
+has settled (:mod:`peghole_learner.stream_settle`).
 """
 from __future__ import annotations
 
@@ -23,7 +24,14 @@ from pathlib import Path
 import numpy as np
 
 from peghole_learner.imitation import DIRECTIONS_DEG
+from peghole_learner.reaction_probe import CLASSIFICATION_TOPIC
 from peghole_learner.recorder import WRENCH_TOPIC
+from peghole_learner.stream_settle import StreamSettle
+
+#: Before the first goal the wrench must flow this long without a gap, after every node is up
+#: (the classifier publishing, for "auto"); see :mod:`peghole_learner.stream_settle`.
+SETTLE_WINDOW_S = 2.0
+SETTLE_TIMEOUT_S = 20.0
 
 
 def run_trials_on_graph(library: str | Path, shape: str, trials: int, seed: int, quiet: bool = False,
@@ -97,8 +105,10 @@ def _client(lib, shape, trials, seed, quiet, goal_timeout_s, pair_for_direction,
     executor.add_node(node)
     client = EpisodeClient(node, executor)
     peak = [0.0]  # raised by the spinner thread, zeroed by this one before each goal (a float store)
+    settle = StreamSettle()
 
     def on_wrench(msg):
+        settle.arrived()
         f = msg.wrench.force
         peak[0] = max(peak[0], math.sqrt(f.x * f.x + f.y * f.y + f.z * f.z))
 
@@ -115,6 +125,12 @@ def _client(lib, shape, trials, seed, quiet, goal_timeout_s, pair_for_direction,
     rows = []
     try:
         client.wait_ready(30.0)
+        # The first goal waits for the freshly started graph to settle (see stream_settle).
+        needs_classifier = (lambda: node.count_publishers(CLASSIFICATION_TOPIC) > 0) if auto else (lambda: True)
+        if not settle.wait(SETTLE_WINDOW_S, SETTLE_TIMEOUT_S, needs_classifier) and not quiet:
+            print(f"note: the wrench stream did not flow {SETTLE_WINDOW_S:g} s without a gap within "
+                  f"{SETTLE_TIMEOUT_S:g} s of start-up ({settle.gaps} gaps, longest {settle.longest_gap_s * 1e3:.0f} ms); "
+                  "starting anyway", file=sys.stderr)
         for i in range(trials):
             direction = DIRECTIONS_DEG[i % 4]
             rng = np.random.default_rng([seed, i])
