@@ -267,17 +267,18 @@ class ExecutionConfig:
     deep_upright_press : float
     upright_hold_speed : float
         Peg insertion: while the tilted peg still slides over the rim at this speed (m/s) or
-        faster along the DMP's sideways push (of at least 0.5 N), the DMP does not advance into its upright (its tilt set-point
-        shrinking): it holds its sample, so the peg keeps its tilt and push until the slide
-        stops (the corner at the far wall, two-point contact) and only then uprights. Why:
-        the DMP's time course is the demonstrations' average, so from a start farther than
-        theirs the corner, sliding along the hole's side wall, was still 0.3-0.4 mm short of
-        the hole's corner when the DMP turned the peg upright, and an upright peg that far
-        off the axis stays on the rim ("peg at 0.0 mm"). Measured (``skills run``, 20 trials
-        each of seeds 5, 21, 33, 41, 57, one library): off 89/100, 0.0002 m/s 94/100 (the
-        five it gained all failed without it; it lost none), mean insertion 508 -> 560
-        samples. Held log rows repeat the DMP sample index (``ExecutionLog.dmp_index``), so
-        the rewards of PoWER map onto the samples as before. 0 = off.
+        faster along the DMP's sideways push (of at least 0.5 N), the DMP does not advance
+        into its upright (its tilt set-point shrinking): it holds its sample, so the peg keeps
+        its tilt and push until the slide stops (the corner at the far wall, two-point
+        contact) and only then uprights. Why: the DMP's time course is the demonstrations'
+        average, so from a start farther than theirs the corner, sliding along the hole's side
+        wall, was still 0.3-0.4 mm short of the hole's corner when the DMP turned the peg
+        upright, and an upright peg that far off the axis stays on the rim ("peg at 0.0 mm").
+        Measured (``skills run``, 20 trials each of seeds 5, 21, 33, 41, 57, one library): off
+        89/100, 0.0002 m/s 94/100 (the five it gained all failed without it; it lost none),
+        mean insertion 508 -> 560 samples. Held log rows repeat the DMP sample index
+        (``ExecutionLog.dmp_index``), so the rewards of PoWER map onto the samples as before.
+        0 = off.
     upright_hold_max_s : float
         The most seconds the DMP is held in all (a peg that slides on without ever meeting a
         wall must not hold it for ever); skills' time bounds add it to the horizon.
@@ -881,7 +882,6 @@ class SkillExecutor:
         self._rock_start = None
         self._rocked = False
         self._upright_hold_left = int(round(self.config.upright_hold_max_s / self.dmp.dt))
-        self._upright_held = 0
         self._peak_tilt = 0.0
         self._rim_yaw_held = self.skill_type == "peg_insertion" and self.config.rim_yaw_stiffness > 0.0
         if self._rim_yaw_held:
@@ -981,7 +981,6 @@ class SkillExecutor:
             return False
         if self._holds_upright():
             self._upright_hold_left -= 1
-            self._upright_held += 1
             self._hermite[:] = 0.0
             self._hermite[0] = runner.position
             return True

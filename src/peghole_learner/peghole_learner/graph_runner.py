@@ -129,8 +129,8 @@ def _client(lib, shape, trials, seed, quiet, goal_timeout_s, pair_for_direction,
         needs_classifier = (lambda: node.count_publishers(CLASSIFICATION_TOPIC) > 0) if auto else (lambda: True)
         if not settle.wait(SETTLE_WINDOW_S, SETTLE_TIMEOUT_S, needs_classifier) and not quiet:
             print(f"note: the wrench stream did not flow {SETTLE_WINDOW_S:g} s without a gap within "
-                  f"{SETTLE_TIMEOUT_S:g} s of start-up ({settle.gaps} gaps, longest {settle.longest_gap_s * 1e3:.0f} ms); "
-                  "starting anyway", file=sys.stderr)
+                  f"{SETTLE_TIMEOUT_S:g} s of start-up ({settle.gaps} gaps, longest "
+                  f"{settle.longest_gap_s * 1e3:.0f} ms); starting anyway", file=sys.stderr)
         for i in range(trials):
             direction = DIRECTIONS_DEG[i % 4]
             rng = np.random.default_rng([seed, i])
