@@ -243,9 +243,8 @@ def run_client(duration: float, skill_id: str = "auto", discovery_timeout: float
 
     from peghole_dmp.direct_intake import DirectIntake
     from peghole_learner.graph_rollout import in_executor
-    from peghole_learner.graph_runner import SETTLE_TIMEOUT_S, SETTLE_WINDOW_S
     from peghole_learner.recorder import WRENCH_TOPIC
-    from peghole_learner.stream_settle import StreamSettle
+    from peghole_learner.stream_settle import SETTLE_TIMEOUT_S, SETTLE_WINDOW_S, StreamSettle
 
     from peghole_interfaces.action import ExecuteSkill
     from peghole_interfaces.msg import Classification

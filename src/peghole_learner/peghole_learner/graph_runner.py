@@ -26,12 +26,7 @@ import numpy as np
 from peghole_learner.imitation import DIRECTIONS_DEG
 from peghole_learner.reaction_probe import CLASSIFICATION_TOPIC
 from peghole_learner.recorder import WRENCH_TOPIC
-from peghole_learner.stream_settle import StreamSettle
-
-#: Before the first goal the wrench must flow this long without a gap, after every node is up
-#: (the classifier publishing, for "auto"); see :mod:`peghole_learner.stream_settle`.
-SETTLE_WINDOW_S = 2.0
-SETTLE_TIMEOUT_S = 20.0
+from peghole_learner.stream_settle import SETTLE_TIMEOUT_S, SETTLE_WINDOW_S, StreamSettle
 
 
 def run_trials_on_graph(library: str | Path, shape: str, trials: int, seed: int, quiet: bool = False,

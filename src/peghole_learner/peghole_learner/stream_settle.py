@@ -20,7 +20,12 @@ import threading
 import time
 from collections.abc import Callable
 
-__all__ = ["StreamSettle"]
+__all__ = ["SETTLE_TIMEOUT_S", "SETTLE_WINDOW_S", "StreamSettle"]
+
+#: The graph clients' gate: the stream must flow this long without a gap after every node
+#: they need is up, and they go on (saying so) after the timeout.
+SETTLE_WINDOW_S = 2.0
+SETTLE_TIMEOUT_S = 20.0
 
 
 class StreamSettle:
