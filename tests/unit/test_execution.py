@@ -137,6 +137,46 @@ def test_stale_and_non_finite_inputs_stop_the_arm(cell, tilt_dmp):
     assert "non-finite wrench" in executor.result().reason
 
 
+@pytest.mark.parametrize("streams_paused", [False, True])
+def test_the_approach_holds_while_the_sensor_streams_pause(cell, tilt_dmp, streams_paused):
+    """A stalled bridge or driver: the executor keeps ticking on its last inputs. Lowering its
+    command blind would build a lead the servo closes into the plate when the streams resume
+    (see ExecutionConfig.approach_max_input_age); so the approach holds, after at most the
+    allowed age of travel."""
+    from peghole_dmp.kinematics import flange_transform
+
+    # The node's approach speed and its 100 ms stale-input watchdog (the default 20 ms would stop).
+    config = ExecutionConfig(approach_speed=0.008, safety=SafetyLimits(wrench_timeout=0.1, joint_state_timeout=0.1))
+    cell.reset("rect", seed=3, start_offset_xy=OFFSET)
+    executor = SkillExecutor("hole_search", tilt_dmp, cell.tcp_transform, config=config)
+    t = 0.0
+    for _ in range(100):  # 0.2 s of a live approach: up to speed
+        q_command, _ = executor.tick(t, cell.joint_positions(), cell.wrench())
+        cell.command_joint_positions(q_command)
+        cell.step(2)
+        t += 0.002
+    q, w, last = cell.joint_positions(), cell.wrench(), t - 0.002  # the inputs stop changing here
+    z = []
+    for _ in range(25):  # 50 ms
+        stamp = last if streams_paused else t
+        q_command, _ = executor.tick(t, q, w, q_stamp=stamp, wrench_stamp=stamp)
+        z.append((flange_transform(q_command) @ cell.tcp_transform)[2, 3])
+        t += 0.002
+    assert executor.state == "approach" and not executor.stopping
+    travel = z[0] - z[-1]
+    if streams_paused:
+        # At most the allowed age of travel at the approach speed (plus a tick), then a hold.
+        assert travel < (config.approach_max_input_age + 0.002) * config.approach_speed
+        assert z[-1] == pytest.approx(z[-5], abs=1e-9)
+    else:
+        assert travel > 0.8 * 0.048 * config.approach_speed  # still lowering at speed
+
+
+def test_approach_input_age_must_be_positive():
+    with pytest.raises(ValueError, match="approach_max_input_age"):
+        ExecutionConfig(approach_max_input_age=0.0)
+
+
 def test_changed_length_replays_the_tilt_faster(cell, tilt_dmp):
     cell.reset("rect", seed=3, start_offset_xy=OFFSET)
     executor = SkillExecutor("hole_search", tilt_dmp, cell.tcp_transform, n_steps=60,
@@ -494,3 +534,14 @@ def test_upright_hold_settings_must_be_non_negative():
             ExecutionConfig(**{name: -1.0})
         with pytest.raises(ValueError, match=name):
             ExecutionConfig(**{name: float("nan")})
+
+
+def test_time_limit_covers_each_skills_phases():
+    cfg = ExecutionConfig(approach_timeout=5.0, contact_settle=0.4, insertion_overrun_steps=750,
+                          upright_hold_max_s=3.0)
+    assert cfg.time_limit("hole_search", 100) == pytest.approx(5.0 + 0.4 + 2.0 + 2.0)
+    assert cfg.time_limit("peg_insertion", 600) == pytest.approx((600 + 750) * 0.02 + 3.0 + 2.0)
+    with pytest.raises(ValueError, match="skill_type"):
+        cfg.time_limit("search", 100)
+    with pytest.raises(ValueError, match="n_steps"):
+        cfg.time_limit("hole_search", 0)

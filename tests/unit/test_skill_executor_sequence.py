@@ -166,6 +166,19 @@ def test_pair_runs_search_then_insertion_from_its_last_command(cell, library):
     assert r.reason in ("done", "not_inserted") and r.final_tcp_z is not None
 
 
+def test_a_stage_gets_at_least_the_time_the_skill_gets_in_process(cell, library):
+    """max_stage_time_s below a skill's own bound (ExecutionConfig.time_limit) does not cut it
+    short: the node gives a skill the time the in-process runners give it."""
+    _reset(cell)
+    settings = replace(_settings(cell), max_stage_time_s=0.5)
+    seq = SkillSequence(plan_goal("pair:d030", library), library, settings)
+    run(cell, seq)
+    r = seq.result()
+    search = r.stages[0][1]
+    assert search.status == "completed" and search.n_steps == library["hole_search_d030"].length
+    assert r.reason != "timeout" and len(r.stages) == 2
+
+
 def test_auto_takes_the_classifier_choice_after_contact_and_dwell(cell, library):
     _reset(cell)
     seen = {}

@@ -184,6 +184,16 @@ class ExecutionConfig:
         Seconds over which the probe's tilt grows from 0 (and shrinks back to 0 after it).
     approach_timeout : float
         Hole search: give up (status "no_contact") after this long without contact (s).
+    approach_max_input_age : float
+        Hole search: while the newest joint state or wrench is older than this (s) at a tick
+        (the sensor streams paused: a stalled bridge or driver, a late delivery), the approach
+        and the contact phase do not translate the TCP (speed cap 0). Why: the admittance would
+        otherwise keep lowering its command blind at ``approach_speed``, and when the stream
+        resumes the servo closes that lead at once into the plate. Measured in process with the
+        node's 8 mm/s approach, a stall of the cell 0.05 mm above the plate: first-contact force
+        26.5 N without a stall, 44.6 N after a 40 ms stall, 74.3 N after 80 ms (the executor's
+        40 N limit stops the goal; such stalls tripped it on the node graph). In process the
+        inputs are never old, so this never acts there.
     wrench_filter : float
         Weight in (0, 1] of the newest FT sample in a first-order filter (1 = no filter).
         Default 0.5, a 2 ms smoothing (the teaching stand-in's): on the cell the contact
@@ -306,6 +316,7 @@ class ExecutionConfig:
     contact_probe_period: float = 1.0
     contact_probe_ramp: float = 0.2
     approach_timeout: float = 5.0
+    approach_max_input_age: float = 0.006
     wrench_filter: float = 0.5
     phase_coupling: float = 0.0
     insertion_lateral_damping: float = 800.0
@@ -332,6 +343,21 @@ class ExecutionConfig:
     joint_limits: JointLimits = field(default_factory=lambda: UR3_LIMITS)
     ik_guard: IKGuard = field(default_factory=lambda: IKGuard(max_joint_jump=0.05))
 
+    def time_limit(self, skill_type: str, n_steps: int, dt: float = 0.02, stop_s: float = 2.0) -> float:
+        """Seconds a skill of ``n_steps`` DMP samples (period ``dt``) may take before a timeout
+        stop: a hole search its approach, contact phase and horizon; an insertion its horizon,
+        overrun (``insertion_overrun_steps``) and upright hold (``upright_hold_max_s``); both
+        plus ``stop_s`` for the stop. The in-process runners and the node's stage watchdog
+        use this one bound, so a skill is given the same time on both."""
+        if skill_type not in SKILL_TYPES:
+            raise ValueError(f"skill_type must be one of {SKILL_TYPES}, got {skill_type!r}")
+        n_steps = int(n_steps)
+        if n_steps < 1:
+            raise ValueError(f"n_steps must be >= 1, got {n_steps}")
+        if skill_type == "hole_search":
+            return self.approach_timeout + self.contact_phase_s + n_steps * dt + stop_s
+        return (n_steps + self.insertion_overrun_steps) * dt + self.upright_hold_max_s + stop_s
+
     @property
     def contact_phase_s(self) -> float:
         """Seconds a hole search holds the contact before its DMP starts: the flat settle and
@@ -348,7 +374,7 @@ class ExecutionConfig:
                                   ("friction_compensation", True),
                                   ("search_stiffness_xy", True), ("contact_force", False),
                                   ("approach_speed", False), ("approach_timeout", False),
-                                  ("contact_settle", True), ("contact_probe_deg", True),
+                                  ("approach_max_input_age", False), ("contact_settle", True), ("contact_probe_deg", True),
                                   ("contact_probe_period", False), ("contact_probe_ramp", True),
                                   ("rim_yaw_stiffness", True),
                                   ("rim_stall_speed", False), ("rim_rock_deg", True),
@@ -607,6 +633,8 @@ class SkillExecutor:
         "init", "approach", "running", "stopping" or "done".
     done : bool
     ticks : int
+    planned_steps : int
+        The DMP horizon in samples (``n_steps``, or the DMP's own length).
     """
 
     def __init__(
@@ -652,7 +680,7 @@ class SkillExecutor:
         if self._start_override is not None and self._start_override.shape != (dmp.n_dims,):
             raise ValueError(f"start must have shape (n_dims,) = ({dmp.n_dims},), got {self._start_override.shape}")
         # Validate the runner arguments now (shapes of goal and exploration), not mid-skill.
-        DMPRunner(dmp, n_steps, goal=goal, exploration=exploration)
+        self.planned_steps = DMPRunner(dmp, n_steps, goal=goal, exploration=exploration).n_steps
         if rotation_reference is not None:
             rotation_reference = np.asarray(rotation_reference, dtype=float)
             if rotation_reference.shape != (3, 3) or not np.all(np.isfinite(rotation_reference)):
@@ -1048,9 +1076,9 @@ class SkillExecutor:
             return self.smoother.hold() if self.smoother is not None else (np.asarray(q, dtype=float), np.zeros(6))
         q = np.asarray(q, dtype=float)
         wrench = np.asarray(wrench, dtype=float)
-        ok, reason = self.safety.check_inputs(t, q, wrench,
-                                              t if q_stamp is None else q_stamp,
-                                              t if wrench_stamp is None else wrench_stamp)
+        q_stamp = t if q_stamp is None else q_stamp
+        wrench_stamp = t if wrench_stamp is None else wrench_stamp
+        ok, reason = self.safety.check_inputs(t, q, wrench, q_stamp, wrench_stamp)
         if self.state == _INIT:
             if not ok:
                 # Never started, nothing moved: hold the setpoint in force (the initial command,
@@ -1126,6 +1154,8 @@ class SkillExecutor:
                     # Held flat (see ExecutionConfig.contact_settle): no yielding to the contact
                     # moment here, the measured orientation in the loop after the admittance.
                     contact_moment = np.zeros(3)
+            if self.state == _APPROACH and t - min(q_stamp, wrench_stamp) > cfg.approach_max_input_age:
+                max_speed = 0.0  # blind: hold (see ExecutionConfig.approach_max_input_age)
         if self.state == _RUNNING:
             phase_tick = self._run_tick % self._ticks_per_sample
             if phase_tick == 0 and not self._advance_dmp(t, q, self._sample_wrench(), T_flange, T_tcp,

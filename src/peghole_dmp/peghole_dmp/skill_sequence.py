@@ -246,7 +246,8 @@ class SequenceSettings:
     classification_timeout_s : float
         "auto": give up this long after the dwell without a usable classification.
     max_stage_time_s : float
-        A hole search or insertion running longer is stopped (reason "timeout").
+        A hole search or insertion running longer is stopped (reason "timeout"); never less
+        than the skill's own bound (:meth:`ExecutionConfig.time_limit`), the in-process one.
     insertion_goal_z : float or None
         TCP height (base frame, m) at which the peg counts as fully inserted: the insertion
         stops there (the early stop) and the goal succeeds. None: the insertion runs its DMP
@@ -572,6 +573,9 @@ class SkillSequence:
         limit = s.max_stage_time_s
         if self.stage == STAGE_AUTO_APPROACH:
             limit = max(limit, s.config.approach_timeout + s.dwell_s + s.classification_timeout_s + 1.0)
+        else:
+            # Never shorter than the skill may take in process (its overrun and upright hold).
+            limit = max(limit, ex.config.time_limit(self.stage, ex.planned_steps, ex.dmp.dt))
         if t - self._stage_start > limit:
             self._own_stop = ("timeout", f"{self.stage} ran longer than {limit:.1f} s")
             ex.request_stop(self._own_stop[1], STATUS_TIMEOUT)

@@ -384,17 +384,17 @@ def run_rollout(context: RolloutContext, request: RolloutRequest, cell=None) -> 
 
 
 def skill_time_limit(n_steps: int, config, floor_s: float, dt: float = 0.02) -> float:
-    """Simulated seconds a skill of ``n_steps`` DMP samples may run before a timeout stop: its
-    horizon, the insertion's overrun (``config.insertion_overrun_steps``) and upright hold
-    (``config.upright_hold_max_s``), the approach
-    (``config.approach_timeout``), the hole search's flat settle and contact probe and 2 s for
-    the stop, and never less than ``floor_s``.
+    """Simulated seconds a skill of ``n_steps`` DMP samples may run before a timeout stop,
+    whichever type it is: the insertion's bound of
+    :meth:`~peghole_dmp.execution.ExecutionConfig.time_limit` (horizon, overrun, upright hold,
+    2 s for the stop) plus the hole search's approach and contact phase, and never less than
+    ``floor_s``.
 
     An insertion of the initial library is 650-690 samples (13-14 s at 50 Hz); a fixed 12 s
     bound cut every rollout that ran its horizon (the fixed-length PoWER of Figure 8, gPoWER)
     as a "timeout", so none of them could count as a success."""
-    horizon = (int(n_steps) + int(config.insertion_overrun_steps)) * float(dt) + float(config.upright_hold_max_s)
-    return max(float(floor_s), horizon + float(config.approach_timeout) + config.contact_phase_s + 2.0)
+    horizon = config.time_limit("peg_insertion", n_steps, dt)
+    return max(float(floor_s), horizon + float(config.approach_timeout) + config.contact_phase_s)
 
 
 @dataclass(frozen=True)

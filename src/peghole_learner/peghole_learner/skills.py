@@ -240,14 +240,12 @@ def run_skill_pair(cell, search: MotorSkill, insertion: MotorSkill, config: Exec
                    max_time: float | None = None) -> SkillRun:
     """Execute hole search then peg insertion from the cell's current state (in process).
 
-    ``max_time`` (s of simulated time per skill) defaults to what the skill may need: its
-    length (plus the approach for the search, plus the overrun for the insertion) and 2 s.
+    ``max_time`` (s of simulated time per skill) defaults to what the skill may need
+    (:meth:`~peghole_dmp.execution.ExecutionConfig.time_limit`).
     """
     config = config or execution_config()
-    dt = search.dmp.dt
-    search_time = max_time or (config.approach_timeout + config.contact_phase_s + search.length * dt + 2.0)
-    insertion_time = max_time or ((insertion.length + config.insertion_overrun_steps) * dt
-                                  + config.upright_hold_max_s + 2.0)
+    search_time = max_time or config.time_limit("hole_search", search.length, search.dmp.dt)
+    insertion_time = max_time or config.time_limit("peg_insertion", insertion.length, insertion.dmp.dt)
     tcp = cell.tcp_transform
     hs = SkillExecutor("hole_search", search.dmp, tcp, n_steps=search.length, goal=search.target, config=config)
     r1 = run_skill_in_process(cell, hs, search_time)
