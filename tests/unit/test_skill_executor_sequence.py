@@ -204,6 +204,29 @@ def test_auto_takes_the_classifier_choice_after_contact_and_dwell(cell, library)
     assert r.steps == r.stages[1][1].n_steps + r.stages[2][1].n_steps  # the approach is not counted
 
 
+def test_auto_keeps_the_upright_pose_its_approach_measured_before_the_probe(cell, library):
+    """With the node's settle and probe, "auto" hands the hole search and the insertion the
+    upright pose of the approach (before its probe), as a pair goal's search measures it; the
+    pose at the search's own first command is bent by the contact moment of the dwell (0.6-0.75
+    degrees measured), and the insertion then held the peg that far off vertical."""
+    settings = _settings(cell)
+    settings = replace(settings, config=replace(settings.config, contact_settle=0.4, contact_probe_deg=1.5))
+    results = {}
+    for mode in ("pair", "auto"):
+        _reset(cell)
+        latest = (lambda: Classification(cell.time - 0.002, "hole_search_d030", ("hole_search_d030",), (-1.0,)))
+        seq = SkillSequence(plan_goal("pair:d030" if mode == "pair" else "auto", library), library, settings,
+                            latest if mode == "auto" else None)
+        run(cell, seq)
+        results[mode] = seq.result()
+    pair, auto = results["pair"], results["auto"]
+    assert auto.chosen_skill == "hole_search_d030" and len(auto.stages) == 3
+    for r in (pair, auto):
+        tilt = np.degrees(np.arccos(min(1.0, -r.upright_rotation[2, 2])))
+        assert tilt < 0.1, f"upright reference {tilt:.2f} deg off vertical"
+    assert auto.surface_height == pytest.approx(pair.surface_height, abs=5e-5)
+
+
 def test_auto_with_a_contact_settle_counts_the_dwell_from_the_first_contact(cell, library):
     # Held flat 0.2 s longer than the dwell: the classification comes while the peg is pressed
     # flat, a dwell after the first contact, not a dwell after the (constant) DMP starts at the

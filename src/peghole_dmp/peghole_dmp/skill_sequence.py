@@ -333,7 +333,11 @@ class SequenceResult:
     published : int
         Ticks that returned a setpoint.
     surface_height : float or None
-        TCP height (base frame, m) where the hole search met the plate (its first DMP sample).
+        TCP height (base frame, m) of the upright peg on the plate, where the hole search met
+        it (before the contact probe, else at the search's first DMP sample; with "auto", the
+        approach's).
+    upright_rotation : ndarray, shape (3, 3), or None
+        Measured TCP rotation there: the insertion's vertical reference.
     """
 
     success: bool
@@ -347,6 +351,7 @@ class SequenceResult:
     ticks: int
     published: int
     surface_height: float | None = None
+    upright_rotation: np.ndarray | None = None
 
 
 _REASON_CODES = (
@@ -558,7 +563,16 @@ class SkillSequence:
                 kwargs["rotation_reference"] = self._rotation_reference
                 kwargs["surface_height"] = self._surface_height
             if stage == STAGE_HOLE_SEARCH and self.plan.mode == "auto":
-                cfg = replace(cfg, contact_probe_deg=0.0)  # the approach has just probed this contact
+                # The approach has just settled on and probed this contact: the search goes on
+                # from there, as a pair goal's search does after its probe, about the upright
+                # pose the approach measured before its probe. (Started from its own first
+                # command instead, the peg bent 0.6-0.75 degrees by the contact moment of the
+                # dwell counted as upright, and the insertion then held the peg that far off
+                # vertical: in process, the node's settings, seed 21, 24 starts: auto 19/24,
+                # pair 22/24 from the same starts.)
+                cfg = replace(cfg, contact_probe_deg=0.0, contact_settle=0.0)
+                if self._rotation_reference is not None:
+                    kwargs["rotation_reference"] = self._rotation_reference
             self.executor = SkillExecutor(stage, dmp, s.tcp, n_steps=n_steps, goal=goal, config=cfg, **kwargs)
         self.stage = stage
         self._stage_start = t
@@ -659,10 +673,10 @@ class SkillSequence:
         return c.best_skill_id if c.best_skill_id in allowed else None
 
     def _on_dmp_start(self, t: float, q: np.ndarray, sensor_stamp: float) -> None:
-        if self.stage == STAGE_HOLE_SEARCH:
+        if self.stage == STAGE_AUTO_APPROACH or (self.stage == STAGE_HOLE_SEARCH and self._rotation_reference is None):
             # As run_skill_pair: the insertion's rotation reference is the measured orientation of
             # the upright peg on the plate (before the contact probe, else at the first sample of
-            # the hole search) ...
+            # the hole search; with "auto", the approach's, which probed) ...
             rotation, position = self.executor.upright_pose
             self._rotation_reference = rotation.copy()
             # ... and the plate's height where the search met it (the insertion's in-hole regime).
@@ -725,4 +739,5 @@ class SkillSequence:
         success, code, detail = self._end if self._end is not None else (False, self.phase, "")
         return SequenceResult(success, self.steps, code, detail, self.chosen_skill, list(self.stages),
                               self.stop_event, self._final_tcp_z, self.ticks, self.published,
-                              self._surface_height)
+                              self._surface_height,
+                              None if self._rotation_reference is None else self._rotation_reference.copy())
