@@ -45,8 +45,6 @@ import rosharness  # noqa: E402
 DIRECTIONS_DEG = (30, 120, 210, 300)
 START_RADIUS_M = 0.0075
 COMMAND_PERIOD_S = 0.002
-#: The issue's acceptance "inserts the rectangle peg from each direction": measured, asserted
-#: only when this is set (the skill execution itself is being improved).
 
 
 # ---------------------------------------------------------------------------- the library
