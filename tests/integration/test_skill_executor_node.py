@@ -41,40 +41,11 @@ from peghole_interfaces.srv import ResetEpisode  # noqa: E402
 from peghole_learner.graph_rollout import in_executor  # noqa: E402
 
 import rosharness  # noqa: E402
+from teaching_library import learn_teaching_library  # noqa: E402
 
 DIRECTIONS_DEG = (30, 120, 210, 300)
 START_RADIUS_M = 0.0075
 COMMAND_PERIOD_S = 0.002
-
-
-# ---------------------------------------------------------------------------- the library
-def _learn_library(root):
-    """Two teaching demonstrations per direction -> DMPs and HMMs per skill (about 12 s)."""
-    from peghole_classifier.hmm_model import fit_skill_hmm
-    from peghole_learner.imitation import fit_skill_dmp
-    from peghole_learner.library import MotorSkill, SkillLibrary
-    from peghole_learner.skills import Demonstration, dmp_states, resample_trace
-    from peghole_sim_bridge.cell import Cell
-    from peghole_sim_bridge.teaching import run_teaching_episode
-
-    cell = Cell()
-    library = SkillLibrary(root)
-    for d in DIRECTIONS_DEG:
-        demos = []
-        for k in range(2):
-            seed = 1000 + d + k
-            r = run_teaching_episode(cell, "rect", seed, record=True, direction_deg=d)
-            t, q, w, ph = resample_trace(r.trace["t"], r.trace["q"], r.trace["wrench"], r.trace["phase"])
-            demos.append(Demonstration(t, q, w, ph, float(d), "rect", seed, r.success))
-        ok = [x for x in demos if x.success] or demos
-        tag = f"d{d:03d}"
-        for skill_type in ("hole_search", "peg_insertion"):
-            dmp, _, _ = fit_skill_dmp([dmp_states(x, cell.tcp_transform, skill_type) for x in ok])
-            hmm = fit_skill_hmm([x.wrench[x.segment(skill_type)] for x in ok], f"{skill_type}_{tag}")
-            library.put(MotorSkill(f"{skill_type}_{tag}", skill_type, dmp, dmp.goal_, dmp.n_steps_, hmm=hmm,
-                                   direction_deg=float(d)), "test fixture")
-    library.save()
-    return root
 
 
 # ---------------------------------------------------------------------------- the graph
@@ -254,7 +225,7 @@ def _stamp_ns(msg) -> int:
 
 @pytest.fixture(scope="module")
 def graph(ros_graph_module, tmp_path_factory):
-    library = _learn_library(tmp_path_factory.mktemp("library") / "lib")
+    library, _ = learn_teaching_library(tmp_path_factory.mktemp("library") / "lib", DIRECTIONS_DEG)
     return Graph(ros_graph_module, library)
 
 
