@@ -673,7 +673,8 @@ class SkillSequence:
         return c.best_skill_id if c.best_skill_id in allowed else None
 
     def _on_dmp_start(self, t: float, q: np.ndarray, sensor_stamp: float) -> None:
-        if self.stage == STAGE_AUTO_APPROACH or (self.stage == STAGE_HOLE_SEARCH and self._rotation_reference is None):
+        first_search = self.stage == STAGE_HOLE_SEARCH and self._rotation_reference is None
+        if self.stage == STAGE_AUTO_APPROACH or first_search:
             # As run_skill_pair: the insertion's rotation reference is the measured orientation of
             # the upright peg on the plate (before the contact probe, else at the first sample of
             # the hole search; with "auto", the approach's, which probed) ...
