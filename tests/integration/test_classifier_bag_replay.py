@@ -61,6 +61,10 @@ def _record_bag(root: Path, episode) -> Path:
     return root / demo_id
 
 
+def _ns(stamp) -> int:
+    return stamp.sec * 10**9 + stamp.nanosec
+
+
 def _raw_wrench_messages(bag: Path) -> list[tuple[int, bytes, object]]:
     """(stamp ns, raw CDR bytes, deserialised message) of the bag's wrench topic, in order."""
     from rosbags.highlevel import AnyReader
@@ -70,7 +74,7 @@ def _raw_wrench_messages(bag: Path) -> list[tuple[int, bytes, object]]:
         connections = [c for c in reader.connections if c.topic == rec.WRENCH_TOPIC]
         for connection, _log_ns, raw in reader.messages(connections=connections):
             msg = reader.deserialize(raw, connection.msgtype)
-            out.append((msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec, bytes(raw), msg))
+            out.append((_ns(msg.header.stamp), bytes(raw), msg))
     return out
 
 
@@ -118,23 +122,23 @@ def test_a_recorded_bags_wrench_yields_the_offline_classifications_and_names_its
         if delay > 0:
             time.sleep(delay)
         wrench.publish(raw)  # the bag's bytes, unchanged
-    got = out.wait_count(len(expected), timeout=20.0)
-    time.sleep(0.5)
+    out.wait_count(len(expected), timeout=20.0)
+    time.sleep(0.5)  # not a wait for matching: any surplus classification would arrive in it
     got = out.snapshot()
 
     assert len(got) == len(expected)
     for node, (stamp_ns, offline) in zip(got, expected):
-        assert node.header.stamp.sec * 10**9 + node.header.stamp.nanosec == stamp_ns
+        assert _ns(node.header.stamp) == stamp_ns
         assert node.best_skill_id == offline.best_skill and node.familiar == bool(offline.familiar)
         assert list(node.skill_ids) == list(offline.skill_ids)
         assert np.allclose(node.log_likelihoods, offline.skill_logliks, rtol=1e-9, atol=1e-9)
         assert node.tm_log_likelihood == pytest.approx(offline.tm_loglik, rel=1e-9, abs=1e-9)
 
-    # The "auto" goal's decision: the best hole search in the newest classification stamped at
+    # The "auto" goal's decision: the best hole search in the first classification stamped at
     # least dwell_s after the first contact.
     dwell = yaml.safe_load((CONFIG / "skill_executor.yaml").read_text())["skill_executor"]["ros__parameters"]["dwell_s"]
     contact_ns = next(s for s, _raw, m in messages
                       if np.linalg.norm((m.wrench.force.x, m.wrench.force.y, m.wrench.force.z)) > CONTACT_N)
-    decision = next(n for n in got if n.header.stamp.sec * 10**9 + n.header.stamp.nanosec >= contact_ns + dwell * 1e9)
+    decision = next(n for n in got if _ns(n.header.stamp) >= contact_ns + dwell * 1e9)
     searches = [(ll, s) for s, ll in zip(decision.skill_ids, decision.log_likelihoods) if s.startswith("hole_search_")]
     assert max(searches)[1] == f"hole_search_d{DIRECTION_DEG:03d}", searches

@@ -41,9 +41,8 @@ from peghole_interfaces.srv import ResetEpisode  # noqa: E402
 from peghole_learner.graph_rollout import in_executor  # noqa: E402
 
 import rosharness  # noqa: E402
-from teaching_library import learn_teaching_library  # noqa: E402
+from teaching_library import DIRECTIONS_DEG, learn_teaching_library  # noqa: E402
 
-DIRECTIONS_DEG = (30, 120, 210, 300)
 START_RADIUS_M = 0.0075
 COMMAND_PERIOD_S = 0.002
 
@@ -225,7 +224,7 @@ def _stamp_ns(msg) -> int:
 
 @pytest.fixture(scope="module")
 def graph(ros_graph_module, tmp_path_factory):
-    library, _ = learn_teaching_library(tmp_path_factory.mktemp("library") / "lib", DIRECTIONS_DEG)
+    library, _ = learn_teaching_library(tmp_path_factory.mktemp("library") / "lib")
     return Graph(ros_graph_module, library)
 
 
