@@ -65,6 +65,12 @@ skill_executor:
     rotational_damping: [1.5, 1.5, 0.3]                 # admittance (N m s/rad)
     contact_force_n: 3.0              # push-back that counts as first contact (N)
     approach_speed_m_s: 0.008         # speed cap while lowering to the plate (m/s)
+    # A guarded landing: the plate's height is known (the camera's error is horizontal), so the
+    # last approach_slow_distance_m above it run at the skills' own approach speed; the stiff
+    # servo turns landing speed into force (first contact 26.5 N at 8 mm/s, 15.4 N at 5 mm/s).
+    approach_surface_z_m: 0.0         # TCP height of the first contact: the plate top (base frame, m)
+    approach_slow_distance_m: 0.004   # land slowly from this height above it (m; 0 = off)
+    approach_contact_speed_m_s: 0.005 # speed cap of the landing (m/s)
     approach_timeout_s: 8.0           # no contact within this long: stop ("no_contact")
     wrench_filter: 0.5                # weight of the newest FT sample in the executor's filter
     phase_coupling: 0.0               # DMP phase stopping (0 = off)

@@ -1,6 +1,8 @@
 """Skill executor against the real simulated cell (in process): tilt, force, stops, determinism."""
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -141,7 +143,7 @@ def test_stale_and_non_finite_inputs_stop_the_arm(cell, tilt_dmp):
 def test_the_approach_holds_while_the_sensor_streams_pause(cell, tilt_dmp, streams_paused):
     """A stalled bridge or driver: the executor keeps ticking on its last inputs. Lowering its
     command blind would build a lead the servo closes into the plate when the streams resume
-    (see ExecutionConfig.approach_max_input_age); so the approach holds, after at most the
+    (see ExecutionConfig.max_input_age); so the skill stands still, after at most the
     allowed age of travel."""
     from peghole_dmp.kinematics import flange_transform
 
@@ -166,15 +168,54 @@ def test_the_approach_holds_while_the_sensor_streams_pause(cell, tilt_dmp, strea
     travel = z[0] - z[-1]
     if streams_paused:
         # At most the allowed age of travel at the approach speed (plus a tick), then a hold.
-        assert travel < (config.approach_max_input_age + 0.002) * config.approach_speed
+        assert travel < (config.max_input_age + 0.002) * config.approach_speed
         assert z[-1] == pytest.approx(z[-5], abs=1e-9)
     else:
         assert travel > 0.8 * 0.048 * config.approach_speed  # still lowering at speed
 
 
+def _approach_until_contact(cell, tilt_dmp, config, max_ticks=4000):
+    """The commanded TCP heights (m) and the largest |F| of an approach from 30 mm, to 0.3 s
+    after the first contact."""
+    from peghole_dmp.kinematics import flange_transform
+
+    cell.reset("rect", seed=3, start_offset_xy=OFFSET, start_height_m=0.03)
+    executor = SkillExecutor("hole_search", tilt_dmp, cell.tcp_transform, config=config)
+    z, peak, contact = [], 0.0, None
+    for k in range(max_ticks):
+        t = 0.002 * k
+        q_command, _ = executor.tick(t, cell.joint_positions(), cell.wrench())
+        z.append((flange_transform(q_command) @ cell.tcp_transform)[2, 3])
+        cell.command_joint_positions(q_command)
+        cell.step(2)
+        force = float(np.linalg.norm(cell.wrench()[:3]))
+        peak = max(peak, force)
+        if contact is None and force >= config.contact_force:
+            contact = t
+        if contact is not None and t > contact + 0.3:
+            return np.array(z), peak
+    raise AssertionError("no contact")
+
+
+def test_a_known_surface_height_makes_the_approach_land_slowly(cell, tilt_dmp):
+    """The guarded landing (ExecutionConfig.approach_surface_z): fast through free space, at the
+    contact speed over the last few millimetres, and the impact is softer for it."""
+    fast = ExecutionConfig(approach_speed=0.008)
+    guarded = replace(fast, approach_surface_z=0.0, approach_slow_distance=0.004, approach_contact_speed=0.003)
+    z_fast, peak_fast = _approach_until_contact(cell, tilt_dmp, fast)
+    z, peak = _approach_until_contact(cell, tilt_dmp, guarded)
+    speed = -np.diff(z) / 0.002
+    high = z[1:] > 0.010  # free space, above the slow zone
+    low = (z[1:] < 0.003) & (z[1:] > 0.0005)  # inside it, before the plate pushes back
+    assert np.max(speed[high]) == pytest.approx(0.008, rel=0.05)  # at approach_speed up there
+    assert np.max(speed[low]) <= 0.003 * 1.02
+    assert len(z) > len(z_fast)  # the slow landing took longer ...
+    assert peak < 0.9 * peak_fast, (peak, peak_fast)  # ... and hit the plate softer
+
+
 def test_approach_input_age_must_be_positive():
-    with pytest.raises(ValueError, match="approach_max_input_age"):
-        ExecutionConfig(approach_max_input_age=0.0)
+    with pytest.raises(ValueError, match="max_input_age"):
+        ExecutionConfig(max_input_age=0.0)
 
 
 def test_changed_length_replays_the_tilt_faster(cell, tilt_dmp):
@@ -376,6 +417,41 @@ def test_contact_probe_wobbles_the_pressed_peg_once_before_the_dmp_starts(cell, 
     # ... and the peg is back near upright when the DMP starts (within what the contact moment
     # bends the compliant probe: measured 0.64 deg; the DMP starts from the measured rotation).
     assert _tilt_deg(log.tcp_quaternion[0]) < 1.0
+
+
+def test_a_stream_pause_during_the_contact_probe_stops_its_clock(cell, tilt_dmp):
+    """Frozen inputs half-way through the probe (a stalled bridge: the cell does not move): the
+    command comes to rest at its last target instead of wobbling on blind, and the probe goes on
+    from where it was, so the DMP starts that much later (see ExecutionConfig.max_input_age)."""
+    config = replace(ExecutionConfig(), contact_settle=0.3, contact_probe_deg=1.5,
+                     safety=SafetyLimits(wrench_timeout=0.1, joint_state_timeout=0.1))
+    cell.reset("rect", seed=3, start_offset_xy=OFFSET)
+    executor = SkillExecutor("hole_search", tilt_dmp, cell.tcp_transform, config=config)
+    pause_ticks, t, paused, held, peak = 30, 0.0, False, [], 0.0
+    while executor.state != "running" and t < 6.0:
+        q_command, _ = executor.tick(t, cell.joint_positions(), cell.wrench())
+        cell.command_joint_positions(q_command)
+        cell.step(2)
+        peak = max(peak, float(np.linalg.norm(cell.wrench()[:3])))
+        t += 0.002
+        if not paused and executor.contact_time is not None and t > executor.contact_time + 0.8:
+            paused, q, w, last = True, cell.joint_positions(), cell.wrench(), t - 0.002
+            for _ in range(pause_ticks):  # 60 ms on the last inputs, under the 100 ms watchdog
+                held.append(executor.tick(t, q, w, q_stamp=last, wrench_stamp=last)[0])
+                t += 0.002
+    assert paused and executor.state == "running", (executor.state, executor.result().reason)
+    held = np.array(held)
+    # Blind once the inputs are older than max_input_age: after 2-3 ticks (t is summed in floating point).
+    blind = pause_ticks - executor.blind_ticks
+    assert 2 <= blind <= 3, executor.blind_ticks
+    assert np.array_equal(held[blind:], np.repeat(held[blind:blind + 1], pause_ticks - blind, axis=0))
+    # The probe's clock stood still for the blind ticks: the DMP starts that much later ...
+    first_sample = executor._log["time"][0]
+    assert first_sample - executor.contact_time == pytest.approx(
+        config.contact_phase_s + 0.002 * (pause_ticks - blind), abs=0.003)
+    # ... and resuming did not kick the peg into the plate (measured: 55 N when ruckig was
+    # braked to rest through the pause; 22.7 N without a pause).
+    assert peak < 30.0, peak
 
 
 def test_probe_tilt_is_a_smooth_single_revolution():

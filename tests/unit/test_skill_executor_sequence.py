@@ -221,9 +221,9 @@ def test_auto_keeps_the_upright_pose_its_approach_measured_before_the_probe(cell
         results[mode] = seq.result()
     pair, auto = results["pair"], results["auto"]
     assert auto.chosen_skill == "hole_search_d030" and len(auto.stages) == 3
-    for r in (pair, auto):
+    for name, r in (("pair", pair), ("auto", auto)):
         tilt = np.degrees(np.arccos(min(1.0, -r.upright_rotation[2, 2])))
-        assert tilt < 0.1, f"upright reference {tilt:.2f} deg off vertical"
+        assert tilt < 0.1, f"{name}: upright reference {tilt:.2f} deg off vertical"
     assert auto.surface_height == pytest.approx(pair.surface_height, abs=5e-5)
 
 

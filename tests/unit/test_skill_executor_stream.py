@@ -58,7 +58,7 @@ def test_settings_are_the_skills_execution_settings_except_the_approach():
     cell_module = pytest.importorskip("peghole_sim_bridge.cell")
     settings = settings_from_parameters(_yaml_parameters())
     ours, theirs = settings.config, skills.execution_config()
-    differ = {"approach_speed", "approach_timeout", "safety"}
+    differ = {"approach_speed", "approach_timeout", "approach_surface_z", "safety"}
     for f in fields(ExecutionConfig):
         if f.name in differ:
             continue
@@ -77,6 +77,9 @@ def test_settings_are_the_skills_execution_settings_except_the_approach():
         if f.name not in ("wrench_timeout", "joint_state_timeout"):  # receive-time watchdog: 100 ms
             assert getattr(ours.safety, f.name) == getattr(theirs.safety, f.name), f"safety.{f.name}"
     assert ours.approach_speed > theirs.approach_speed and ours.approach_timeout > theirs.approach_timeout
+    # ... through free space: the node lands on the plate (its top at z = 0) at the skills' speed.
+    assert theirs.approach_surface_z is None and ours.approach_surface_z == 0.0
+    assert ours.approach_contact_speed == theirs.approach_speed and ours.approach_slow_distance > 0.0
     assert ours.safety.wrench_timeout == 0.1 and ours.safety.joint_state_timeout == 0.1
     assert np.allclose(settings.tcp, cell_module.Cell().tcp_transform)
 

@@ -184,16 +184,36 @@ class ExecutionConfig:
         Seconds over which the probe's tilt grows from 0 (and shrinks back to 0 after it).
     approach_timeout : float
         Hole search: give up (status "no_contact") after this long without contact (s).
-    approach_max_input_age : float
-        Hole search: while the newest joint state or wrench is older than this (s) at a tick
-        (the sensor streams paused: a stalled bridge or driver, a late delivery), the approach
-        and the contact phase do not translate the TCP (speed cap 0). Why: the admittance would
-        otherwise keep lowering its command blind at ``approach_speed``, and when the stream
-        resumes the servo closes that lead at once into the plate. Measured in process with the
-        node's 8 mm/s approach, a stall of the cell 0.05 mm above the plate: first-contact force
-        26.5 N without a stall, 44.6 N after a 40 ms stall, 74.3 N after 80 ms (the executor's
-        40 N limit stops the goal; such stalls tripped it on the node graph). In process the
-        inputs are never old, so this never acts there.
+    max_input_age : float
+        While the newest joint state or wrench is older than this (s) at a tick (the sensor
+        streams paused: a stalled bridge or driver, a late delivery), the skill stands still: the
+        tick re-sends the last setpoint and nothing advances (no admittance or ruckig step, no DMP
+        sample, the contact probe's and the rim rock's clocks stopped); it goes on
+        where it was once fresh inputs arrive (the stale-input watchdog,
+        ``SafetyLimits.wrench_timeout``, stops it if they do not). Why: the executor would
+        otherwise keep moving its command blind, and when the streams resume the servo closes
+        that lead at once. Measured in process with the node's settings, the cell frozen while
+        the executor ticks on its last inputs, then caught up: lowering at 8 mm/s 0.05 mm above
+        the plate, first contact 26.5 N without a stall, 44.6 N after a 40 ms stall, 74.3 N after
+        80 ms; 60-90 ms during the contact probe, 38-72 N in 3 of 12 starts (22-23 N without);
+        the executor's 40 N limit stops the goal, and such stalls tripped it on the node graph.
+        In process the inputs are never old, so this never acts there.
+    approach_surface_z : float or None
+        Hole search: the TCP height (base frame, m) at which the approach expects the first
+        contact, when it is known (the plate lies flat at a calibrated height; the camera's
+        error is horizontal), or None (unknown: the whole approach runs at ``approach_speed``).
+        Known, the approach is a guarded move: at ``approach_speed`` through free space and at
+        ``approach_contact_speed`` once the commanded TCP is within ``approach_slow_distance``
+        of that height, so the peg lands slowly however fast the free-space part is. Why: the
+        stiff servo turns landing speed into force (measured in process, the node's settings:
+        first-contact peak 15.4 N at 5 mm/s, 26.5 N at 8 mm/s) and anything that makes the
+        command lead the arm at the moment of contact (a late or stalled input stream) adds to
+        it in proportion to the speed.
+    approach_slow_distance : float
+        Height (m) above ``approach_surface_z`` from which the approach slows.
+    approach_contact_speed : float
+        Speed cap (m/s) of the approach's last ``approach_slow_distance`` (the lower of it and
+        ``approach_speed`` applies).
     wrench_filter : float
         Weight in (0, 1] of the newest FT sample in a first-order filter (1 = no filter).
         Default 0.5, a 2 ms smoothing (the teaching stand-in's): on the cell the contact
@@ -316,7 +336,10 @@ class ExecutionConfig:
     contact_probe_period: float = 1.0
     contact_probe_ramp: float = 0.2
     approach_timeout: float = 5.0
-    approach_max_input_age: float = 0.006
+    max_input_age: float = 0.006
+    approach_surface_z: float | None = None
+    approach_slow_distance: float = 0.004
+    approach_contact_speed: float = 0.005
     wrench_filter: float = 0.5
     phase_coupling: float = 0.0
     insertion_lateral_damping: float = 800.0
@@ -374,7 +397,8 @@ class ExecutionConfig:
                                   ("friction_compensation", True),
                                   ("search_stiffness_xy", True), ("contact_force", False),
                                   ("approach_speed", False), ("approach_timeout", False),
-                                  ("approach_max_input_age", False),
+                                  ("max_input_age", False), ("approach_slow_distance", True),
+                                  ("approach_contact_speed", False),
                                   ("contact_settle", True), ("contact_probe_deg", True),
                                   ("contact_probe_period", False), ("contact_probe_ramp", True),
                                   ("rim_yaw_stiffness", True),
@@ -386,6 +410,11 @@ class ExecutionConfig:
                 raise ValueError(f"ExecutionConfig.{name} must be a finite number > 0"
                                  f"{' (or 0)' if may_be_zero else ''}, got {value!r}")
             object.__setattr__(self, name, value)
+        if self.approach_surface_z is not None:
+            surface = float(self.approach_surface_z)
+            if not math.isfinite(surface):
+                raise ValueError(f"ExecutionConfig.approach_surface_z must be finite or None, got {surface!r}")
+            object.__setattr__(self, "approach_surface_z", surface)
         object.__setattr__(self, "search_rotational_stiffness",
                            _triple(self.search_rotational_stiffness, "ExecutionConfig.search_rotational_stiffness"))
         object.__setattr__(self, "insertion_rotational_stiffness",
@@ -704,6 +733,9 @@ class SkillExecutor:
         self._stop_time: float | None = None
         self._rest_time: float | None = None
         self._approach_start = 0.0
+        self._paused_s = 0.0  # seconds of blind ticks (see ExecutionConfig.max_input_age)
+        self._last_tick_t: float | None = None
+        self.blind_ticks = 0
         self._log: dict[str, list] = {k: [] for k in ("time", "q", "wrench", "tcp_position", "tcp_rotation",
                                                           "dmp_setpoint", "dmp_measured", "dmp_index")}
         self._filtered_wrench: np.ndarray | None = None
@@ -932,6 +964,7 @@ class SkillExecutor:
         cfg = self.config
         if cfg.contact_probe_deg <= 0.0:
             return None
+        t = t - self._paused_s  # the skill's clock (see ExecutionConfig.max_input_age)
         if self._probe_start is None:
             self._release_flat_hold(T_tcp)
             self._probe_start = t
@@ -1066,6 +1099,7 @@ class SkillExecutor:
         if not (upright and t - self._stuck_since > 0.3):
             self._rock_start = None
             return None
+        t = t - self._paused_s  # the rock's clock stops while blind (see ExecutionConfig.max_input_age)
         if self._rock_start is None:
             self._rock_start = t
             self._rocked = True
@@ -1102,6 +1136,19 @@ class SkillExecutor:
             return self._stop_command(t)
 
         cfg = self.config
+        if t - min(q_stamp, wrench_stamp) > cfg.max_input_age:
+            # Blind (see ExecutionConfig.max_input_age): stand still, the skill's clock stopped.
+            if self._last_tick_t is not None:
+                self._paused_s += t - self._last_tick_t
+            self._last_tick_t = t
+            self.blind_ticks += 1
+            # The last setpoint again, ruckig's state untouched: on resume the setpoints go on
+            # from it as if no time had passed. (Braking ruckig to rest here instead, while the
+            # admittance kept its velocity, made ruckig lag the resumed targets: a probe's turn
+            # about the peg tip, lagged in joint space, lifted the tip 0.2 mm off the plate,
+            # and the press then landed at 11 mm/s: 55 N, measured.)
+            return self._previous_command.copy(), np.zeros(6)
+        self._last_tick_t = t
         T_flange = flange_transform(q)
         T_tcp = T_flange @ self.tcp
         ok, reason = self.safety.check_workspace(t, T_tcp[:3, 3], "measured TCP")
@@ -1149,14 +1196,15 @@ class SkillExecutor:
                                      f"no contact within {cfg.approach_timeout:.1f} s of approach")
                     return self._stop_command(t)
                 max_speed = cfg.approach_speed
+                if cfg.approach_surface_z is not None and \
+                        adm.position[2] < cfg.approach_surface_z + cfg.approach_slow_distance:
+                    max_speed = min(max_speed, cfg.approach_contact_speed)  # the landing (see approach_surface_z)
                 reference_rotation = self._hold_rotation
                 exerted = self._press
                 if cfg.contact_settle > 0.0:
                     # Held flat (see ExecutionConfig.contact_settle): no yielding to the contact
                     # moment here, the measured orientation in the loop after the admittance.
                     contact_moment = np.zeros(3)
-            if self.state == _APPROACH and t - min(q_stamp, wrench_stamp) > cfg.approach_max_input_age:
-                max_speed = 0.0  # blind: hold (see ExecutionConfig.approach_max_input_age)
         if self.state == _RUNNING:
             phase_tick = self._run_tick % self._ticks_per_sample
             if phase_tick == 0 and not self._advance_dmp(t, q, self._sample_wrench(), T_flange, T_tcp,

@@ -62,6 +62,9 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "rotational_damping": ([1.5, 1.5, 0.3], "admittance rotational damping (N m s/rad)"),
     "contact_force_n": (3.0, "push-back that counts as contact (N)"),
     "approach_speed_m_s": (0.008, "speed cap while approaching the plate (m/s)"),
+    "approach_surface_z_m": (0.0, "TCP height (base frame) of the first contact: the plate top (m)"),
+    "approach_slow_distance_m": (0.004, "land at approach_contact_speed_m_s from this height above it (m; 0 = off)"),
+    "approach_contact_speed_m_s": (0.005, "speed cap of the landing (m/s): the skills' own approach speed"),
     "approach_timeout_s": (8.0, "give up (no_contact) after this long without contact (s)"),
     "wrench_filter": (0.5, "weight of the newest FT sample in the executor's filter, (0, 1]"),
     "phase_coupling": (0.0, "DMP phase stopping alpha_e (0 = off)"),
@@ -85,6 +88,7 @@ STARTUP_ONLY = frozenset({"library", "joint_names", "joint_states_topic", "wrenc
 _NOT_OVERRIDABLE = frozenset({"command_period", "gains", "press_force", "force_damping", "search_stiffness_xy",
                               "search_rotational_stiffness", "insertion_rotational_stiffness", "start_on_contact",
                               "contact_force", "approach_speed", "approach_timeout", "wrench_filter",
+                              "approach_surface_z", "approach_slow_distance", "approach_contact_speed",
                               "phase_coupling", "sensor_in_flange", "safety", "joint_limits", "ik_guard"})
 
 
@@ -159,6 +163,9 @@ def settings_from_parameters(p: dict) -> SequenceSettings:
                                             "insertion_rotational_stiffness"),
         start_on_contact=True, contact_force=float(p["contact_force_n"]),
         approach_speed=float(p["approach_speed_m_s"]), approach_timeout=float(p["approach_timeout_s"]),
+        approach_surface_z=float(p["approach_surface_z_m"]),
+        approach_slow_distance=float(p["approach_slow_distance_m"]),
+        approach_contact_speed=float(p["approach_contact_speed_m_s"]),
         wrench_filter=float(p["wrench_filter"]), phase_coupling=float(p["phase_coupling"]),
         safety=safety, ik_guard=IKGuard(max_joint_jump=float(p["ik_max_joint_jump_rad"])))
     overrides = execution_overrides(p)

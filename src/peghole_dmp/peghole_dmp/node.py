@@ -446,7 +446,9 @@ class SkillExecutorNode(Node):
         else:
             goal_handle.abort()
             self._counters["aborted"] += 1
-        self.get_logger().info(f"goal {goal.skill_id!r} ended: {result.reason}, {result.steps} steps{chosen}")
+        blind = run.sequence.blind_ticks
+        blind = f"; stood still on {blind} ticks without fresh inputs" if blind else ""
+        self.get_logger().info(f"goal {goal.skill_id!r} ended: {result.reason}, {result.steps} steps{chosen}{blind}")
         return result
 
     def stop_running_goal(self, reason: str, timeout: float = 3.0) -> bool:

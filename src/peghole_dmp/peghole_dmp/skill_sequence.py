@@ -433,6 +433,7 @@ class SkillSequence:
         self._was_stopping = False
         self._final_tcp_z: float | None = None
         self._steps_before = 0
+        self._blind_before = 0
 
     # ------------------------------------------------------------------ state
     @property
@@ -458,6 +459,12 @@ class SkillSequence:
         if self.executor is not None and self.stage != STAGE_AUTO_APPROACH:
             current = self.executor.n_steps_done
         return self._steps_before + current
+
+    @property
+    def blind_ticks(self) -> int:
+        """Ticks so far on which the skills stood still for lack of fresh inputs
+        (``ExecutionConfig.max_input_age``)."""
+        return self._blind_before + (self.executor.blind_ticks if self.executor is not None else 0)
 
     def request_stop(self, code: str = "canceled", detail: str = "stop requested") -> None:
         """Stop the goal (a cancel): the next tick starts the ruckig stop. Safe from any thread
@@ -702,8 +709,16 @@ class SkillSequence:
         ex = self.executor
         result = ex.result()
         self.stages.append((self.stage, result))
+        self._blind_before += ex.blind_ticks
         if self.stage != STAGE_AUTO_APPROACH:
             self._steps_before += result.n_steps
+        elif self._rotation_reference is None and ex.upright_pose is not None:
+            # The dwell ended before the approach's constant DMP started (in its probe's last
+            # ticks, or a stream pause held the probe): its upright pose, measured before the
+            # probe, is the reference all the same (see _on_dmp_start).
+            rotation, position = ex.upright_pose
+            self._rotation_reference = rotation.copy()
+            self._surface_height = float(position[2])
         self._final_tcp_z = float((flange_transform(q) @ self.settings.tcp)[2, 3])
         self.executor = None
         if ex.safety.tripped:

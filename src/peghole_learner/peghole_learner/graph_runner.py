@@ -6,7 +6,9 @@ robot PC); this process is the client: per trial it resets the episode through t
 reset service (the start 5-10 mm from the hole toward the trial's direction, the vision error
 on), sends an ExecuteSkill goal ``pair:<tag>`` of the true direction and waits for its result,
 in real time, and records the largest |F| of the FT topic (the FT300's reading, noise
-included) from the goal to its result. Trial i uses the same direction, azimuth and offset
+included) from the goal to its result, and of it the landing's: the largest |F| within
+:data:`LANDING_WINDOW_S` of the first sample at or above :data:`LANDING_CONTACT_N` (the first
+contact, before the settle and the probe press on). Trial i uses the same direction, azimuth and offset
 draws as the in-process runner (``peghole_learner.skills_cli.run_trials``); the bridge draws
 the vision error from the trial's seed. The first goal waits until the freshly started graph
 has settled (:mod:`peghole_learner.stream_settle`).
@@ -27,6 +29,34 @@ from peghole_learner.imitation import DIRECTIONS_DEG
 from peghole_learner.reaction_probe import CLASSIFICATION_TOPIC
 from peghole_learner.recorder import WRENCH_TOPIC
 from peghole_learner.stream_settle import SETTLE_TIMEOUT_S, SETTLE_WINDOW_S, StreamSettle
+
+#: |F| (N) of the first contact (the executor's contact_force_n) and the window (s) after it
+#: whose largest |F| is the landing force (the impact, before the settle's steady press).
+LANDING_CONTACT_N = 3.0
+LANDING_WINDOW_S = 0.3
+
+
+def landing_force(times: np.ndarray, forces: np.ndarray) -> tuple[float | None, float | None]:
+    """(largest |F| within LANDING_WINDOW_S of the first |F| >= LANDING_CONTACT_N, its delay in
+    s after that first contact), or (None, None) without a contact.
+
+    Parameters
+    ----------
+    times : ndarray, shape (n,)
+        Receive times (s) of the wrench samples, increasing.
+    forces : ndarray, shape (n,)
+        |F| (N) of the samples.
+    """
+    times, forces = np.asarray(times, dtype=float), np.asarray(forces, dtype=float)
+    if times.shape != forces.shape or times.ndim != 1:
+        raise ValueError(f"times and forces must be (n,) arrays of one length, got {times.shape} and {forces.shape}")
+    hits = np.flatnonzero(forces >= LANDING_CONTACT_N)
+    if hits.size == 0:
+        return None, None
+    first = hits[0]
+    window = np.flatnonzero((times >= times[first]) & (times <= times[first] + LANDING_WINDOW_S))
+    peak = window[np.argmax(forces[window])]
+    return float(forces[peak]), float(times[peak] - times[first])
 
 
 def run_trials_on_graph(library: str | Path, shape: str, trials: int, seed: int, quiet: bool = False,
@@ -70,6 +100,7 @@ def run_trials_on_graph(library: str | Path, shape: str, trials: int, seed: int,
         lease.release()
         clean_fastdds_shm()
     ok = [r for r in rows if r["success"]]
+    landings = [r["landing_force_n"] for r in rows if r["landing_force_n"] is not None]
     return {
         "shape": shape, "trials": trials, "seed": seed, "runner": "graph", "goal": "auto" if auto else "pair",
         "successes": len(ok),
@@ -79,9 +110,17 @@ def run_trials_on_graph(library: str | Path, shape: str, trials: int, seed: int,
         "mean_steps": round(float(np.mean([r["steps"] for r in ok])), 1) if ok else None,
         "max_force_n": max(r["max_force_n"] for r in rows) if rows else None,
         "max_force_definition": "largest |F| of the wrench topic (FT reading, noise included) during a goal",
+        "max_landing_force_n": max(landings, default=None),
+        "mean_landing_force_n": round(float(np.mean(landings)), 1) if landings else None,
+        "landing_force_definition": f"largest |F| within {LANDING_WINDOW_S:g} s of the first |F| >= "
+                                    f"{LANDING_CONTACT_N:g} N of a goal (the first contact's impact)",
         "wall_time_s": round(time.monotonic() - started, 1),
         "steps_definition": "execution time steps at 50 Hz reported by the execution node (approach excluded)",
+        "max_force_by_phase_n": {k: max(r["max_force_by_phase_n"].get(k, 0.0) for r in rows)
+                                 for k in sorted({k for r in rows for k in r["max_force_by_phase_n"]})},
+        "max_force_by_phase_definition": "largest |F| while the goal's feedback (10 Hz) named that phase",
         "failures": [r for r in rows if not r["success"]],
+        "rows": rows,
         "logs": str(log_dir),
     }
 
@@ -100,12 +139,21 @@ def _client(lib, shape, trials, seed, quiet, goal_timeout_s, pair_for_direction,
     executor.add_node(node)
     client = EpisodeClient(node, executor)
     peak = [0.0]  # raised by the spinner thread, zeroed by this one before each goal (a float store)
+    trace: list = []  # (receive time, |F|) of the current goal: appended there, cleared here
+    phase = ["approach"]  # the goal's feedback phase (10 Hz), set by the spinner thread
+    by_phase: dict = {}  # largest |F| per feedback phase of the current goal
     settle = StreamSettle()
 
     def on_wrench(msg):
         settle.arrived()
         f = msg.wrench.force
-        peak[0] = max(peak[0], math.sqrt(f.x * f.x + f.y * f.y + f.z * f.z))
+        norm = math.sqrt(f.x * f.x + f.y * f.y + f.z * f.z)
+        peak[0] = max(peak[0], norm)
+        trace.append((time.monotonic(), norm))
+        by_phase[phase[0]] = max(by_phase.get(phase[0], 0.0), norm)
+
+    def on_feedback(msg):
+        phase[0] = msg.feedback.phase
 
     node.create_subscription(WrenchStamped, WRENCH_TOPIC, on_wrench, qos_profile_sensor_data)
 
@@ -136,10 +184,18 @@ def _client(lib, shape, trials, seed, quiet, goal_timeout_s, pair_for_direction,
             tag = search.skill_id.split("_")[-1]
             peak[0] = 0.0
             goal = "auto" if auto else f"pair:{tag}"
-            outcome = client.execute(client.ExecuteSkill.Goal(skill_id=goal), goal_timeout_s)
+            trace.clear()
+            phase[0] = "approach"
+            by_phase.clear()
+            outcome = client.execute(client.ExecuteSkill.Goal(skill_id=goal), goal_timeout_s, on_feedback)
+            samples = np.array(list(trace), dtype=float).reshape(-1, 2)
+            landing, landing_at = landing_force(samples[:, 0], samples[:, 1])
             row = {"trial": i, "direction_deg": direction, "azimuth_deg": round(azimuth, 2),
                    "offset_mm": round(radius, 2), "skills": goal, "success": bool(outcome.success),
-                   "steps": int(outcome.steps), "reason": outcome.reason, "max_force_n": round(peak[0], 1)}
+                   "steps": int(outcome.steps), "reason": outcome.reason, "max_force_n": round(peak[0], 1),
+                   "landing_force_n": None if landing is None else round(landing, 1),
+                   "landing_peak_after_s": None if landing_at is None else round(landing_at, 3),
+                   "max_force_by_phase_n": {k: round(v, 1) for k, v in dict(by_phase).items()}}
             chosen = ""
             if auto:
                 row.update(chosen_skill=outcome.chosen_skill, chosen_correct=outcome.chosen_skill == search.skill_id)
