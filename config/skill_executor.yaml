@@ -67,7 +67,7 @@ skill_executor:
     approach_speed_m_s: 0.008         # speed cap while lowering to the plate (m/s)
     # A guarded landing: the plate's height is known (the camera's error is horizontal), so the
     # last approach_slow_distance_m above it run at the skills' own approach speed; the stiff
-    # servo turns landing speed into force (first contact 26.5 N at 8 mm/s, 15.4 N at 5 mm/s).
+    # servo turns landing speed into force, and a late input stream adds to it in proportion.
     approach_surface_z_m: 0.0         # TCP height of the first contact: the plate top (base frame, m)
     approach_slow_distance_m: 0.004   # land slowly from this height above it (m; 0 = off)
     approach_contact_speed_m_s: 0.005 # speed cap of the landing (m/s)

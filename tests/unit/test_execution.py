@@ -430,6 +430,7 @@ def test_a_stream_pause_during_the_contact_probe_stops_its_clock(cell, tilt_dmp)
     pause_ticks, t, paused, held, peak = 30, 0.0, False, [], 0.0
     while executor.state != "running" and t < 6.0:
         q_command, _ = executor.tick(t, cell.joint_positions(), cell.wrench())
+        dmp_start = t  # the tick that started the DMP ends the loop
         cell.command_joint_positions(q_command)
         cell.step(2)
         peak = max(peak, float(np.linalg.norm(cell.wrench()[:3])))
@@ -446,8 +447,7 @@ def test_a_stream_pause_during_the_contact_probe_stops_its_clock(cell, tilt_dmp)
     assert 2 <= blind <= 3, executor.blind_ticks
     assert np.array_equal(held[blind:], np.repeat(held[blind:blind + 1], pause_ticks - blind, axis=0))
     # The probe's clock stood still for the blind ticks: the DMP starts that much later ...
-    first_sample = executor._log["time"][0]
-    assert first_sample - executor.contact_time == pytest.approx(
+    assert dmp_start - executor.contact_time == pytest.approx(
         config.contact_phase_s + 0.002 * (pause_ticks - blind), abs=0.003)
     # ... and resuming did not kick the peg into the plate (measured: 55 N when ruckig was
     # braked to rest through the pause; 22.7 N without a pause).

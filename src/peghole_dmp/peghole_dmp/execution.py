@@ -195,8 +195,9 @@ class ExecutionConfig:
         that lead at once. Measured in process with the node's settings, the cell frozen while
         the executor ticks on its last inputs, then caught up: lowering at 8 mm/s 0.05 mm above
         the plate, first contact 26.5 N without a stall, 44.6 N after a 40 ms stall, 74.3 N after
-        80 ms; 60-90 ms during the contact probe, 38-72 N in 3 of 12 starts (22-23 N without);
-        the executor's 40 N limit stops the goal, and such stalls tripped it on the node graph.
+        80 ms; a 60-90 ms stall during the contact probe, with only the translation held, 38-72 N
+        in 3 of 12 starts (22-23 N without a stall); with the whole skill held, at most 23.7 N.
+        The executor's 40 N limit stops the goal, and such stalls tripped it on the node graph.
         In process the inputs are never old, so this never acts there.
     approach_surface_z : float or None
         Hole search: the TCP height (base frame, m) at which the approach expects the first
@@ -205,10 +206,12 @@ class ExecutionConfig:
         Known, the approach is a guarded move: at ``approach_speed`` through free space and at
         ``approach_contact_speed`` once the commanded TCP is within ``approach_slow_distance``
         of that height, so the peg lands slowly however fast the free-space part is. Why: the
-        stiff servo turns landing speed into force (measured in process, the node's settings:
-        first-contact peak 15.4 N at 5 mm/s, 26.5 N at 8 mm/s) and anything that makes the
-        command lead the arm at the moment of contact (a late or stalled input stream) adds to
-        it in proportion to the speed.
+        stiff servo turns landing speed into force, and whatever makes the command lead the arm
+        at the moment of contact (a late or stalled input stream) adds to it in proportion to
+        the speed. Measured in process from 30 mm at 8 mm/s, largest |F| within 0.3 s of the
+        first contact: without a settle 24.7 N, landing at 5 mm/s 16.3 N, at 3 mm/s 13.7 N; with
+        the node's settings (settle and probe), 12 starts, 17.8 N mean against 16.1 N landing at
+        5 mm/s.
     approach_slow_distance : float
         Height (m) above ``approach_surface_z`` from which the approach slows.
     approach_contact_speed : float
