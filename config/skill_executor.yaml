@@ -13,7 +13,8 @@ skill_executor:
     library: ""
 
     # Topics (the UR driver's names). With a Robotiq FT300 use
-    # wrench_topic: /robotiq_force_torque_sensor_broadcaster/wrench (125 Hz; raise the timeout).
+    # wrench_topic: /robotiq_force_torque_sensor_broadcaster/wrench (125 Hz; raise the timeout
+    # and max_input_age_s).
     # Joint order of the commands; /joint_states messages are reordered by these names.
     joint_names: ["shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint",
                   "wrist_1_joint", "wrist_2_joint", "wrist_3_joint"]
@@ -68,10 +69,14 @@ skill_executor:
     # A guarded landing: the plate's height is known (the camera's error is horizontal), so the
     # last approach_slow_distance_m above it run at the skills' own approach speed; the stiff
     # servo turns landing speed into force, and a late input stream adds to it in proportion.
+    # The cell's plate top; on a real cell its calibrated height, or approach_slow_distance_m: 0.
     approach_surface_z_m: 0.0         # TCP height of the first contact: the plate top (base frame, m)
     approach_slow_distance_m: 0.004   # land slowly from this height above it (m; 0 = off)
     approach_contact_speed_m_s: 0.005 # speed cap of the landing (m/s)
     approach_timeout_s: 8.0           # no contact within this long: stop ("no_contact")
+    # A stream pause: stand still while the newest joint state or wrench is older than this and go on
+    # where the skill was (a blind command would lead the arm; the servo closes the lead at once).
+    max_input_age_s: 0.006            # above the slowest input's period (s; 125 Hz FT300: 0.012)
     wrench_filter: 0.5                # weight of the newest FT sample in the executor's filter
     phase_coupling: 0.0               # DMP phase stopping (0 = off)
     # Any other scalar or vector field of ExecutionConfig, as execution.<field> (keep these equal

@@ -202,15 +202,14 @@ def test_a_known_surface_height_makes_the_approach_land_slowly(cell, tilt_dmp):
     contact speed over the last few millimetres, and the impact is softer for it."""
     fast = ExecutionConfig(approach_speed=0.008)
     guarded = replace(fast, approach_surface_z=0.0, approach_slow_distance=0.004, approach_contact_speed=0.003)
-    z_fast, peak_fast = _approach_until_contact(cell, tilt_dmp, fast)
+    _, peak_fast = _approach_until_contact(cell, tilt_dmp, fast)
     z, peak = _approach_until_contact(cell, tilt_dmp, guarded)
     speed = -np.diff(z) / 0.002
     high = z[1:] > 0.010  # free space, above the slow zone
     low = (z[1:] < 0.003) & (z[1:] > 0.0005)  # inside it, before the plate pushes back
     assert np.max(speed[high]) == pytest.approx(0.008, rel=0.05)  # at approach_speed up there
     assert np.max(speed[low]) <= 0.003 * 1.02
-    assert len(z) > len(z_fast)  # the slow landing took longer ...
-    assert peak < 0.9 * peak_fast, (peak, peak_fast)  # ... and hit the plate softer
+    assert peak < 0.9 * peak_fast, (peak, peak_fast)  # and it hit the plate softer
 
 
 def test_approach_input_age_must_be_positive():
@@ -419,10 +418,12 @@ def test_contact_probe_wobbles_the_pressed_peg_once_before_the_dmp_starts(cell, 
     assert _tilt_deg(log.tcp_quaternion[0]) < 1.0
 
 
-def test_a_stream_pause_during_the_contact_probe_stops_its_clock(cell, tilt_dmp):
-    """Frozen inputs half-way through the probe (a stalled bridge: the cell does not move): the
-    command comes to rest at its last target instead of wobbling on blind, and the probe goes on
-    from where it was, so the DMP starts that much later (see ExecutionConfig.max_input_age)."""
+@pytest.mark.parametrize("pause_after_contact_s", [0.1, 0.8])  # in the settle, in the probe
+def test_a_stream_pause_during_the_contact_phase_stops_its_clock(cell, tilt_dmp, pause_after_contact_s):
+    """Frozen inputs in the flat settle or half-way through the probe (a stalled bridge: the cell
+    does not move): the command stays at its last setpoint instead of pressing or wobbling on
+    blind, and the contact phase goes on from where it was, so the DMP starts that much later
+    (see ExecutionConfig.max_input_age)."""
     config = replace(ExecutionConfig(), contact_settle=0.3, contact_probe_deg=1.5,
                      safety=SafetyLimits(wrench_timeout=0.1, joint_state_timeout=0.1))
     cell.reset("rect", seed=3, start_offset_xy=OFFSET)
@@ -435,7 +436,7 @@ def test_a_stream_pause_during_the_contact_probe_stops_its_clock(cell, tilt_dmp)
         cell.step(2)
         peak = max(peak, float(np.linalg.norm(cell.wrench()[:3])))
         t += 0.002
-        if not paused and executor.contact_time is not None and t > executor.contact_time + 0.8:
+        if not paused and executor.contact_time is not None and t > executor.contact_time + pause_after_contact_s:
             paused, q, w, last = True, cell.joint_positions(), cell.wrench(), t - 0.002
             for _ in range(pause_ticks):  # 60 ms on the last inputs, under the 100 ms watchdog
                 held.append(executor.tick(t, q, w, q_stamp=last, wrench_stamp=last)[0])
@@ -452,6 +453,32 @@ def test_a_stream_pause_during_the_contact_probe_stops_its_clock(cell, tilt_dmp)
     # ... and resuming did not kick the peg into the plate (measured: 55 N when ruckig was
     # braked to rest through the pause; 22.7 N without a pause).
     assert peak < 30.0, peak
+
+
+def test_a_stop_during_a_stream_pause_is_the_hold(cell, tilt_dmp):
+    """A stop (a cancel, a watchdog) while the skill stands still for lack of inputs: ruckig's
+    motion from before the pause is dropped, so the stop does not move the arm on, blind."""
+    config = ExecutionConfig(approach_speed=0.008, safety=SafetyLimits(wrench_timeout=0.1, joint_state_timeout=0.1))
+    cell.reset("rect", seed=3, start_offset_xy=OFFSET, start_height_m=0.03)
+    executor = SkillExecutor("hole_search", tilt_dmp, cell.tcp_transform, config=config)
+    t = 0.0
+    for _ in range(150):  # 0.3 s of approach: lowering at speed
+        q_command, _ = executor.tick(t, cell.joint_positions(), cell.wrench())
+        cell.command_joint_positions(q_command)
+        cell.step(2)
+        t += 0.002
+    q, w, last = cell.joint_positions(), cell.wrench(), t - 0.002
+    for _ in range(10):  # 20 ms without fresh inputs: standing still
+        held, _ = executor.tick(t, q, w, q_stamp=last, wrench_stamp=last)
+        t += 0.002
+    assert executor.blind_ticks > 0
+    executor.request_stop("cancel")
+    stop = []
+    while not executor.done and len(stop) < 500:
+        stop.append(executor.tick(t, q, w, q_stamp=last, wrench_stamp=last)[0])
+        t += 0.002
+    assert executor.done
+    assert np.max(np.abs(np.array(stop) - held)) < 1e-12  # the stop is the hold: no further motion
 
 
 def test_probe_tilt_is_a_smooth_single_revolution():

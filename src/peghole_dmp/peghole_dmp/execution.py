@@ -188,9 +188,13 @@ class ExecutionConfig:
         While the newest joint state or wrench is older than this (s) at a tick (the sensor
         streams paused: a stalled bridge or driver, a late delivery), the skill stands still: the
         tick re-sends the last setpoint and nothing advances (no admittance or ruckig step, no DMP
-        sample, the contact probe's and the rim rock's clocks stopped); it goes on
-        where it was once fresh inputs arrive (the stale-input watchdog,
-        ``SafetyLimits.wrench_timeout``, stops it if they do not). Why: the executor would
+        sample; the settle, the contact probe, the rim's stuck timer and rock run on a skill clock
+        that stops); it goes on where it was once fresh inputs arrive (the stale-input watchdog,
+        ``SafetyLimits.wrench_timeout``, stops it if they do not; the approach timeout and the
+        node's stage watchdog stay on wall time: a pause earns no extra time). A stop during a
+        pause is the hold itself (ruckig's motion from before the pause is dropped). Must exceed
+        the period of the slowest input stream (500 Hz here; a 125 Hz FT300: 0.012 or more), or
+        the skill would stand still between its samples. Why: the executor would
         otherwise keep moving its command blind, and when the streams resume the servo closes
         that lead at once. Measured in process with the node's settings, the cell frozen while
         the executor ticks on its last inputs, then caught up: lowering at 8 mm/s 0.05 mm above
@@ -739,6 +743,8 @@ class SkillExecutor:
         self._paused_s = 0.0  # seconds of blind ticks (see ExecutionConfig.max_input_age)
         self._last_tick_t: float | None = None
         self.blind_ticks = 0
+        self._blind = False  # the last tick stood still
+        self._contact_clock = 0.0  # skill clock (t - _paused_s) at the first contact
         self._log: dict[str, list] = {k: [] for k in ("time", "q", "wrench", "tcp_position", "tcp_rotation",
                                                           "dmp_setpoint", "dmp_measured", "dmp_index")}
         self._filtered_wrench: np.ndarray | None = None
@@ -978,6 +984,11 @@ class SkillExecutor:
         return None if done else tilt
 
     @property
+    def paused_s(self) -> float:
+        """Seconds the skill has stood still for lack of fresh inputs (``max_input_age``)."""
+        return self._paused_s
+
+    @property
     def upright_pose(self) -> tuple[np.ndarray, np.ndarray] | None:
         """Measured TCP rotation (3, 3) and position (3,) of the hole search's upright peg on the
         plate: when the flat settle ended (before the contact probe), else at the DMP's first
@@ -993,6 +1004,10 @@ class SkillExecutor:
     def _begin_stop(self, t: float, status: str, reason: str) -> None:
         if self.stopping:
             return
+        if self._blind and self.smoother is not None:
+            # Standing still for lack of inputs: ruckig still has the motion from before the
+            # pause, and braking from it would move the arm on, blind. The stop is the hold.
+            self.smoother.reset(self._previous_command)
         self._status, self._reason = status, reason
         self._stop_time = t
         self.state = _STOPPING
@@ -1095,6 +1110,7 @@ class SkillExecutor:
         estimate), which brackets the 2-3 degree vision error: the peg drops in when its yaw
         passes the hole's (see ``ExecutionConfig.rim_rock_deg``).
         """
+        t = t - self._paused_s  # the skill's clock: a stream pause is not time stuck (max_input_age)
         depth = self._surface_height - T_tcp[2, 3]
         if depth > self._best_depth + 0.0003:
             self._best_depth, self._stuck_since = depth, t
@@ -1102,7 +1118,6 @@ class SkillExecutor:
         if not (upright and t - self._stuck_since > 0.3):
             self._rock_start = None
             return None
-        t = t - self._paused_s  # the rock's clock stops while blind (see ExecutionConfig.max_input_age)
         if self._rock_start is None:
             self._rock_start = t
             self._rocked = True
@@ -1145,6 +1160,7 @@ class SkillExecutor:
                 self._paused_s += t - self._last_tick_t
             self._last_tick_t = t
             self.blind_ticks += 1
+            self._blind = True
             # The last setpoint again, ruckig's state untouched: on resume the setpoints go on
             # from it as if no time had passed. (Braking ruckig to rest here instead, while the
             # admittance kept its velocity, made ruckig lag the resumed targets: a probe's turn
@@ -1152,6 +1168,7 @@ class SkillExecutor:
             # and the press then landed at 11 mm/s: 55 N, measured.)
             return self._previous_command.copy(), np.zeros(6)
         self._last_tick_t = t
+        self._blind = False
         T_flange = flange_transform(q)
         T_tcp = T_flange @ self.tcp
         ok, reason = self.safety.check_workspace(t, T_tcp[:3, 3], "measured TCP")
@@ -1184,8 +1201,9 @@ class SkillExecutor:
             # The plate pushes back up (world +z) with the force the peg presses with.
             if self._contact_time is None and contact_force[2] >= cfg.contact_force:
                 self._contact_time = t
+                self._contact_clock = t - self._paused_s
             tilt = None
-            if self._contact_time is not None and t - self._contact_time >= cfg.contact_settle:
+            if self._contact_time is not None and t - self._paused_s - self._contact_clock >= cfg.contact_settle:
                 tilt = self._probe_tilt(t, T_tcp)
                 if tilt is None:
                     self._start_dmp(T_tcp)  # -> _RUNNING, handled below

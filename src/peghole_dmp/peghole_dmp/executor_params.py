@@ -62,6 +62,8 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "rotational_damping": ([1.5, 1.5, 0.3], "admittance rotational damping (N m s/rad)"),
     "contact_force_n": (3.0, "push-back that counts as contact (N)"),
     "approach_speed_m_s": (0.008, "speed cap while approaching the plate (m/s)"),
+    "max_input_age_s": (0.006, "stand still while the newest joint state or wrench is older than this (s); "
+                                "above the slowest stream's period (125 Hz FT300: 0.012)"),
     "approach_surface_z_m": (0.0, "TCP height (base frame) of the first contact: the plate top (m)"),
     "approach_slow_distance_m": (0.004, "land at approach_contact_speed_m_s from this height above it (m; 0 = off)"),
     "approach_contact_speed_m_s": (0.005, "speed cap of the landing (m/s): the skills' own approach speed"),
@@ -89,6 +91,7 @@ _NOT_OVERRIDABLE = frozenset({"command_period", "gains", "press_force", "force_d
                               "search_rotational_stiffness", "insertion_rotational_stiffness", "start_on_contact",
                               "contact_force", "approach_speed", "approach_timeout", "wrench_filter",
                               "approach_surface_z", "approach_slow_distance", "approach_contact_speed",
+                              "max_input_age",
                               "phase_coupling", "sensor_in_flange", "safety", "joint_limits", "ik_guard"})
 
 
@@ -166,6 +169,7 @@ def settings_from_parameters(p: dict) -> SequenceSettings:
         approach_surface_z=float(p["approach_surface_z_m"]),
         approach_slow_distance=float(p["approach_slow_distance_m"]),
         approach_contact_speed=float(p["approach_contact_speed_m_s"]),
+        max_input_age=float(p["max_input_age_s"]),
         wrench_filter=float(p["wrench_filter"]), phase_coupling=float(p["phase_coupling"]),
         safety=safety, ik_guard=IKGuard(max_joint_jump=float(p["ik_max_joint_jump_rad"])))
     overrides = execution_overrides(p)

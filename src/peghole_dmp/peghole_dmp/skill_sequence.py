@@ -614,7 +614,8 @@ class SkillSequence:
                     ex.request_stop(self._own_stop[1], STATUS_STOP_REQUESTED)
         elif self.stage == STAGE_AUTO_APPROACH:
             t_contact, stamp_contact = self._contact
-            chosen = self._pick_classification(stamp_contact + s.dwell_s)
+            # The dwell is contact time of the skill's clock: a stream pause held the probe.
+            chosen = self._pick_classification(stamp_contact + s.dwell_s + ex.paused_s)
             if chosen is not None:
                 self.chosen_skill = chosen
                 partner = self.library.partner(chosen)
