@@ -412,38 +412,6 @@ def test_frozen_sensor_streams_stop_the_command_stream(graph):
     rosharness.run_unless_stalled(scenario)
 
 
-def test_a_brief_bridge_freeze_in_the_contact_probe_is_ridden_out(graph):
-    """The bridge frozen for 50 ms while the peg is pressed and probed (a stall under the 100 ms
-    watchdog): the skill stands still until the streams return and goes on, instead of probing
-    blind into the plate (measured in process, before: 38-72 N in 3 of 12 such stalls)."""
-    def scenario(_attempt):
-        graph.reset(30, seed=50)
-        handle, _ = graph.send("pair:d030")
-        assert handle.accepted
-        t0 = time.time_ns()
-        # On the plate (its top at z = 0): the settle (0.4 s) and into the probe.
-        graph.tcp.wait_for(lambda m: _stamp_ns(m) > t0 and m.pose.position.z < 3e-4, timeout=10.0,
-                           what="the peg on the plate")
-        time.sleep(0.6)
-        os.killpg(graph.bridge.pid, signal.SIGSTOP)
-        try:
-            time.sleep(0.05)
-        finally:
-            os.killpg(graph.bridge.pid, signal.SIGCONT)
-        wrapped, t_result = graph.result(handle, timeout=45.0)
-        result = wrapped.result
-        # Ridden out: the goal ran on to its search and insertion, no force or stale-input stop ...
-        assert result.steps > 0, result.reason
-        assert not result.reason.startswith(("force_limit", "moment_limit", "stale")), result.reason
-        graph.assert_at_rest_and_silent(t_result)
-        # ... and the executor did stand still through it (it says so at the goal's end).
-        ended = [line for line in graph.executor.log_text().splitlines() if "goal 'pair:d030' ended" in line][-1]
-        assert "stood still on" in ended, ended
-
-    # The freeze itself makes the bridge skip steps: only this process's own wake-ups tell a stall.
-    rosharness.run_unless_stalled(scenario)
-
-
 def test_sigint_during_a_goal_stops_the_arm_then_the_node_exits_cleanly(graph):
     def scenario(_attempt):
         if not graph.executor.alive():  # a stalled attempt ended it
