@@ -138,7 +138,6 @@ def _client(lib, shape, trials, seed, quiet, goal_timeout_s, pair_for_direction,
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     client = EpisodeClient(node, executor)
-    peak = [0.0]  # raised by the spinner thread, zeroed by this one before each goal (a float store)
     trace: list = []  # (receive time, |F|) of the current goal: appended there, cleared here
     phase = ["approach"]  # the goal's feedback phase (10 Hz), set by the spinner thread
     by_phase: dict = {}  # largest |F| per feedback phase of the current goal
@@ -148,7 +147,6 @@ def _client(lib, shape, trials, seed, quiet, goal_timeout_s, pair_for_direction,
         settle.arrived()
         f = msg.wrench.force
         norm = math.sqrt(f.x * f.x + f.y * f.y + f.z * f.z)
-        peak[0] = max(peak[0], norm)
         trace.append((time.monotonic(), norm))
         by_phase[phase[0]] = max(by_phase.get(phase[0], 0.0), norm)
 
@@ -182,7 +180,6 @@ def _client(lib, shape, trials, seed, quiet, goal_timeout_s, pair_for_direction,
             client.reset(shape, seed * 1000 + i, azimuth, radius)
             search, _insertion = pair_for_direction(lib, direction)
             tag = search.skill_id.split("_")[-1]
-            peak[0] = 0.0
             goal = "auto" if auto else f"pair:{tag}"
             trace.clear()
             phase[0] = "approach"
@@ -192,7 +189,8 @@ def _client(lib, shape, trials, seed, quiet, goal_timeout_s, pair_for_direction,
             landing, landing_at = landing_force(samples[:, 0], samples[:, 1])
             row = {"trial": i, "direction_deg": direction, "azimuth_deg": round(azimuth, 2),
                    "offset_mm": round(radius, 2), "skills": goal, "success": bool(outcome.success),
-                   "steps": int(outcome.steps), "reason": outcome.reason, "max_force_n": round(peak[0], 1),
+                   "steps": int(outcome.steps), "reason": outcome.reason,
+                   "max_force_n": round(float(samples[:, 1].max()), 1) if len(samples) else 0.0,
                    "landing_force_n": None if landing is None else round(landing, 1),
                    "landing_peak_after_s": None if landing_at is None else round(landing_at, 3),
                    "max_force_by_phase_n": {k: round(v, 1) for k, v in dict(by_phase).items()}}
