@@ -19,6 +19,7 @@
   <exec_depend>peghole_interfaces</exec_depend>
   <exec_depend>peghole_dmp</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-numba</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <!-- From PyPI (no rosdep key): mujoco==4.0.1, ur-analytic-ik; see ros2_ws/README.md. -->

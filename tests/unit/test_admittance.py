@@ -128,3 +128,63 @@ def test_bad_gains_and_shapes_raise_value_error():
         CartesianAdmittance(np.zeros(2), np.eye(3))
     with pytest.raises(ValueError, match=r"\(6,\)"):
         contact_wrench_at_tcp(np.zeros(5), np.eye(3), np.zeros(3), np.zeros(3))
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_compiled_step_is_the_law_written_with_scipy_rotations(seed):
+    """The compiled step against the law of the module docstring transcribed with scipy."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng([seed, 0xAD])
+    gains = AdmittanceGains()
+    R0 = Rotation.from_rotvec(rng.normal(0, 1.0, 3)).as_matrix()
+    adm = CartesianAdmittance(rng.normal(0, 0.1, 3), R0, gains)
+    for step in range(50):
+        x, v, R, w = adm.position.copy(), adm.velocity.copy(), adm.rotation.copy(), adm.angular_velocity.copy()
+        x_ref, f, e = rng.normal(0, 0.01, 3) + x, rng.normal(0, 5.0, 3), rng.normal(0, 2.0, 3)
+        # Half the steps with a large orientation error (up to ~170 degrees), half small.
+        R_ref = Rotation.from_rotvec(rng.normal(0, 1.5 if step % 2 else 0.01, 3)).as_matrix() @ R
+        m, em = rng.normal(0, 0.3, 3), rng.normal(0, 0.1, 3)
+        k, d = rng.uniform(0, 3000, 3), rng.uniform(100, 1000, 3)
+        k_r, d_r = rng.uniform(0, 10, 3), rng.uniform(0.1, 1.0, 3)
+        v_cap, w_cap = (0.01, 0.2) if step % 3 == 0 else (10.0, 10.0)
+        pos, rot = adm.update(DT, x_ref, R_ref, f, m, e, em, stiffness=k, damping=d, rotational_stiffness=k_r,
+                              rotational_damping=d_r, max_speed=v_cap, max_angular_speed=w_cap)
+        v_new = (gains.mass * v + DT * (k * (x_ref - x) + f + e)) / (gains.mass + DT * d)
+        if np.linalg.norm(v_new) > v_cap:
+            v_new *= v_cap / np.linalg.norm(v_new)
+        err = Rotation.from_matrix(R_ref @ R.T).as_rotvec()
+        w_new = (gains.inertia * w + DT * (k_r * err + m + em)) / (gains.inertia + DT * d_r)
+        if np.linalg.norm(w_new) > w_cap:
+            w_new *= w_cap / np.linalg.norm(w_new)
+        assert np.allclose(adm.velocity, v_new, rtol=1e-12, atol=1e-15)
+        assert np.allclose(adm.angular_velocity, w_new, rtol=1e-9, atol=1e-12)
+        assert np.allclose(pos, x + v_new * DT, rtol=0, atol=1e-15)
+        assert np.allclose(rot, Rotation.from_rotvec(w_new * DT).as_matrix() @ R, rtol=0, atol=1e-14)
+        assert pos is adm.position and pos is not x
+
+
+def test_step_refuses_a_malformed_reference():
+    adm = CartesianAdmittance(np.zeros(3), np.eye(3))
+    with pytest.raises(ValueError, match="shape"):
+        adm.update(DT, np.zeros(2), np.eye(3), np.zeros(3), np.zeros(3))
+    with pytest.raises(ValueError, match="shape"):
+        adm.update(DT, np.zeros(3), np.eye(4), np.zeros(3), np.zeros(3))
+
+
+def test_contact_wrench_matches_its_formula_for_any_pose():
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(7)
+    for _ in range(50):
+        T = np.eye(4)
+        T[:3, :3] = Rotation.from_rotvec(rng.normal(0, 2, 3)).as_matrix()
+        T[:3, 3] = rng.normal(0, 0.3, 3)
+        tcp = T[:3, 3] + rng.normal(0, 0.1, 3)
+        reading = rng.normal(0, 10, 6)
+        # Slices of a transform (not contiguous) are accepted as they are.
+        force, moment = contact_wrench_at_tcp(reading, T[:3, :3], T[:3, 3], tcp)
+        expected_force = -(T[:3, :3] @ reading[:3])
+        np.testing.assert_allclose(force, expected_force, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(moment, -(T[:3, :3] @ reading[3:]) + np.cross(T[:3, 3] - tcp, expected_force),
+                                   rtol=1e-12, atol=1e-12)

@@ -167,6 +167,36 @@ def test_ft_reading_averages_the_two_physics_steps_of_a_500_hz_period():
         CellConfig(ft_average_steps=3)
 
 
+def test_compiled_wrench_is_the_payload_compensation_written_with_numpy(cell):
+    """Cell.true_wrench (compiled) against its formula transcribed with numpy, on an arm that
+    accelerates (inertial wrench) and turns (the payload's weight moves in the sensor frame)."""
+    cell.reset(shape="rect", seed=6)
+    q0 = cell.joint_positions()
+    m, d = cell.model, cell.data
+    sid, bid = m.site("ft_sensor").id, m.body("tool0").id
+    fa, ta = int(m.sensor_adr[m.sensor("ft_force").id]), int(m.sensor_adr[m.sensor("ft_torque").id])
+    mass = float(m.body_subtreemass[bid])
+    for k in range(100):
+        cell.command_joint_positions(q0 + 0.01 * np.sin(2 * np.pi * 2.0 * k * 0.002) * np.array([1, 1, 1, 1, 1, 10.0]))
+        previous = d.sensordata[np.r_[fa:fa + 3, ta:ta + 3]].copy()
+        cell.step(1)
+        R = d.site_xmat[sid].reshape(3, 3)
+        com = (d.subtree_com[bid] - d.site_xpos[sid]) @ R
+        weight = (mass * m.opt.gravity) @ R
+        raw = d.sensordata[np.r_[fa:fa + 3, ta:ta + 3]]
+        raw = 0.5 * (raw + previous) if cell.config.ft_average_steps == 2 else raw
+        expected = np.concatenate([raw[:3] + weight, raw[3:] + np.cross(com, weight)])
+        np.testing.assert_allclose(cell.true_wrench(), expected, rtol=1e-12, atol=1e-12)
+    # The reading is that plus the sensor model's offset, bias and noise, minus the tare: its
+    # noise has the FT300's spread around the true wrench.
+    diffs = []
+    for _ in range(200):
+        cell.step(1)
+        diffs.append(cell.wrench() - cell.true_wrench_cached())
+    diffs = np.array(diffs)
+    assert 0.05 < diffs[:, :3].std(axis=0).mean() < 0.3 and diffs[:, 3:].std(axis=0).mean() < 0.02
+
+
 @pytest.mark.parametrize("force,height", [((5.0, 0.0, 0.0), 0.0), ((0.0, 4.0, 0.0), 0.03), ((0.0, 0.0, 6.0), 0.0)])
 def test_contact_wrench_at_tcp_recovers_an_external_force(cell, force, height):
     """An external force applied on the tool is read back, with its moment about the TCP."""

@@ -71,3 +71,55 @@ def test_unreachable_far_and_singular_targets_raise_ikerror():
 def test_malformed_input_gives_valueerror(T, q, msg):
     with pytest.raises(ValueError, match=msg):
         inverse_kinematics(T, q)
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_compiled_closed_form_gives_the_same_solutions_as_ur_analytic_ik(seed):
+    from peghole_dmp.kinematics import DH_A, DH_D
+    from peghole_dmp.kinematics_kernels import all_solutions
+
+    rng = np.random.default_rng([seed, 0x1C])
+    for _ in range(50):
+        q = rng.uniform(-np.pi, np.pi, 6)
+        T = ur3.forward_kinematics(*q)
+        ours = np.empty((8, 6))
+        n = all_solutions(np.ascontiguousarray(T), DH_D, DH_A, ours)
+        ours = ours[np.isfinite(ours[:, 0])]
+        theirs = np.array([s.ravel() for s in ur3.inverse_kinematics(T)])
+        assert n == len(ours) >= 1
+        # Every solution poses the flange at T, and the two sets are the same (angles mod 2 pi).
+        for s in ours:
+            assert np.abs(ur3.forward_kinematics(*s) - T).max() < 1e-9
+        wrapped = lambda x: (x + np.pi) % (2 * np.pi) - np.pi  # noqa: E731
+        for s in theirs:
+            assert np.abs(wrapped(ours - s)).max(axis=1).min() < 1e-7
+        for s in ours:
+            assert np.abs(wrapped(theirs - s)).max(axis=1).min() < 1e-7
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_guarded_ik_picks_the_solution_ur_analytic_ik_calls_closest(seed):
+    rng = np.random.default_rng([seed, 0x1D])
+    tcp = np.eye(4)
+    tcp[2, 3] = 0.2175
+    checked = 0
+    for _ in range(100):
+        q = Q_WORK + rng.uniform(-0.6, 0.6, 6)
+        if np.min(singularity_distances(q)[:2]) < 0.1:
+            continue
+        ref = q + rng.uniform(-0.2, 0.2, 6)
+        T = forward_kinematics(q, tcp)
+        theirs = ur3.inverse_kinematics_closest_with_tcp(T, tcp, *ref)[0].ravel()
+        theirs = ref + (theirs - ref + np.pi) % (2 * np.pi) - np.pi
+        ours = inverse_kinematics(T, ref, tcp, IKGuard(max_joint_jump=1.0, min_wrist_radius=0.0))
+        assert np.abs(ours - theirs).max() < 1e-9
+        assert np.abs(ours - q).max() < 1e-9
+        checked += 1
+    assert checked > 50
+
+
+def test_non_finite_target_is_an_ik_error_not_a_crash():
+    T = forward_kinematics(Q_WORK)
+    T[0, 3] = np.nan
+    with pytest.raises(IKError, match="non-finite"):
+        inverse_kinematics(T, Q_WORK)

@@ -43,7 +43,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from peghole_dmp.kinematics import cross3
+from peghole_dmp import admittance_kernels as _kernels
+
 
 __all__ = [
     "AdmittanceGains",
@@ -209,12 +210,12 @@ def contact_wrench_at_tcp(reading, sensor_rotation, sensor_position, tcp_positio
     moment : ndarray, shape (3,)
         World frame, about the TCP, N m.
     """
-    reading = np.asarray(reading, dtype=float)
+    reading = np.ascontiguousarray(reading, dtype=float)
     if reading.shape != (6,):
         raise ValueError(f"reading must have shape (6,), got {reading.shape}")
-    force = -(sensor_rotation @ reading[:3])
-    moment_at_sensor = -(sensor_rotation @ reading[3:])
-    moment_at_tcp = moment_at_sensor + cross3(sensor_position - tcp_position, force)
+    force, moment_at_tcp = np.empty(3), np.empty(3)
+    _kernels.contact_wrench(reading, _mat3(sensor_rotation), _vec3(sensor_position), _vec3(tcp_position),
+                            force, moment_at_tcp)
     return force, moment_at_tcp
 
 
@@ -326,40 +327,16 @@ class CartesianAdmittance:
         d_r = g.rotational_damping if rotational_damping is None else rotational_damping
         v_cap = g.max_speed if max_speed is None else max_speed
         w_cap = g.max_angular_speed if max_angular_speed is None else max_angular_speed
-        # Scalar arithmetic on lists (per-tick cost: three-element numpy calls cost more than
-        # the arithmetic).
-        mass = g.mass
-        position = self.position.tolist()
-        velocity = self.velocity.tolist()
-        reference = _as_list3(reference_position)
-        force = _as_list3(contact_force)
-        exerted = _as_list3(exerted_force) if exerted_force is not None else (0.0, 0.0, 0.0)
-        k, d = _as_list3(k), _as_list3(d)
-        v = [(mass * vi + dt * (ki * (ri - xi) + fi + ei)) / (mass + dt * di)
-             for vi, ki, ri, xi, fi, ei, di in zip(velocity, k, reference, position, force, exerted, d)]
-        speed = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-        if speed > v_cap:
-            scale = v_cap / speed
-            v = [vi * scale for vi in v]
-
-        # World-frame orientation error R_ref R^T, as a rotation vector.
-        error = rotvec_from_rotation_matrix(reference_rotation @ self.rotation.T).tolist()
-        moment = _as_list3(contact_moment)
-        exerted_m = _as_list3(exerted_moment) if exerted_moment is not None else (0.0, 0.0, 0.0)
-        k_r, d_r = _as_list3(k_r), _as_list3(d_r)
-        inertia = g.inertia.tolist()
-        omega = self.angular_velocity.tolist()
-        w = [(ji * wi + dt * (kri * ei + mi + emi)) / (ji + dt * dri)
-             for ji, wi, kri, ei, mi, emi, dri in zip(inertia, omega, k_r, error, moment, exerted_m, d_r)]
-        rate = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
-        if rate > w_cap:
-            scale = w_cap / rate
-            w = [wi * scale for wi in w]
-
-        self.velocity = np.array(v)
-        self.angular_velocity = np.array(w)
-        self.position = np.array([xi + vi * dt for xi, vi in zip(position, v)])
-        self.rotation = rotation_matrix_from_rotvec((w[0] * dt, w[1] * dt, w[2] * dt)) @ self.rotation
+        position, velocity = np.empty(3), np.empty(3)
+        rotation, omega = np.empty((3, 3)), np.empty(3)
+        _kernels.admittance_step(
+            float(dt), g.mass, _vec3(g.inertia), self.position, self.velocity, self.rotation, self.angular_velocity,
+            _vec3(reference_position), _mat3(reference_rotation), _vec3(contact_force),
+            _ZERO3 if exerted_force is None else _vec3(exerted_force), _vec3(k), _vec3(d), _vec3(contact_moment),
+            _ZERO3 if exerted_moment is None else _vec3(exerted_moment), _vec3(k_r), _vec3(d_r),
+            float(v_cap), float(w_cap), position, velocity, rotation, omega)
+        # New arrays every step: callers may keep the previous pose.
+        self.position, self.velocity, self.rotation, self.angular_velocity = position, velocity, rotation, omega
         return self.position, self.rotation
 
 
@@ -406,8 +383,20 @@ class OrientationHold:
         return rotation_matrix_from_rotvec(self.correction_) @ desired
 
 
-def _as_list3(value):
-    """Three floats from an ndarray (fast path) or a sequence."""
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    return [float(value[0]), float(value[1]), float(value[2])]
+_ZERO3 = np.zeros(3)  # read by the kernel, never written
+
+
+def _vec3(value) -> np.ndarray:
+    """A contiguous float (3,) array (no copy when it already is one)."""
+    v = np.ascontiguousarray(value, dtype=float)
+    if v.shape != (3,):
+        raise ValueError(f"expected a 3-vector, got shape {v.shape}")
+    return v
+
+
+def _mat3(value) -> np.ndarray:
+    """A contiguous float (3, 3) array (no copy when it already is one)."""
+    m = np.ascontiguousarray(value, dtype=float)
+    if m.shape != (3, 3):
+        raise ValueError(f"expected a (3, 3) matrix, got shape {m.shape}")
+    return m

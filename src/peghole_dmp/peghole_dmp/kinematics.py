@@ -2,9 +2,11 @@
 
 Forward kinematics is written out from the published DH table (it is short and the simulated
 cell's model is built from the same table, so the two are tested against each other). Inverse
-kinematics uses ``ur-analytic-ik`` (closed form, all eight solutions, "closest" variant) and adds
+kinematics is the closed form (all eight solutions, the one closest to the current joints) with
 what a robot command path needs on top: joint-limit filtering, a singularity guard, and a bound
-on how far the chosen solution may be from the current configuration.
+on how far the chosen solution may be from the current configuration. Both run compiled
+(:mod:`.kinematics_kernels`, which says why not through ``ur-analytic-ik``'s binding; that
+library is the tests' oracle).
 """
 from __future__ import annotations
 
@@ -12,7 +14,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from ur_analytic_ik import ur3 as _ur3_ik
+
+from peghole_dmp import kinematics_kernels as _kernels
 
 #: UR3 DH parameters (Universal Robots' published table), metres and radians.
 DH_D = np.array([0.1519, 0.0, 0.0, 0.11235, 0.08535, 0.0819])
@@ -117,8 +120,10 @@ def singularity_distances(q: np.ndarray) -> np.ndarray:
 
 
 def flange_transform(q: np.ndarray) -> np.ndarray:
-    """Flange pose in the base frame via ur-analytic-ik's compiled FK (same DH table)."""
-    return _ur3_ik.forward_kinematics(float(q[0]), float(q[1]), float(q[2]), float(q[3]), float(q[4]), float(q[5]))
+    """Flange pose (4, 4) in the base frame, compiled (no validation: the command path's FK)."""
+    out = np.empty((4, 4))
+    _kernels.dh_chain(np.ascontiguousarray(q, dtype=float), DH_D, DH_A, DH_ALPHA, out)
+    return out
 
 
 def manipulability(q: np.ndarray) -> float:
@@ -200,8 +205,8 @@ def inverse_kinematics(
         Unreachable pose, every solution outside the joint limits, too far from the
         reference, or near a singularity.
     """
-    # This runs at the command rate (500 Hz) and in thousands of rollouts: the checks use
-    # Python scalars, since each numpy call on a 6-vector costs a few microseconds.
+    # This runs at the command rate (500 Hz) and in thousands of rollouts: only the input
+    # checks are Python, the solution and its guard are one compiled call.
     T_c = np.ascontiguousarray(T_target, dtype=float)
     if T_c.shape != (4, 4):
         raise ValueError(f"T_target must be a (4, 4) transform, got shape {T_c.shape}")
@@ -212,38 +217,29 @@ def inverse_kinematics(
     if not all(map(math.isfinite, r)):
         raise ValueError(f"q_reference has non-finite values: {r}")
     if tcp is None:
-        sols = _ur3_ik.inverse_kinematics_closest(T_c, *r)
-        T_flange = T_c
+        tcp_inv, with_tcp = _IDENTITY, False
     else:
-        tcp = np.ascontiguousarray(tcp, dtype=float)
-        sols = _ur3_ik.inverse_kinematics_closest_with_tcp(T_c, tcp, *r)
-        T_flange = T_c @ _inverse_transform_cached(tcp)
-    if not sols:
+        tcp_inv, with_tcp = _inverse_transform_cached(np.ascontiguousarray(tcp, dtype=float)), True
+    q = np.empty(6)
+    info = np.empty(3)
+    status = _kernels.guarded_ik(T_c, tcp_inv, with_tcp, np.ascontiguousarray(ref), DH_D, DH_A, JOINT_LOWER,
+                                 JOINT_UPPER, float(guard.max_joint_jump), float(guard.min_sin_elbow),
+                                 float(guard.min_sin_wrist), float(guard.min_wrist_radius), q, info)
+    if status == _kernels.IK_OK:
+        return q
+    if status == _kernels.IK_UNREACHABLE:
         raise IKError("pose is out of reach")
-    raw = sols[0].tolist()
-    if not all(map(math.isfinite, raw)):  # also catches a non-finite T_target
-        raise IKError(f"IK returned non-finite joints for this target: {raw}")
-    two_pi = 2.0 * math.pi
-    # Unwrap each joint to the angle nearest the reference (the library returns [-pi, pi)).
-    q = [ri + (qi - ri + math.pi) % two_pi - math.pi for qi, ri in zip(raw, r)]
-    lo, hi = _JOINT_LOWER_LIST, _JOINT_UPPER_LIST
-    if any(qi < l or qi > h for qi, l, h in zip(q, lo, hi)):
-        raise IKError(f"IK solution outside joint limits: {[round(x, 3) for x in q]}")
-    jump = max(abs(qi - ri) for qi, ri in zip(q, r))
-    if jump > guard.max_joint_jump:
-        raise IKError(f"IK solution {jump:.3f} rad from the reference (limit {guard.max_joint_jump})")
-    s_elbow, s_wrist = abs(math.sin(q[2])), abs(math.sin(q[4]))
-    F = T_flange
-    wx, wy = F[0, 3] - DH_D[5] * F[0, 2], F[1, 3] - DH_D[5] * F[1, 2]
-    r_wrist = math.hypot(wx, wy)
-    if s_elbow < guard.min_sin_elbow or s_wrist < guard.min_sin_wrist or r_wrist < guard.min_wrist_radius:
-        raise IKError(f"IK solution near a singularity (|sin q3|={s_elbow:.3f}, |sin q5|={s_wrist:.3f}, "
-                      f"wrist radius={r_wrist:.3f} m)")
-    return np.array(q)
+    if status == _kernels.IK_NONFINITE:
+        raise IKError(f"IK got a non-finite target: {T_c.tolist()}")
+    if status == _kernels.IK_LIMITS:
+        raise IKError(f"IK solution outside joint limits: {[round(x, 3) for x in q.tolist()]}")
+    if status == _kernels.IK_JUMP:
+        raise IKError(f"IK solution {info[0]:.3f} rad from the reference (limit {guard.max_joint_jump})")
+    raise IKError(f"IK solution near a singularity (|sin q3|={info[0]:.3f}, |sin q5|={info[1]:.3f}, "
+                  f"wrist radius={info[2]:.3f} m)")
 
 
-_JOINT_LOWER_LIST = JOINT_LOWER.tolist()
-_JOINT_UPPER_LIST = JOINT_UPPER.tolist()
+_IDENTITY = np.eye(4)
 _TCP_INVERSES: dict[bytes, np.ndarray] = {}
 
 

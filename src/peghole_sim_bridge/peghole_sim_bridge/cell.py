@@ -18,9 +18,10 @@ from peghole_dmp.kinematics import (
     JOINT_NAMES,
     JOINT_UPPER,
     IKError,
-    cross3,
 )
 from peghole_sim_bridge.ft_sensor import FTSensorModel, FTNoise
+from peghole_sim_bridge.sensor_kernels import (COMMAND_LIMITS, COMMAND_NONFINITE, COMMAND_OK,
+                                                payload_compensated_wrench, servo_setpoint)
 from peghole_sim_bridge.model import SERVO_KP, ContactSettings, build_mjcf, tcp_offset
 from peghole_sim_bridge.shapes import DEFAULT_SHAPES_YAML, ShapeCatalogue, ShapeSpec
 from peghole_sim_bridge.transforms import Pose, quat_from_rot, rotz
@@ -207,6 +208,7 @@ class Cell:
         self._ft_previous = np.zeros(6)  # the FT sensor's raw values of the previous physics step
         self._warning_counts = self.data.warning.number
         self._qvel = self.data.qvel
+        self._ctrl = self.data.ctrl  # the six position actuators' setpoints (the model has no others)
         self._tcp = np.eye(4)
         self._tcp[2, 3] = tcp_offset(self.spec)
         # Start above the estimate, peg vertical, yaw from the estimate.
@@ -279,23 +281,24 @@ class Cell:
         qd : array_like, shape (6,), optional
             Setpoint velocity for the servo's velocity feed-forward (rad/s).
         """
-        q = np.asarray(q, dtype=float)
+        q = np.ascontiguousarray(q, dtype=float)
         if q.shape != (6,):
             raise CommandRejected(f"joint command must have shape (6,), got {q.shape}")
-        if not math.isfinite(float(q.sum())):
-            raise CommandRejected(f"joint command has non-finite values: {q}")
-        if (q < JOINT_LOWER).any() or (q > JOINT_UPPER).any():
-            raise CommandRejected(f"joint command outside the joint limits: {np.round(q, 3)}")
-        ff = np.zeros(6)
-        if qd is not None:
-            qd = np.asarray(qd, dtype=float)
-            if qd.shape != (6,) or not math.isfinite(float(qd.sum())):
-                raise CommandRejected(f"joint velocity feed-forward must be finite with shape (6,), got {qd.shape}")
-            ff = self._kv_over_kp * qd
-        self._last_command = q.copy()
+        with_ff = qd is not None
+        qd = np.ascontiguousarray(qd, dtype=float) if with_ff else q
+        if qd.shape != (6,):
+            raise CommandRejected(f"joint velocity feed-forward must be finite with shape (6,), got {qd.shape}")
         # A position actuator computes kp (ctrl - q) - kv qdot; shifting ctrl by (kv/kp) qd_ref
         # turns that into kp (q_ref - q) + kv (qd_ref - qdot): the servo's velocity feed-forward.
-        self.data.ctrl[:] = q + ff
+        # Checked and written in one compiled call; a rejected command leaves ctrl untouched.
+        status = servo_setpoint(q, qd, with_ff, JOINT_LOWER, JOINT_UPPER, self._kv_over_kp, self._ctrl)
+        if status == COMMAND_NONFINITE:
+            raise CommandRejected(f"joint command has non-finite values: {q}")
+        if status == COMMAND_LIMITS:
+            raise CommandRejected(f"joint command outside the joint limits: {np.round(q, 3)}")
+        if status != COMMAND_OK:
+            raise CommandRejected(f"joint velocity feed-forward must be finite with shape (6,), got {qd.shape}")
+        self._last_command = q.copy()
 
     @property
     def last_command(self) -> np.ndarray:
@@ -365,21 +368,16 @@ class Cell:
         payload-compensated wrench; pressing the peg down onto a surface reads +Fz. Averaged
         over the last ``config.ft_average_steps`` physics steps (see :class:`CellConfig`).
         """
-        d = self.data
-        R = d.site_xmat[self._sid_ft].reshape(3, 3)
         # MuJoCo's force sensor includes the weight the flange carries; remove it with the
         # known payload (mass and centre of mass of the tool subtree), as the UR controller
-        # does with the payload set on the pendant.
-        com_sensor = (d.subtree_com[self._bid_tool] - d.site_xpos[self._sid_ft]) @ R
-        weight_sensor = (self._payload_mass * self.model.opt.gravity) @ R
-        force = d.sensordata[self._adr_force:self._adr_force + 3]
-        torque = d.sensordata[self._adr_torque:self._adr_torque + 3]
-        if self.config.ft_average_steps == 2:  # this step and the one before (CellConfig.ft_average_steps)
-            force = 0.5 * (force + self._ft_previous[:3])
-            torque = 0.5 * (torque + self._ft_previous[3:])
-        force = force + weight_sensor
-        torque = torque + cross3(com_sensor, weight_sensor)
-        return np.concatenate([force, torque])
+        # does with the payload set on the pendant (compiled: :mod:`.sensor_kernels`).
+        d = self.data
+        out = np.empty(6)
+        payload_compensated_wrench(d.sensordata, self._adr_force, self._adr_torque, self._ft_previous,
+                                   self.config.ft_average_steps == 2, d.site_xmat[self._sid_ft],
+                                   d.subtree_com[self._bid_tool], d.site_xpos[self._sid_ft], self._payload_mass,
+                                   self.model.opt.gravity, out)
+        return out
 
     def wrench(self) -> np.ndarray:
         """The FT300 reading: true wrench + noise + drifting bias - tare, shape (6,).

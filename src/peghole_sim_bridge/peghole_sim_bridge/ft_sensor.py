@@ -3,7 +3,8 @@
 The simulation itself has no sensor noise. A Robotiq FT300 shows about 0.1-0.2 N and
 0.005 N m of noise and a bias that drifts slowly with temperature; zeroing it in free space is
 the normal practice before a skill. The drift is an Ornstein-Uhlenbeck process (bounded, so a
-long run does not wander off), sampled exactly at whatever times the sensor is read.
+long run does not wander off), sampled exactly at whatever times the sensor is read. The
+per-reading arithmetic is compiled (:mod:`.sensor_kernels`).
 """
 from __future__ import annotations
 
@@ -12,6 +13,10 @@ from dataclasses import dataclass
 import math
 
 import numpy as np
+
+from peghole_sim_bridge.sensor_kernels import noisy_reading
+
+_NO_TARE = np.zeros(6)
 
 
 @dataclass(frozen=True)
@@ -65,17 +70,21 @@ class FTSensorModel:
 
     def raw(self, true_wrench: np.ndarray, t: float) -> np.ndarray:
         """Untared reading at time ``t`` (s), shape (6,)."""
-        z = self._normals()
-        dt = t - self._t
-        if dt > 0:  # exact Ornstein-Uhlenbeck step over the time since the last reading
-            a = math.exp(-dt / self.noise.bias_time_constant_s)
-            self._bias = a * self._bias + math.sqrt(1 - a * a) * self._bias_std * z[6:]
-            self._t = t
-        return true_wrench + self._offset + self._bias + self._white * z[:6]
+        return self._reading(true_wrench, t, _NO_TARE)
 
     def sample(self, true_wrench: np.ndarray, t: float) -> np.ndarray:
         """Tared reading at time ``t``, shape (6,)."""
-        return self.raw(true_wrench, t) - self._tare
+        return self._reading(true_wrench, t, self._tare)
+
+    def _reading(self, true_wrench: np.ndarray, t: float, tare: np.ndarray) -> np.ndarray:
+        z = self._normals()
+        dt = t - self._t
+        if dt > 0:  # exact Ornstein-Uhlenbeck step over the time since the last reading
+            self._t = t
+        out = np.empty(6)
+        noisy_reading(np.ascontiguousarray(true_wrench, dtype=float), self._offset, self._bias, self._white,
+                      self._bias_std, z, float(dt), float(self.noise.bias_time_constant_s), tare, out)
+        return out
 
     def tare(self, true_wrench: np.ndarray, t: float, n_average: int = 20) -> None:
         """Zero the sensor: average a few readings (as the driver does) and subtract them."""
