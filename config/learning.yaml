@@ -72,3 +72,6 @@ self_learning:                  # iPoWER / gPoWER (peghole_learner.self_learning
   hmm_rollouts: 0               # rollouts of the learned policy whose reactions retrain the HMM (0: K)
   min_successes_to_commit: 1    # Algorithm 1 adds/changes a skill only if this many rollouts of the run
                                 # reached the target (0: always, as printed)
+  target_hold: padded           # iPoWER, q_normalisation hold: a search stopped early is held to T_0 by
+                                # padding with its last reward ("padded"), or by holding the target on
+                                # the cell and rewarding what is measured ("measured", in process only)

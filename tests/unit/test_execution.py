@@ -100,6 +100,28 @@ def test_stop_condition_ends_early_through_a_ruckig_stop(cell, tilt_dmp):
     assert executor.smoother.at_rest
 
 
+def test_a_target_hold_logs_the_held_sample_and_then_completes(cell, tilt_dmp):
+    """hold_at_target (iPoWER's measured hold): the DMP stops advancing, each held 50 Hz sample
+    is logged on the same dmp_index with what is measured meanwhile, and the skill completes."""
+    def hold_at_30(_c, ex):
+        if ex.n_steps_done >= 30 and not ex.holding_target:
+            ex.hold_at_target(12)
+        return False
+
+    executor, result = _search(cell, tilt_dmp, stop_condition=hold_at_30)
+    assert result.status == "completed" and result.success and "held the target for 12" in result.reason
+    assert executor.target_hold_rows == 12 and result.n_steps == 30 + 12
+    held = result.log.dmp_index[30:]
+    assert len(set(held.tolist())) == 1 and held[0] == result.log.dmp_index[29] + 1
+    assert result.rollout.n_steps == 31  # the held sample is executed, nothing after it
+    # The set-point stands still through the hold, while the reading is measured, not copied.
+    np.testing.assert_array_equal(result.log.dmp_setpoint[30:], np.repeat(result.log.dmp_setpoint[30:31], 12, 0))
+    assert np.ptp(result.log.wrench[30:, 2]) > 0.0
+    assert executor.smoother.at_rest
+    with pytest.raises(RuntimeError, match="running"):
+        executor.hold_at_target(3)
+
+
 def test_peg_insertion_tracks_the_desired_force(cell, tilt_dmp):
     cell.reset("rect", seed=3, start_offset_xy=OFFSET)
     search = SkillExecutor("hole_search", tilt_dmp, cell.tcp_transform, n_steps=10)

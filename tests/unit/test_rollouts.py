@@ -307,3 +307,24 @@ def test_a_worker_sees_a_skill_committed_after_its_first_rollout(library, tmp_pa
     again = _library(str(root))
     assert "hole_search_new" in again.skills and again.version == first.version + 1
     assert _library(str(root)) is again  # unchanged index: the same copy
+
+
+def test_a_hole_search_held_at_its_target_is_rewarded_on_what_it_measured(library):
+    """RolloutRequest.hold_until (target_hold "measured"): after the stop signal the search holds
+    the target, those rows are rewarded on the target's sample and are not execution steps;
+    without it the rollout ends at the stop signal. The graph runner refuses the hold."""
+    from dataclasses import replace
+
+    from peghole_learner.graph_rollout import GraphRollout
+
+    path, search, _insertion = library
+    ctx = RolloutContext(path, search.skill_id)
+    plain = run_rollout(ctx, _request(search, 5))
+    held = run_rollout(ctx, replace(_request(search, 5), hold_until=search.length + 25))
+    assert plain.info["held_samples"] == 0
+    assert held.info["held_samples"] >= 25 and held.info["steps"] == plain.info["steps"]
+    assert held.n_steps == plain.n_steps + 1  # the target's sample, held
+    np.testing.assert_array_equal(held.rewards[:-1], plain.rewards)
+    assert held.rewards[-1] != plain.rewards[-1]
+    with pytest.raises(ValueError, match="in-process runner only"):
+        GraphRollout.__call__(object.__new__(GraphRollout), replace(_request(search, 5), hold_until=10))

@@ -482,3 +482,23 @@ def test_a_refused_learning_run_leaves_the_library_version_and_says_how_to_learn
     after = SkillLibrary.load(tmp_path / "lib")
     assert after.version == version == record["library_version"] and sorted(after.skills) == ["hs30"]
     assert json.loads((tmp_path / "run" / "run.json").read_text())["committed"] is False
+
+
+def test_a_measured_target_hold_asks_the_runner_to_hold_to_the_initial_length():
+    """target_hold "measured" (with q_normalisation "hold") puts T_0 into every iPoWER request;
+    "padded" (the default), "mean" returns and gPoWER ask for no hold."""
+    seen = []
+
+    def record(request):
+        seen.append(request.hold_until)
+        return speed_fn(request)
+
+    for target_hold, normalisation, expected in (("measured", "hold", 60), ("padded", "hold", 0),
+                                                  ("measured", "mean", 0)):
+        seen.clear()
+        config = LearnerConfig(sigma0=0.3, sigma0_scale="absolute", rollouts_per_iteration=2, target_hold=target_hold,
+                               power=PoWERConfig(q_normalisation=normalisation))
+        IPoWER(record, np.full((1, 6), 0.9), [1.0], 60, seed=0, config=config).run(2)
+        assert seen and set(seen) == {expected}
+    with pytest.raises(ValueError, match="target_hold"):
+        LearnerConfig(target_hold="held")

@@ -120,6 +120,9 @@ class AdmittanceGains:
 def rotation_matrix_from_rotvec(rotvec) -> np.ndarray:
     """Exp map (Rodrigues): rotation vector (axis * angle, rad) to a rotation matrix.
 
+    Below an angle of 1e-8 rad the second-order series R = I + [r]x + [r]x^2 / 2 (exact to
+    ~1e-24 there). Compiled (:func:`.admittance_kernels.rotation_of`).
+
     Parameters
     ----------
     rotvec : array-like, shape (3,)
@@ -128,29 +131,17 @@ def rotation_matrix_from_rotvec(rotvec) -> np.ndarray:
     -------
     R : ndarray, shape (3, 3)
     """
-    x, y, z = float(rotvec[0]), float(rotvec[1]), float(rotvec[2])
-    angle2 = x * x + y * y + z * z
-    if angle2 < 1e-16:
-        # Second-order series: R = I + [r]x + [r]x^2 / 2 (exact to ~1e-24 here).
-        a, b = 1.0, 0.5
-    else:
-        angle = math.sqrt(angle2)
-        a = math.sin(angle) / angle
-        b = (1.0 - math.cos(angle)) / angle2
-    return np.array(
-        [
-            [1.0 - b * (y * y + z * z), -a * z + b * x * y, a * y + b * x * z],
-            [a * z + b * x * y, 1.0 - b * (x * x + z * z), -a * x + b * y * z],
-            [-a * y + b * x * z, a * x + b * y * z, 1.0 - b * (x * x + y * y)],
-        ]
-    )
+    out = np.empty((3, 3))
+    _kernels.rotation_of(float(rotvec[0]), float(rotvec[1]), float(rotvec[2]), out)
+    return out
 
 
 def rotvec_from_rotation_matrix(R) -> np.ndarray:
     """Log map: rotation matrix to its principal rotation vector (angle in [0, pi]).
 
     Goes through the quaternion (Shepperd's branch choice), which stays accurate both for tiny
-    angles and near pi, where the trace formula loses precision.
+    angles and near pi, where the trace formula loses precision. Compiled
+    (:func:`.admittance_kernels.rotvec_of`).
 
     Parameters
     ----------
@@ -160,28 +151,9 @@ def rotvec_from_rotation_matrix(R) -> np.ndarray:
     -------
     rotvec : ndarray, shape (3,)
     """
-    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist() if isinstance(R, np.ndarray) else R
-    trace = r00 + r11 + r22
-    if trace >= r00 and trace >= r11 and trace >= r22:
-        s = 2.0 * math.sqrt(max(1.0 + trace, 0.0))
-        w, x, y, z = 0.25 * s, (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s
-    elif r00 >= r11 and r00 >= r22:
-        s = 2.0 * math.sqrt(max(1.0 + r00 - r11 - r22, 0.0))
-        w, x, y, z = (r21 - r12) / s, 0.25 * s, (r01 + r10) / s, (r02 + r20) / s
-    elif r11 >= r22:
-        s = 2.0 * math.sqrt(max(1.0 + r11 - r00 - r22, 0.0))
-        w, x, y, z = (r02 - r20) / s, (r01 + r10) / s, 0.25 * s, (r12 + r21) / s
-    else:
-        s = 2.0 * math.sqrt(max(1.0 + r22 - r00 - r11, 0.0))
-        w, x, y, z = (r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s
-    if w < 0.0:  # q and -q are the same rotation; w >= 0 gives the angle in [0, pi]
-        w, x, y, z = -w, -x, -y, -z
-    vector_norm = math.sqrt(x * x + y * y + z * z)
-    if vector_norm < 1e-12:
-        scale = 2.0 / w  # angle / |v| -> 2 / w as |v| -> 0
-    else:
-        scale = 2.0 * math.atan2(vector_norm, w) / vector_norm
-    return np.array([scale * x, scale * y, scale * z])
+    out = np.empty(3)
+    _kernels.rotvec_of(_mat3(R), out)
+    return out
 
 
 def contact_wrench_at_tcp(reading, sensor_rotation, sensor_position, tcp_position):

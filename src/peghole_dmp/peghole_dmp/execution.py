@@ -744,6 +744,8 @@ class SkillExecutor:
         self._last_tick_t: float | None = None
         self.blind_ticks = 0
         self._blind = False  # the last tick stood still
+        self._target_hold_left: int | None = None  # see hold_at_target
+        self.target_hold_rows = 0
         self._contact_clock = 0.0  # skill clock (t - _paused_s) at the first contact
         self._log: dict[str, list] = {k: [] for k in ("time", "q", "wrench", "tcp_position", "tcp_rotation",
                                                           "dmp_setpoint", "dmp_measured", "dmp_index")}
@@ -811,6 +813,28 @@ class SkillExecutor:
         braking through ruckig. Ignored once a stop is under way."""
         if self._stop_request is None and not self.stopping:
             self._stop_request = (status, reason)
+
+    def hold_at_target(self, n_samples: int) -> None:
+        """Hold the DMP's current set-point for ``n_samples`` more 50 Hz samples, then complete.
+
+        Each held sample is logged (the same ``dmp_index``, the sample being executed), so a
+        learner can reward what the sensor reads while the robot holds the target after an
+        early stop instead of assuming it (``self_learning.target_hold: measured``). The rows
+        it adds are counted in :attr:`target_hold_rows`. Call while :attr:`running`; a second
+        call, or one during a stop, is ignored.
+        """
+        n = int(n_samples)
+        if n < 0:
+            raise ValueError(f"n_samples must be >= 0, got {n_samples!r}")
+        if not self.running:
+            raise RuntimeError(f"hold_at_target needs a running DMP (state {self.state!r})")
+        if self._target_hold_left is None and self._stop_request is None:
+            self._target_hold_left = n
+
+    @property
+    def holding_target(self) -> bool:
+        """True once :meth:`hold_at_target` was called (until the executor is done)."""
+        return self._target_hold_left is not None
 
     def abort(self, status: str, reason: str) -> None:
         """End immediately without further commands (the plant failed, e.g. a physics error)."""
@@ -952,6 +976,8 @@ class SkillExecutor:
         self._rock_start = None
         self._rocked = False
         self._upright_hold_left = int(round(self.config.upright_hold_max_s / self.dmp.dt))
+        self._target_hold_left = None  # samples left of a hold_at_target, None when not holding
+        self.target_hold_rows = 0
         self._peak_tilt = 0.0
         self._rim_yaw_held = self.skill_type == "peg_insertion" and self.config.rim_yaw_stiffness > 0.0
         if self._rim_yaw_held:
@@ -1031,6 +1057,8 @@ class SkillExecutor:
         """At a 50 Hz sample tick: log sample k (``wrench``: the bin's mean) and step the DMP.
         False when it has ended."""
         runner = self.runner
+        if self._target_hold_left is not None and self._target_hold_left <= 0:
+            return False  # the target hold is over (see hold_at_target)
         measured = measured_dmp_state(self.skill_type, T_tcp[:3, :3], wrench, sensor_rotation, self._reference)
         log = self._log
         log["time"].append(float(t))
@@ -1041,6 +1069,12 @@ class SkillExecutor:
         log["dmp_setpoint"].append(runner.position.copy())
         log["dmp_measured"].append(measured)
         log["dmp_index"].append(runner.step_index)
+        if self._target_hold_left is not None:
+            self._target_hold_left -= 1
+            self.target_hold_rows += 1
+            self._hermite[:] = 0.0
+            self._hermite[0] = runner.position
+            return True
         cfg = self.config
         if runner.done:
             if self.skill_type == "peg_insertion" and (self._deep or self._rocked) and \
@@ -1230,7 +1264,8 @@ class SkillExecutor:
             phase_tick = self._run_tick % self._ticks_per_sample
             if phase_tick == 0 and not self._advance_dmp(t, q, self._sample_wrench(), T_flange, T_tcp,
                                                          sensor_rotation):
-                self._begin_stop(t, STATUS_COMPLETED, f"DMP horizon of {self.runner.n_steps} samples reached")
+                self._begin_stop(t, STATUS_COMPLETED, f"held the target for {self.target_hold_rows} samples"
+                                 if self.holding_target else f"DMP horizon of {self.runner.n_steps} samples reached")
                 return self._stop_command(t)
             self._run_tick += 1
             s = phase_tick / self._ticks_per_sample

@@ -257,6 +257,10 @@ class GraphRollout:
         self.episodes = 0
 
     def __call__(self, request: RolloutRequest) -> RolloutOutcome:
+        if int(request.hold_until) > 0:
+            # The action has no "hold at the target" yet: refuse rather than pad silently.
+            raise ValueError("self_learning.target_hold 'measured' is supported by the in-process runner only; "
+                             "use 'padded' on the node graph")
         attempts = int(self.context.stage_attempts) if self.skill.skill_type == "peg_insertion" else 1
         info = {"seed": int(request.seed), "skill": self.skill.skill_id, "partner": self.partner.skill_id,
                 "shape": self.context.shape, "direction_deg": float(self.direction), "runner": "graph"}

@@ -575,7 +575,8 @@ class Experiment:
                 f"Convergence settings: weight_tolerance {s.weight_tolerance}, length_tolerance "
                 f"{s.length_tolerance}, target_tolerance {s.target_tolerance}, patience {s.patience}; "
                 f"stop tolerance (hole search, commanded tilt) {self.runner.config.stop_tolerance} rad; "
-                f"q_normalisation {self.runner.config.power.q_normalisation}; sigma0 {self.runner.config.sigma0} "
+                f"q_normalisation {self.runner.config.power.q_normalisation} (target_hold "
+                f"{self.runner.config.target_hold}); sigma0 {self.runner.config.sigma0} "
                 f"x RMS of the weights.", ""]
 
     def finish(self, result: dict, report: list[str], rows: list[dict], summary: list[dict],

@@ -19,7 +19,10 @@ One episode (``CellRollout(context)(request)``), all randomness from ``request.s
    with no safety stop.
 3. **Hole-search rollout** (the learned skill is a ``hole_search``): the search with the
    request's parameters, stopped (with ``stop_at_target``) when the DMP set-point is within
-   ``request.stop_tolerance`` of X^g on every axis. The measured tilt cannot be the test: in
+   ``request.stop_tolerance`` of X^g on every axis; with ``request.hold_until`` (iPoWER's
+   measured hold) it holds that set-point until so many samples have run instead
+   (:meth:`~peghole_dmp.execution.SkillExecutor.hold_at_target`): the held rows are rewarded on
+   the target's sample, reported as ``held_samples`` and not counted in ``steps``. The measured tilt cannot be the test: in
    contact the peg's corner lags the commanded tilt by ~0.015 rad, far above the paper's 0.001.
    Then the partner insertion from the library verifies that the hole was found (the paper's
    step (ii), "verification at the hole"): ``reached_target`` = the insertion took the peg
@@ -351,15 +354,26 @@ def run_rollout(context: RolloutContext, request: RolloutRequest, cell=None) -> 
     new_start(0)
     early = bool(request.stop_at_target)
 
+    hold_until = int(request.hold_until) if early else 0
+
     def setpoint_at_target(_c, executor) -> bool:
-        return early and float(np.max(np.abs(executor.runner.position - target))) <= tol
+        if not early or executor.holding_target or float(np.max(np.abs(executor.runner.position - target))) > tol:
+            return False
+        # The stop signal. With a measured hold (LearnerConfig.target_hold) the search holds
+        # the target to T_0 samples instead, its reaction logged on the target's sample.
+        remaining = hold_until - (executor.runner.step_index + 1)
+        if remaining > 0:
+            executor.hold_at_target(remaining)
+            return False
+        return True
 
     hs = SkillExecutor("hole_search", dmp, tcp, n_steps=length, goal=target, config=config,
                        exploration=request.exploration)
-    r1 = run_skill_in_process(cell, hs, skill_time_limit(length, config, context.max_time),
+    r1 = run_skill_in_process(cell, hs, skill_time_limit(max(length, hold_until), config, context.max_time),
                               stop_condition=setpoint_at_target)
-    info.update(status=r1.status, reason=r1.reason, steps=int(r1.n_steps),
-                dmp_samples=int(r1.rollout.n_steps) if r1.rollout is not None else 0)
+    info.update(status=r1.status, reason=r1.reason, steps=int(r1.n_steps) - hs.target_hold_rows,
+                dmp_samples=int(r1.rollout.n_steps) if r1.rollout is not None else 0,
+                held_samples=hs.target_hold_rows)
     if not r1.success or r1.rollout is None or r1.rollout.n_steps < 2:
         info.update(success=False, verified=False)
         if r1.rollout is None or r1.rollout.n_steps < 2:

@@ -36,7 +36,10 @@ Definitions the paper leaves open, as chosen here (state them with any reported 
 - **Returns with** ``q_normalisation="hold"``: iPoWER pads every rollout to the initial length
   T_0 with its last reward (the robot holds at the target), one horizon for the whole run, so
   that a rollout reaching the target earlier is worth more; ``"mean"`` (mean reward per executed
-  step) is indifferent to speed when the reward along the way does not depend on it.
+  step) is indifferent to speed when the reward along the way does not depend on it. With
+  ``target_hold="measured"`` the runner really holds the target to T_0 samples after the stop
+  signal and the last (held) sample's reward is the mean of what was measured meanwhile, so the
+  padding repeats a measured reward instead of the transient one at the moment of the stop.
 - **gPoWER**: r_max starts as r(T_0), the last reward of the initial noise-free rollout. Each
   exploration rollout runs T_k + eps_T samples, eps_T uniform integer in [1, max(1, T_k // 4)];
   one whose best per-step reward (after the start sample) is >= r_max *as it was at the start of
@@ -120,6 +123,10 @@ class RolloutRequest:
         The stop margin (state units).
     iteration, index : int
         Where the request comes from (index 0 is the noise-free evaluation).
+    hold_until : int
+        With ``stop_at_target``: after an early stop, hold the target until this many samples
+        have run and reward the held sample with what is measured meanwhile (0: no hold; see
+        :attr:`LearnerConfig.target_hold`).
     """
 
     weights: np.ndarray
@@ -131,6 +138,7 @@ class RolloutRequest:
     stop_tolerance: float
     iteration: int
     index: int
+    hold_until: int = 0
 
 
 @dataclass(frozen=True)
@@ -267,6 +275,12 @@ class LearnerConfig:
         the run's rollouts reached the target (:func:`rollouts_that_reached`); else the library is
         left as it was and the result says why. 0: always commit (Algorithm 1 as printed, which
         would add a gPoWER "skill" that never once found the hole).
+    target_hold : {"padded", "measured"}
+        iPoWER with ``q_normalisation: hold``: a rollout that stops at the target early is held
+        to T_0 by padding with its last reward ("padded"), or the runner holds the target that
+        many more samples and the held sample's reward is the mean of what the sensor reads
+        meanwhile ("measured"; the in-process runner only, :attr:`RolloutRequest.hold_until`):
+        a search stopped early has not settled, and its last reward is a transient.
     power : PoWERConfig
     """
 
@@ -287,6 +301,7 @@ class LearnerConfig:
     length_update: str = "pool"
     hmm_rollouts: int = 0
     min_successes_to_commit: int = 1
+    target_hold: str = "padded"
     power: PoWERConfig = field(default_factory=PoWERConfig)
 
     def __post_init__(self):
@@ -323,6 +338,8 @@ class LearnerConfig:
             raise ValueError(f"sigma0_scale must be 'weights_rms' or 'absolute', got {self.sigma0_scale!r}")
         if self.length_update not in ("iteration", "pool"):
             raise ValueError(f"length_update must be 'iteration' or 'pool', got {self.length_update!r}")
+        if self.target_hold not in ("padded", "measured"):
+            raise ValueError(f"target_hold must be 'padded' or 'measured', got {self.target_hold!r}")
         if self.failure_policy not in ("discard", "keep"):
             raise ValueError(f"failure_policy must be 'discard' or 'keep', got {self.failure_policy!r}")
         if isinstance(self.power, Mapping):
@@ -562,9 +579,17 @@ class SelfLearner:
     def _rollout_length(self, rng: np.random.Generator) -> int:
         return self.length_
 
+    def _hold_until(self) -> int:
+        """RolloutRequest.hold_until: T_0 for iPoWER with a measured hold, else 0."""
+        if self.stop_at_target and self.config.target_hold == "measured" \
+                and self.config.power.q_normalisation == "hold":
+            return int(self.initial_length)
+        return 0
+
     def _requests(self, stage: int, iteration: int, n_explore: int | None = None) -> list[RolloutRequest]:
         common = dict(weights=self.weights_.copy(), target=self.target_.copy(), iteration=iteration,
-                      stop_at_target=self.stop_at_target, stop_tolerance=self.config.stop_tolerance)
+                      stop_at_target=self.stop_at_target, stop_tolerance=self.config.stop_tolerance,
+                      hold_until=self._hold_until())
         requests = [RolloutRequest(exploration=None, length=self.length_, index=0,
                                    seed=self._runner_seed(stage, iteration, 0), **common)]
         n_explore = self.config.rollouts_per_iteration if n_explore is None else int(n_explore)
