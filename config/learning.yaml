@@ -74,4 +74,7 @@ self_learning:                  # iPoWER / gPoWER (peghole_learner.self_learning
                                 # reached the target (0: always, as printed)
   target_hold: padded           # iPoWER, q_normalisation hold: a search stopped early is held to T_0 by
                                 # padding with its last reward ("padded"), or by holding the target on
-                                # the cell and rewarding what is measured ("measured", in process only)
+                                # the cell and rewarding what is measured ("measured", in process only).
+                                # reproduce table2, 2 seeds x 60 iterations: padded T 62 -> 25 and 71 -> 25,
+                                # measured T 62 -> 61 and 71 -> 70: held, the eq. 8 reward falls (0.71
+                                # against 0.77 at arrival, d030), so stopping early no longer pays
