@@ -5,9 +5,11 @@ Why not ``ur-analytic-ik`` here: its closed form is right (it stays this module'
 and a Python list of numpy arrays for all eight solutions: 20 us per inverse and 5 us per
 forward solution on a 2-core VM, and with the guard's Python checks around it 50 us of every
 2 ms command, in the teaching hand, the skill executor and every learning rollout. The same
-closed form (Hawkins' decomposition for the UR's DH layout: shoulder pan from the wrist
-centre, wrist 2 and 3 from the orientation, then a planar two-link arm for joints 2-4)
-compiled with the guard's checks takes about a microsecond and allocates nothing.
+closed form (K. P. Hawkins, "Analytic Inverse Kinematics for the Universal Robots UR-5/UR-10
+Arms", 2013, for the UR's DH layout: shoulder pan from the wrist centre, wrists 2 and 3 from
+the orientation, then a planar two-link arm for joints 2-4) compiled together with the
+guard's checks takes about a microsecond (6-7 us per call from Python, with the argument
+checks), allocating only two small scratch arrays.
 
 Signatures are explicit, so the kernels compile (or load from numba's on-disk cache) when
 this module is imported, never inside a control loop.
