@@ -833,7 +833,7 @@ class SkillExecutor:
 
     @property
     def holding_target(self) -> bool:
-        """True once :meth:`hold_at_target` was called (until the executor is done)."""
+        """True once :meth:`hold_at_target` has taken effect."""
         return self._target_hold_left is not None
 
     def abort(self, status: str, reason: str) -> None:
@@ -976,8 +976,6 @@ class SkillExecutor:
         self._rock_start = None
         self._rocked = False
         self._upright_hold_left = int(round(self.config.upright_hold_max_s / self.dmp.dt))
-        self._target_hold_left = None  # samples left of a hold_at_target, None when not holding
-        self.target_hold_rows = 0
         self._peak_tilt = 0.0
         self._rim_yaw_held = self.skill_type == "peg_insertion" and self.config.rim_yaw_stiffness > 0.0
         if self._rim_yaw_held:
@@ -1072,8 +1070,7 @@ class SkillExecutor:
         if self._target_hold_left is not None:
             self._target_hold_left -= 1
             self.target_hold_rows += 1
-            self._hermite[:] = 0.0
-            self._hermite[0] = runner.position
+            self._hold_setpoint()
             return True
         cfg = self.config
         if runner.done:
@@ -1089,14 +1086,12 @@ class SkillExecutor:
                         self._overrun_steps - self._overrun_progress_step >= cfg.insertion_overrun_stall_steps:
                     return False  # stalled: no millimetre of progress in the stall window
                 self._overrun_steps += 1
-                self._hermite[:] = 0.0
-                self._hermite[0] = runner.position
+                self._hold_setpoint()
                 return True
             return False
         if self._holds_upright():
             self._upright_hold_left -= 1
-            self._hermite[:] = 0.0
-            self._hermite[0] = runner.position
+            self._hold_setpoint()
             return True
         x0, v0 = runner.position.copy(), runner.velocity.copy()
         runner.step(measured if runner.phase_coupling > 0.0 else None)
@@ -1111,6 +1106,11 @@ class SkillExecutor:
         c[2] = 3.0 * delta - 2.0 * m0 - m1
         c[3] = -2.0 * delta + m0 + m1
         return True
+
+    def _hold_setpoint(self) -> None:
+        """This sample period's interpolation: the DMP's current set-point, constant."""
+        self._hermite[:] = 0.0
+        self._hermite[0] = self.runner.position
 
     def _holds_upright(self) -> bool:
         """True when the insertion's DMP should hold this sample (see

@@ -180,8 +180,7 @@ def guarded_ik(T_target, tcp_inverse, with_tcp, reference, d, a, lower, upper, m
         return IK_JUMP
     s_elbow, s_wrist = abs(math.sin(q_out[2])), abs(math.sin(q_out[4]))
     r_wrist = math.hypot(F[0, 3] - d[5] * F[0, 2], F[1, 3] - d[5] * F[1, 2])
-    info[0], info[1], info[2] = s_elbow, s_wrist, r_wrist
     if s_elbow < min_sin_elbow or s_wrist < min_sin_wrist or r_wrist < min_wrist_radius:
+        info[0], info[1], info[2] = s_elbow, s_wrist, r_wrist
         return IK_SINGULAR
-    info[0] = jump
     return IK_OK

@@ -297,7 +297,7 @@ class Cell:
         if status == COMMAND_LIMITS:
             raise CommandRejected(f"joint command outside the joint limits: {np.round(q, 3)}")
         if status != COMMAND_OK:
-            raise CommandRejected(f"joint velocity feed-forward must be finite with shape (6,), got {qd.shape}")
+            raise CommandRejected(f"joint velocity feed-forward has non-finite values: {qd}")
         self._last_command = q.copy()
 
     @property
