@@ -54,6 +54,26 @@ def test_model_forward_kinematics_equals_dh(cell, seed):
     cell.reset(seed=0)
 
 
+@pytest.mark.parametrize("shape", ["rect", "star"])
+def test_lowest_corner_depth_is_the_peg_outline_posed_by_the_robots_kinematics(cell, shape):
+    # Tilt the peg about a horizontal axis at the start pose: the lowest vertex of the outline,
+    # posed by the DH chain and the TCP offset, against the cell's reading from the model.
+    cell.reset(shape=shape, seed=1)
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        q = cell.joint_positions() + np.concatenate([np.zeros(3), rng.uniform(-0.2, 0.2, 3)])
+        cell.data.qpos[:6] = q
+        mujoco.mj_kinematics(cell.model, cell.data)
+        T = forward_kinematics(q) @ cell.tcp_transform
+        outline = cell.spec.peg_outline
+        z = (T[:3, :3] @ np.column_stack([outline, np.zeros(len(outline))]).T)[2] + T[2, 3]
+        expected = cell.hole_pose.pos[2] - z.min()
+        assert abs(cell.lowest_corner_depth_m() - expected) < 1e-9
+        # tilted, a corner is lower than the tip (the outline's centre)
+        assert cell.lowest_corner_depth_m() > cell.hole_pose.pos[2] - T[2, 3]
+    cell.reset(seed=0)
+
+
 def test_masses_and_torque_limits_are_the_ur3s(cell):
     m = cell.model
     masses = [m.body_mass[m.body(f"link{i + 1}").id] for i in range(6)]

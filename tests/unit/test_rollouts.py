@@ -119,6 +119,50 @@ def test_failed_rollouts_are_flagged(library):
     assert np.all(out.rewards <= 1e-3) and np.all(out.rewards > 0.0)
 
 
+def test_corner_verification_judges_the_search_by_its_own_end(library):
+    path, search, _ = library
+    request = _request(search, 9, stop=False)
+    by_insertion = run_rollout(RolloutContext(path, search.skill_id), request)
+    by_corner = run_rollout(RolloutContext(path, search.skill_id, verification="corner"), request)
+    # The same search (same start and seed), judged at its end; no insertion runs after it.
+    assert by_corner.info["corner_depth_mm"] == by_insertion.info["corner_depth_mm"]
+    assert "insertion_steps" in by_insertion.info and "insertion_steps" not in by_corner.info
+    assert by_corner.reached_target == (by_corner.info["corner_depth_mm"] >= 0.3)
+    assert by_corner.reached_target, f"the library's own search missed the hole: {by_corner.info}"
+    assert np.array_equal(by_corner.rewards * (1.0 if by_insertion.reached_target else 1e-3), by_insertion.rewards)
+    # Tilted away from the hole, the corner stays on the plate: not verified, rewards penalised.
+    away = RolloutRequest(weights=-search.dmp.weights_, exploration=None, length=search.length,
+                          target=-search.target, seed=5, stop_at_target=False, stop_tolerance=1e-3,
+                          iteration=0, index=0)
+    out = run_rollout(RolloutContext(path, search.skill_id, verification="corner"), away)
+    assert out.info["corner_depth_mm"] < 0.3
+    assert not out.reached_target and out.info["verified"] is False
+    assert np.all(out.rewards <= 1e-3) and np.all(out.rewards > 0.0)
+
+
+@pytest.mark.parametrize("bad", [{"verification": "vision"}, {"verify_corner_depth_mm": 0.0},
+                                 {"verify_corner_depth_mm": float("nan")}])
+def test_bad_verification_settings_are_refused(bad):
+    with pytest.raises(ValueError, match="verif"):
+        RolloutContext("lib", "hole_search_d030", **bad)
+
+
+def test_corner_verification_is_refused_where_it_cannot_run(library, tmp_path):
+    from peghole_learner.graph_rollout import GraphRollout
+    from peghole_learner.learning_run import LearningSpec
+    from peghole_learner.reproduce import Settings
+
+    path, search, insertion = library
+    # The node graph's pair goal verifies a search by its insertion only.
+    with pytest.raises(ValueError, match="in-process runner only"):
+        GraphRollout(None, RolloutContext(path, search.skill_id, verification="corner"))
+    GraphRollout(None, RolloutContext(path, insertion.skill_id, verification="corner"))  # no search to verify
+    with pytest.raises(ValueError, match="verification"):
+        LearningSpec(path, search.skill_id, "improve", "rect", 0, str(tmp_path), verification="camera")
+    with pytest.raises(ValueError, match="--verification"):
+        Settings(library=path, verification="camera")
+
+
 def _fake_run(returns, converged, initial=0.5, final=0.8):
     history = [{"return_report": r, "return_rows": r, "execution_steps": 100 - i, "success": True} for i, r in enumerate(returns)]
     return {"history": history, "iterations_run": len(returns), "converged": converged,

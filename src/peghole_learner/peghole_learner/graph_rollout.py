@@ -253,6 +253,10 @@ class GraphRollout:
         self.direction = context.direction_deg if context.direction_deg is not None else self.skill.direction_deg
         if self.direction is None:
             raise ValueError(f"skill {self.skill.skill_id} has no direction; give RolloutContext.direction_deg")
+        if context.verification != "insertion" and self.skill.skill_type == "hole_search":
+            # The pair goal verifies a search by its insertion; it does not end at the search.
+            raise ValueError(f"hole-search verification {context.verification!r} is supported by the in-process "
+                             "runner only; the node graph verifies by the partner insertion ('insertion')")
         self.hole_depth_m = float(ShapeCatalogue.from_yaml()[context.shape].depth)
         self.episodes = 0
 

@@ -29,7 +29,8 @@ def _spec(args, skill_id: str | None = None, process: str | None = None):
                         shape=args.shape, seed=args.seed, out=str(Path(args.out).resolve()),
                         iterations=args.iterations, rollouts_per_iteration=args.rollouts,
                         evaluate_every=args.evaluate_every, length_update=args.length_update or "",
-                        direction_deg=args.direction, retrain_hmm=not args.no_hmm)
+                        direction_deg=args.direction, retrain_hmm=not args.no_hmm,
+                        verification=args.verification)
 
 
 def _summary(record: dict) -> dict:
@@ -191,6 +192,9 @@ def add_parser(sub) -> None:
     p.add_argument("--evaluate-every", type=int, default=0, help="noise-free evaluation period (0: the config's)")
     p.add_argument("--length-update", choices=["iteration", "pool"], default=None)
     p.add_argument("--no-hmm", action="store_true", help="do not retrain the skill's HMM at the end")
+    p.add_argument("--verification", choices=["insertion", "corner"], default="insertion",
+                   help="how a hole-search rollout is verified: the partner insertion 5 mm into the hole, or "
+                        "(inprocess only, ~5x cheaper) the peg's lowest corner inside the hole at the search's end")
     p.add_argument("--runner", choices=["inprocess", "graph"], default="inprocess")
     p.add_argument("--workers", type=int, default=1, help="inprocess: worker processes for the rollouts")
     p.add_argument("--goal-timeout", type=float, default=120.0, help="graph: longest wait for one episode (s)")

@@ -64,6 +64,8 @@ class LearningSpec:
         Retrain the skill's HMM from the learned policy's reactions.
     verify_depth_mm : float
         Hole-search verification depth (:class:`~peghole_learner.rollouts.RolloutContext`).
+    verification : {"insertion", "corner"}
+        How a hole-search rollout is verified (:attr:`~peghole_learner.rollouts.RolloutContext.verification`).
     """
 
     library: str
@@ -80,6 +82,7 @@ class LearningSpec:
     learning_yaml: str | None = None
     retrain_hmm: bool = True
     verify_depth_mm: float = 5.0
+    verification: str = "insertion"
 
     def __post_init__(self):
         if self.process not in PROCESSES:
@@ -87,6 +90,10 @@ class LearningSpec:
         for name in ("iterations", "rollouts_per_iteration", "evaluate_every"):
             if int(getattr(self, name)) < 0:
                 raise ValueError(f"{name} must be >= 0 (0 keeps the config's), got {getattr(self, name)!r}")
+        from peghole_learner.rollouts import VERIFICATIONS
+
+        if self.verification not in VERIFICATIONS:
+            raise ValueError(f"verification must be one of {VERIFICATIONS}, got {self.verification!r}")
         if self.direction_deg is not None and not math.isfinite(float(self.direction_deg)):
             raise ValueError(f"direction_deg must be finite or None, got {self.direction_deg!r}")
         if not Path(self.library, "library.json").exists():
@@ -111,7 +118,7 @@ class LearningSpec:
 
         return RolloutContext(str(Path(self.library).resolve()), self.skill_id, shape=self.shape,
                               direction_deg=self.direction_deg, learning_yaml=self.learning_yaml,
-                              verify_depth_mm=self.verify_depth_mm)
+                              verify_depth_mm=self.verify_depth_mm, verification=self.verification)
 
     def to_dict(self) -> dict:
         return {k: getattr(self, k) for k in self.__dataclass_fields__}

@@ -45,7 +45,7 @@ from pathlib import Path
 import numpy as np
 
 from peghole_learner.power import reward_to_go
-from peghole_learner.rollouts import CellRollout, RolloutContext, RolloutPool
+from peghole_learner.rollouts import VERIFICATIONS, CellRollout, RolloutContext, RolloutPool
 from peghole_learner.self_learning import GPoWER, IPoWER, LearnerConfig, RolloutRequest
 
 DIRECTIONS = (30.0, 120.0, 210.0, 300.0)
@@ -89,7 +89,15 @@ DEFINITIONS = """\
   run that did not converge within the budget is censored at the budget (shown as ">N" and
   counted as N in means, a lower bound).
 - **Success** of a rollout: the peg at full depth (hole depth - 0.5 mm) with no safety stop;
-  for a hole search, the library's insertion run after it verifies that the hole was found."""
+  for a hole search, that it found the hole. The policies' evaluations (table rows, "final"
+  values) verify it with the library's insertion run after the search, 5 mm into the hole;
+  the learning rollouts (exploration and the per-iteration curves) with
+  `--verification corner` (the default) by the search's own end, the peg's lowest corner
+  0.3 mm or more below the plate's surface, i.e. inside the hole, ~5x cheaper (on 96 searches
+  of the rectangle skills on the five shapes, with and without exploration, the two verdicts
+  agreed on 90: in 5 the corner was in the hole and the rectangle insertion then failed, in 1
+  the insertion found the hole after a search that had not); with `--verification insertion`
+  as the evaluations."""
 
 
 # ============================================================================ settings
@@ -111,6 +119,7 @@ class Settings:
     target_tolerance: float = 0.002
     patience: int = 10
     q_normalisation: str | None = None
+    verification: str = "corner"
     trials: int = 20
     eval_starts: int = 4
     shape_libraries: dict = field(default_factory=dict)
@@ -121,6 +130,8 @@ class Settings:
                      "evaluate_every"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"--{name} must be at least 1, got {getattr(self, name)}")
+        if self.verification not in VERIFICATIONS:
+            raise ValueError(f"--verification must be one of {VERIFICATIONS}, got {self.verification!r}")
 
     def learner_config(self) -> LearnerConfig:
         base = LearnerConfig.from_yaml(self.learning_yaml)
@@ -251,7 +262,8 @@ class Runner:
 
         self.fingerprint = hashlib.sha256(json.dumps(
             {"learner": self.config.to_dict(), "iterations": settings.iterations, "eval_starts": settings.eval_starts,
-             "learning_yaml": settings.learning_yaml, "execution": execution_config_dict(), "format": 6},
+             "learning_yaml": settings.learning_yaml, "execution": execution_config_dict(),
+             "verification": settings.verification, "format": 6},
             sort_keys=True, default=str).encode()).hexdigest()[:16]
         if self.cache_dir is not None and self.cache_dir.is_dir():
             for path in sorted(self.cache_dir.glob("*.json")):
@@ -300,11 +312,13 @@ class Runner:
             return self.cache[spec.key]
         started = time.perf_counter()
         weights, target, length = self._initial(spec)
+        # Evaluations always verify a search by the insertion; the learning rollouts as set.
         context = RolloutContext(spec.library, spec.skill_id, shape=spec.shape, direction_deg=spec.direction_deg,
                                  partner_id=spec.partner_id, learning_yaml=self.settings.learning_yaml)
+        learning_context = replace(context, verification=self.settings.verification)
         hold = length if self.config.power.q_normalisation == "hold" else None
         recorder = _EvalRecorder(self.pool.map, hold_horizon=hold)
-        learner = ALGORITHMS[spec.algorithm](CellRollout(context), weights, target, length, seed=spec.seed,
+        learner = ALGORITHMS[spec.algorithm](CellRollout(learning_context), weights, target, length, seed=spec.seed,
                                              config=self.config, map_fn=recorder)
         # Policies at the paper's table rows (Theta_{row-1}), evaluated from eval_starts starts.
         snapshots = {}
@@ -560,7 +574,8 @@ class Experiment:
         s = self.settings
         return [f"# {title}", "",
                 f"Command: `peghole reproduce {self.name} --seeds {s.seeds} --seed {s.seed} --iterations "
-                f"{s.iterations} --rollouts {s.rollouts} --workers {s.workers} --library {s.library}`", "",
+                f"{s.iterations} --rollouts {s.rollouts} --workers {s.workers} --verification {s.verification} "
+                f"--library {s.library}`", "",
                 f"Seeds {s.seed} .. {s.seed + s.seeds - 1} (run i starts toward "
                 f"{', '.join(f'{d:.0f}' for d in DIRECTIONS)} deg [i % 4]). Library `{s.library}`.", "",
                 "**Budget (scaled down from the paper's up to 300 iterations):** "
@@ -1190,7 +1205,7 @@ def _settings_from_args(args) -> Settings:
                     length_tolerance=args.length_tolerance, target_tolerance=args.target_tolerance,
                     patience=args.patience, q_normalisation=args.q_normalisation, trials=args.trials,
                     eval_starts=args.eval_starts, evaluate_every=args.evaluate_every, length_update=args.length_update,
-                    shape_libraries=shape_libraries, quiet=args.quiet)
+                    shape_libraries=shape_libraries, verification=args.verification, quiet=args.quiet)
 
 
 def _summary_text(result: dict) -> str:
@@ -1295,6 +1310,10 @@ def add_parser(sub) -> None:
     rp.add_argument("--patience", type=int, default=10, help="convergence: consecutive stable iterations")
     rp.add_argument("--q-normalisation", choices=["mean", "hold"], default=None,
                     help="PoWER's return scale (default the config's)")
+    rp.add_argument("--verification", choices=["corner", "insertion"], default="corner",
+                    help="how the learning rollouts verify a hole search: its own end (the peg's corner inside the "
+                         "hole, ~5x cheaper) or the partner insertion 5 mm into the hole; evaluations always use the "
+                         "insertion")
     rp.add_argument("--quiet", action="store_true")
     rp.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     rp.set_defaults(func=cmd_reproduce)

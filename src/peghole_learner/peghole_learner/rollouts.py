@@ -26,7 +26,9 @@ One episode (``CellRollout(context)(request)``), all randomness from ``request.s
    contact the peg's corner lags the commanded tilt by ~0.015 rad, far above the paper's 0.001.
    Then the partner insertion from the library verifies that the hole was found (the paper's
    step (ii), "verification at the hole"): ``reached_target`` = the insertion took the peg
-   ``verify_depth_mm`` (5 mm) into the hole, on its axis; it stops there.
+   ``verify_depth_mm`` (5 mm) into the hole, on its axis; it stops there. With
+   ``verification="corner"`` the search's own end verifies it instead (the peg's lowest corner
+   inside the hole, ``info["corner_depth_mm"]``), and no insertion runs.
    A rollout that fails verification keeps its rewards multiplied by ``verification_penalty``
    (the paper sets them to zero; a tiny positive factor keeps PoWER's importance weights
    defined and gPoWER's argmax meaningful when every rollout of an iteration fails). The
@@ -74,6 +76,7 @@ from peghole_learner.self_learning import RolloutOutcome, RolloutRequest, load_l
 
 __all__ = [
     "RolloutContext",
+    "VERIFICATIONS",
     "CellRollout",
     "run_rollout",
     "RolloutPool",
@@ -90,6 +93,10 @@ DIRECTION_TAGS = {30.0: "d030", 120.0: "d120", 210.0: "d210", 300.0: "d300"}
 
 #: Wrench rows of the self-reproductions averaged for the hole-search references (0.1 s at 50 Hz).
 REFERENCE_WINDOW = 5
+
+
+#: How a hole-search rollout is verified (:attr:`RolloutContext.verification`).
+VERIFICATIONS = ("insertion", "corner")
 
 
 @dataclass(frozen=True)
@@ -130,6 +137,17 @@ class RolloutContext:
         hole, on its axis (at most the hole depth - 0.5 mm; 0 = to full depth). 5 mm is 4x what
         a tilted peg's corner dips over the rim, so the hole was found; running on to the
         bottom would cost ~3x the simulated time of the search and says nothing more about it.
+    verification : {"insertion", "corner"}
+        How a hole search is verified. "insertion": the partner insertion, to ``verify_depth_mm``
+        (above). "corner": the search itself, at its end: the peg's lowest corner at least
+        ``verify_corner_depth_mm`` below the plate's surface, i.e. inside the hole (the plate
+        holds its surface to the 0.1 mm penetration limit everywhere else): the paper's "which
+        of the rollouts actually found the hole", without the 5-19 s of simulated insertion
+        that is ~85 % of a verified search rollout's cost. It credits the search only, not an
+        insertion that finds the hole by itself after a search that did not.
+    verify_corner_depth_mm : float
+        The corner's depth for ``verification="corner"`` (0.3 mm: 3x the penetration limit, half
+        the shallowest corner of a found hole measured on the five shapes, 0.58 mm).
     """
 
     library: str
@@ -144,6 +162,8 @@ class RolloutContext:
     stage_attempts: int = 3
     reward_overrides: tuple = ()
     verify_depth_mm: float = 5.0
+    verification: str = "insertion"
+    verify_corner_depth_mm: float = 0.3
 
     def __post_init__(self):
         object.__setattr__(self, "library", str(self.library))
@@ -153,6 +173,10 @@ class RolloutContext:
             raise ValueError(f"stage_attempts must be >= 1, got {self.stage_attempts!r}")
         if not (math.isfinite(float(self.verify_depth_mm)) and float(self.verify_depth_mm) >= 0.0):
             raise ValueError(f"verify_depth_mm must be a finite depth >= 0, got {self.verify_depth_mm!r}")
+        if self.verification not in VERIFICATIONS:
+            raise ValueError(f"verification must be one of {VERIFICATIONS}, got {self.verification!r}")
+        if not (math.isfinite(float(self.verify_corner_depth_mm)) and float(self.verify_corner_depth_mm) > 0.0):
+            raise ValueError(f"verify_corner_depth_mm must be a finite depth > 0, got {self.verify_corner_depth_mm!r}")
 
 
 # ============================================================================ per-process state
@@ -373,7 +397,7 @@ def run_rollout(context: RolloutContext, request: RolloutRequest, cell=None) -> 
                               stop_condition=setpoint_at_target)
     info.update(status=r1.status, reason=r1.reason, steps=int(r1.n_steps) - hs.target_hold_rows,
                 dmp_samples=int(r1.rollout.n_steps) if r1.rollout is not None else 0,
-                held_samples=hs.target_hold_rows)
+                held_samples=hs.target_hold_rows, corner_depth_mm=round(cell.lowest_corner_depth_m() * 1e3, 3))
     if not r1.success or r1.rollout is None or r1.rollout.n_steps < 2:
         info.update(success=False, verified=False)
         if r1.rollout is None or r1.rollout.n_steps < 2:
@@ -383,6 +407,10 @@ def run_rollout(context: RolloutContext, request: RolloutRequest, cell=None) -> 
         return skill_outcome(r1, rows, request, False, context.verification_penalty, info)
     rl = r1.log.rl_state
     rows = reward(rl[:, :3], rl[:, 3:6], rl[:, 6:9])
+    if context.verification == "corner":
+        verified = cell.lowest_corner_depth_m() >= float(context.verify_corner_depth_mm) * 1e-3
+        info.update(success=verified, verified=verified)
+        return skill_outcome(r1, rows, request, verified, 1.0 if verified else context.verification_penalty, info)
     vertical, upright_position = hs.upright_pose
     pi = SkillExecutor("peg_insertion", partner.dmp, tcp, n_steps=partner.length, goal=partner.target,
                        config=config, initial_command=cell.last_command, rotation_reference=vertical,

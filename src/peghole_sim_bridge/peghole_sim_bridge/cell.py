@@ -431,6 +431,19 @@ class Cell:
             return 0.0
         return float(max(0.0, self.hole_pose.pos[2] - tip[2]))
 
+    def lowest_corner_depth_m(self) -> float:
+        """How far the peg's lowest bottom vertex is below the plate's top surface (m, < 0 above).
+
+        The plate is solid outside the hole and holds its surface to the 0.1 mm penetration
+        limit, so a vertex more than that below the surface is a corner inside the hole: the
+        tilted peg of a hole search that found it.
+        """
+        d = self.data
+        rot = d.site_xmat[self._sid_tcp]  # row-major 3 x 3: z row = entries 6, 7, 8
+        outline = self.spec.peg_outline
+        z = d.site_xpos[self._sid_tcp][2] + outline[:, 0] * rot[6] + outline[:, 1] * rot[7]
+        return float(self.hole_pose.pos[2] - z.min())
+
     def peg_in_hole(self, tolerance_m: float = 1e-3) -> bool:
         """Success criterion: the tip is within ``tolerance_m`` of the hole bottom, on the axis."""
         return self.insertion_depth_m() >= self.spec.depth - tolerance_m
