@@ -57,7 +57,8 @@ __all__ = [
 
 
 def _axis_vector(value, name: str) -> np.ndarray:
-    array = np.asarray(value, dtype=float)
+    # Contiguous, so the compiled step takes the gains as they are (no per-step conversion).
+    array = np.ascontiguousarray(value, dtype=float)
     if array.ndim == 0:
         array = np.full(3, float(array))
     if array.shape != (3,):
@@ -292,20 +293,20 @@ class CartesianAdmittance:
         rotation : ndarray, shape (3, 3)
             New commanded TCP orientation (the attribute itself).
         """
-        g = self.gains
-        k = g.stiffness if stiffness is None else stiffness
-        k_r = g.rotational_stiffness if rotational_stiffness is None else rotational_stiffness
-        d = g.damping if damping is None else damping
-        d_r = g.rotational_damping if rotational_damping is None else rotational_damping
+        g = self.gains  # validated contiguous (3,) float arrays: only the overrides are converted
+        k = g.stiffness if stiffness is None else _vec3(stiffness)
+        k_r = g.rotational_stiffness if rotational_stiffness is None else _vec3(rotational_stiffness)
+        d = g.damping if damping is None else _vec3(damping)
+        d_r = g.rotational_damping if rotational_damping is None else _vec3(rotational_damping)
         v_cap = g.max_speed if max_speed is None else max_speed
         w_cap = g.max_angular_speed if max_angular_speed is None else max_angular_speed
         position, velocity = np.empty(3), np.empty(3)
         rotation, omega = np.empty((3, 3)), np.empty(3)
         _kernels.admittance_step(
-            float(dt), g.mass, _vec3(g.inertia), self.position, self.velocity, self.rotation, self.angular_velocity,
+            float(dt), g.mass, g.inertia, self.position, self.velocity, self.rotation, self.angular_velocity,
             _vec3(reference_position), _mat3(reference_rotation), _vec3(contact_force),
-            _ZERO3 if exerted_force is None else _vec3(exerted_force), _vec3(k), _vec3(d), _vec3(contact_moment),
-            _ZERO3 if exerted_moment is None else _vec3(exerted_moment), _vec3(k_r), _vec3(d_r),
+            _ZERO3 if exerted_force is None else _vec3(exerted_force), k, d, _vec3(contact_moment),
+            _ZERO3 if exerted_moment is None else _vec3(exerted_moment), k_r, d_r,
             float(v_cap), float(w_cap), position, velocity, rotation, omega)
         # New arrays every step: callers may keep the previous pose.
         self.position, self.velocity, self.rotation, self.angular_velocity = position, velocity, rotation, omega

@@ -209,6 +209,10 @@ class Cell:
         self._warning_counts = self.data.warning.number
         self._qvel = self.data.qvel
         self._ctrl = self.data.ctrl  # the six position actuators' setpoints (the model has no others)
+        self._ft_xmat = self.data.site_xmat[self._sid_ft]
+        self._ft_xpos = self.data.site_xpos[self._sid_ft]
+        self._tool_com = self.data.subtree_com[self._bid_tool]
+        self._gravity = self.model.opt.gravity
         self._tcp = np.eye(4)
         self._tcp[2, 3] = tcp_offset(self.spec)
         # Start above the estimate, peg vertical, yaw from the estimate.
@@ -371,12 +375,10 @@ class Cell:
         # MuJoCo's force sensor includes the weight the flange carries; remove it with the
         # known payload (mass and centre of mass of the tool subtree), as the UR controller
         # does with the payload set on the pendant (compiled: :mod:`.sensor_kernels`).
-        d = self.data
         out = np.empty(6)
-        payload_compensated_wrench(d.sensordata, self._adr_force, self._adr_torque, self._ft_previous,
-                                   self.config.ft_average_steps == 2, d.site_xmat[self._sid_ft],
-                                   d.subtree_com[self._bid_tool], d.site_xpos[self._sid_ft], self._payload_mass,
-                                   self.model.opt.gravity, out)
+        payload_compensated_wrench(self._sensordata, self._adr_force, self._adr_torque, self._ft_previous,
+                                   self.config.ft_average_steps == 2, self._ft_xmat, self._tool_com, self._ft_xpos,
+                                   self._payload_mass, self._gravity, out)
         return out
 
     def wrench(self) -> np.ndarray:

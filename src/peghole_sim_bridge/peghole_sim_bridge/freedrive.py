@@ -106,12 +106,14 @@ class CartesianAdmittance:
     ) -> tuple[np.ndarray, np.ndarray]:
         """Advance by ``dt`` and return the new commanded (pos (3,), rot (3, 3)).
 
+        The returned arrays are the law's state (new ones every step, so a caller may keep
+        them; it must not modify them).
+
         The hand is a spring ``k_lin``/``k_rot`` toward (``hand_pos``, ``hand_rot``) plus a push
         (``hand_force``, ``hand_moment``: what the peg is pushed to exert on the environment).
         ``k_lin``, ``k_rot``, ``d_rot``, ``v_max`` (m/s) and ``w_max`` (rad/s) override the gains
         for this step (the hand changes its grip from phase to phase).
         """
-        pos, rot = self._law.update(dt, hand_pos, hand_rot, contact_force, contact_moment, hand_force, hand_moment,
-                                    stiffness=k_lin, rotational_stiffness=k_rot, rotational_damping=d_rot,
-                                    max_speed=v_max, max_angular_speed=w_max)
-        return pos.copy(), rot.copy()
+        return self._law.update(dt, hand_pos, hand_rot, contact_force, contact_moment, hand_force, hand_moment,
+                                stiffness=k_lin, rotational_stiffness=k_rot, rotational_damping=d_rot,
+                                max_speed=v_max, max_angular_speed=w_max)

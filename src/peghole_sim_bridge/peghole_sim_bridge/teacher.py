@@ -24,6 +24,7 @@ the bridge's topics. Phases are recorded so demonstrations can be cut into the t
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -165,6 +166,34 @@ SEARCH_K_ROT.setflags(write=False)  # shared by every tick: never modified in pl
 ALIGN_PUSH_RATIO = 1.25
 
 
+def _gains(*values: float) -> np.ndarray:
+    """A per-axis gain vector shared by every tick (read-only: no one may change it in place)."""
+    gains = np.array(values, dtype=float)
+    gains.setflags(write=False)
+    return gains
+
+
+# The hand's grips, per world axis (x, y, z). Built once: a tick runs every 2 ms of every
+# demonstration, and rebuilding these arrays was a measurable part of its cost.
+_ZERO3 = _gains(0.0, 0.0, 0.0)
+_K_LIN_HAND = _gains(2000.0, 2000.0, 0.0)  # holds x, y; z force-controlled
+_K_LIN_STIFF = _gains(2000.0, 2000.0, 2000.0)
+_K_LIN_SLIDE = _gains(600.0, 600.0, 0.0)
+_K_LIN_PUSH = _gains(800.0, 800.0, 0.0)
+_K_ROT_HAND = _gains(6.0, 6.0, 2.0)
+_K_ROT_ALIGN = _gains(12.0, 12.0, 0.0)
+_D_ROT_ALIGN = _gains(0.6, 0.6, 0.08)
+_K_ROT_UPRIGHT = _gains(8.0, 8.0, 0.02)
+_K_ROT_PUSH = _gains(1.5, 1.5, 0.02)
+_K_ROT_WIGGLE = _gains(4.0, 4.0, 6.0)
+_D_ROT_FREE_YAW = _gains(0.6, 0.6, 0.3)
+_PEG_DOWN = np.diag([1.0, -1.0, -1.0])  # the peg's z axis pointing down, at zero yaw
+_PEG_DOWN.setflags(write=False)
+#: Tremor normals drawn per block: the stream is the same as one draw of 3 per tick (the
+#: teacher's rng is drawn by nothing else once the teacher exists).
+_TREMOR_BLOCK = 256
+
+
 class ScriptedTeacher:
     """The scripted hand. Call :meth:`tick` every :data:`CONTROL_DT` seconds.
 
@@ -193,10 +222,14 @@ class ScriptedTeacher:
         self.admittance: CartesianAdmittance | None = None
         self._w_filt = np.zeros(6)
         self._tremor = np.zeros(3)
+        self._tremor_draws = np.empty((0, 3))
+        self._tremor_i = 0
         self._q_prev = None
         self.log = TeacherLog()
         self.hole_seen = np.array(plan.hole_xy_seen, dtype=float)
-        self.R_vertical = rotz(plan.yaw) @ np.diag([1.0, -1.0, -1.0])
+        self.R_vertical = rotz(plan.yaw) @ _PEG_DOWN
+        # The peg's bottom outline in the TCP frame (z = 0), for the lowest-point test.
+        self._outline3 = np.column_stack([spec.peg_outline, np.zeros(len(spec.peg_outline))])
         self.c = self.u = self.tilt_axis = self.aim_xy = None  # set from the start pose
         self._anchor_xy = None
         self._stuck_since = None
@@ -263,8 +296,7 @@ class ScriptedTeacher:
 
     def _lowest_point_depth(self, T_tcp: np.ndarray) -> float:
         """How far the peg's lowest bottom vertex is below the plate top (m, >0 = in hole)."""
-        outline3 = np.column_stack([self.spec.peg_outline, np.zeros(len(self.spec.peg_outline))])
-        pts = (T_tcp[:3, :3] @ outline3.T).T + T_tcp[:3, 3]
+        pts = (T_tcp[:3, :3] @ self._outline3.T).T + T_tcp[:3, 3]
         return float(self.top - pts[:, 2].min())
 
     def _retry(self, T_tcp: np.ndarray, t: float) -> None:
@@ -278,6 +310,14 @@ class ScriptedTeacher:
         self._best_z = np.inf
         self._descending = False
         self._enter("approach", t)
+
+    def _tremor_normal(self) -> np.ndarray:
+        """The next tremor draw (3,), N(0, tremor_m), from a pre-drawn block."""
+        if self._tremor_i >= len(self._tremor_draws):
+            self._tremor_draws = self.rng.normal(0, self.plan.tremor_m, (_TREMOR_BLOCK, 3))
+            self._tremor_i = 0
+        self._tremor_i += 1
+        return self._tremor_draws[self._tremor_i - 1]
 
     # ------------------------------------------------------------------ control
     def tick(self, obs: Observation) -> tuple[np.ndarray, np.ndarray]:
@@ -299,15 +339,14 @@ class ScriptedTeacher:
         self._w_filt += 0.5 * (obs.wrench - self._w_filt)
         f_c, m_c = contact_wrench_at_tcp(self._w_filt, T_flange[:3, :3], T_flange[:3, 3], T_tcp[:3, 3])
         press = f_c[2]  # how hard the plate pushes back up = how hard we press
-        self._tremor += 0.05 * (self.rng.normal(0, p.tremor_m, 3) - self._tremor)
+        self._tremor += 0.05 * (self._tremor_normal() - self._tremor)
         depth = self.top - T_tcp[2, 3]  # tip below the plate surface
         adm = self.admittance
         hand_pos = self._hand_pos.copy()
         hand_rot = self.R_vertical
         f_hand = np.zeros(3)
-        m_hand = np.zeros(3)
-        k_lin = np.array([2000.0, 2000.0, 0.0])
-        k_rot = np.array([6.0, 6.0, 2.0])
+        k_lin = _K_LIN_HAND
+        k_rot = _K_ROT_HAND
         d_rot = None
         # Inside the hole (0.1 mm per side) any speed wedges the peg: a person slows down.
         v_max = 0.008 if depth > 0.001 else None
@@ -331,12 +370,13 @@ class ScriptedTeacher:
 
         if self.phase == "approach":
             # Move over the aim point first (clear of the plate), then push down gently.
-            self._descending |= bool(np.linalg.norm(T_tcp[:2, 3] - self.aim_xy) < 0.0007)
+            dx, dy = T_tcp[0, 3] - self.aim_xy[0], T_tcp[1, 3] - self.aim_xy[1]
+            self._descending |= math.sqrt(dx * dx + dy * dy) < 0.0007  # == np.linalg.norm, bit for bit
             if self._descending:
                 hand_pos[:2] = self.aim_xy
                 f_hand[2] = -12.0  # about 15 mm/s in free space
             else:
-                k_lin = np.array([2000.0, 2000.0, 2000.0])
+                k_lin = _K_LIN_STIFF
                 # On a retry the peg starts on the plate, maybe tilted with a corner in the hole:
                 # lift it until its lowest corner is clear before moving sideways.
                 clear = self._lowest_point_depth(T_tcp) < -0.001
@@ -369,7 +409,7 @@ class ScriptedTeacher:
                 hand_pos[:2] = self._anchor_xy
             else:  # slide slowly toward the hole when the tilt alone did not find it
                 hand_pos[:2] = self._anchor_xy + self.u[:2] * min(0.012, 0.004 * tp)
-                k_lin = np.array([600.0, 600.0, 0.0])  # a push of a few newtons, not a shove
+                k_lin = _K_LIN_SLIDE  # a push of a few newtons, not a shove
             # 1 mm: far more than any dent in the plate, and a blunt corner tilted over the
             # hole's centre with the far side on the rim gets no deeper than about 1.3 mm.
             if self._lowest_point_depth(T_tcp) > 0.001 and tp > 0.3:
@@ -386,7 +426,7 @@ class ScriptedTeacher:
         elif self.phase == "two_point":
             f_hand[2] = -p.insert_press_ratio * p.press_force
             f_hand[:2] = self.u[:2] * p.lateral_force
-            k_lin = np.array([0.0, 0.0, 0.0])
+            k_lin = _ZERO3
             # Tilt on at the same slow rate until the corner is in deep enough, then hold. A
             # blunt corner's edges climb out of the hole close to the corner, so it must go
             # deeper to be held (pentagon: about 3 mm); a sharp corner (triangle, star tip) is
@@ -397,32 +437,33 @@ class ScriptedTeacher:
             # Yaw stays stiff while sliding: rim friction would otherwise twist the peg.
             k_rot = SEARCH_K_ROT
             # 5 s: a staged start 10 mm off slides about 8 mm at 2.5 mm/s before the corner meets the wall.
-            if (tp > 0.6 and np.linalg.norm(adm.vel[:2]) < 0.002) or tp > 5.0:
+            vx, vy = adm.vel[0], adm.vel[1]
+            if (tp > 0.6 and math.sqrt(vx * vx + vy * vy) < 0.002) or tp > 5.0:
                 self._enter("align", obs.t)
         elif self.phase == "align":
             # The corner sits in the hole's corner; pushed into it with the yaw free, the walls
             # touching the two edges next to the corner turn the peg into alignment.
             f_hand[2] = -p.insert_press_ratio * p.press_force
             f_hand[:2] = self.c[:2] * p.lateral_force * ALIGN_PUSH_RATIO
-            k_lin = np.array([0.0, 0.0, 0.0])
+            k_lin = _ZERO3
             hand_rot = rot_from_rotvec(self.tilt_axis * self._tilt) @ self.R_vertical
-            k_rot = np.array([12.0, 12.0, 0.0])
-            d_rot = np.array([0.6, 0.6, 0.08])  # light: the alignment torques are small
+            k_rot = _K_ROT_ALIGN
+            d_rot = _D_ROT_ALIGN  # light: the alignment torques are small
             if tp > 0.3 and abs(adm.omega[2]) < np.radians(0.5) or tp > 1.5:
                 self._tilt0 = self._tilt
                 self._enter("upright", obs.t)
         elif self.phase == "upright":
             f_hand[2] = -p.press_force
             f_hand[:2] = self.c[:2] * 0.5 * p.lateral_force
-            k_lin = np.array([0.0, 0.0, 0.0])
+            k_lin = _ZERO3
             s = min(1.0, tp / p.upright_time)
             # Upright about the current yaw (the walls' alignment), not the estimate.
             yaw_now = np.arctan2(adm.rot[1, 0], adm.rot[0, 0])
-            R_upright = rotz(yaw_now) @ np.diag([1.0, -1.0, -1.0])
+            R_upright = rotz(yaw_now) @ _PEG_DOWN
             hand_rot = rot_from_rotvec(self.tilt_axis * self._tilt0 * (1 - s)) @ R_upright
             # Nearly free and lightly damped in yaw: the walls at the corner align it.
-            k_rot = np.array([8.0, 8.0, 0.02])
-            d_rot = np.array([0.6, 0.6, 0.3])
+            k_rot = _K_ROT_UPRIGHT
+            d_rot = _D_ROT_FREE_YAW
             if s >= 1.0 and tp > p.upright_time + 0.2:
                 self._enter("push", obs.t)
         elif self.phase == "push":
@@ -431,11 +472,11 @@ class ScriptedTeacher:
                 # Where uprighting left the peg is (within the clearance) where the hole is:
                 # hold it there gently, vertical, while pushing and rocking.
                 yaw_now = np.arctan2(adm.rot[1, 0], adm.rot[0, 0])
-                self._push_anchor = (adm.pos[:2].copy(), rotz(yaw_now) @ np.diag([1.0, -1.0, -1.0]))
+                self._push_anchor = (adm.pos[:2].copy(), rotz(yaw_now) @ _PEG_DOWN)
             hand_pos[:2] = self._push_anchor[0]
-            k_lin = np.array([800.0, 800.0, 0.0])
-            k_rot = np.array([1.5, 1.5, 0.02])  # soft tilt: the hole's axis aligns the peg
-            d_rot = np.array([0.6, 0.6, 0.3])
+            k_lin = _K_LIN_PUSH
+            k_rot = _K_ROT_PUSH  # soft tilt: the hole's axis aligns the peg
+            d_rot = _D_ROT_FREE_YAW
             hand_rot = self._push_anchor[1]
             # Yaw wiggle when stuck: a person rocks the peg about its axis until it drops.
             if depth > self._best_z + 0.0003 or not np.isfinite(self._best_z):
@@ -450,8 +491,8 @@ class ScriptedTeacher:
                 f_hand[2] = -0.5 * p.push_force
                 wiggle = np.radians(3.5) * np.sin(2 * np.pi * 0.5 * (stuck - 0.3))
                 hand_rot = rotz(wiggle) @ self._push_anchor[1]
-                k_rot = np.array([4.0, 4.0, 6.0])
-                d_rot = np.array([0.6, 0.6, 0.3])
+                k_rot = _K_ROT_WIGGLE
+                d_rot = _D_ROT_FREE_YAW
             if depth >= self.spec.depth - 0.0005:
                 if tp > 0.1:
                     self._enter("done", obs.t)
@@ -465,13 +506,10 @@ class ScriptedTeacher:
             f_hand[:] = 0.0
             hand_pos = adm.pos.copy()
             hand_rot = adm.rot.copy()
-            k_lin = np.zeros(3)
-            k_rot = np.zeros(3)
-            m_c = np.zeros(3)
-            f_c = np.zeros(3)
+            k_lin = k_rot = m_c = f_c = _ZERO3
 
         hand_pos = hand_pos + self._tremor
-        pos, rot = adm.update(CONTROL_DT, hand_pos, hand_rot, f_hand, m_hand, f_c, m_c, k_lin=k_lin, k_rot=k_rot, d_rot=d_rot,
+        pos, rot = adm.update(CONTROL_DT, hand_pos, hand_rot, f_hand, _ZERO3, f_c, m_c, k_lin=k_lin, k_rot=k_rot, d_rot=d_rot,
                              v_max=v_max, w_max=w_max)
         T_cmd = np.eye(4)
         T_cmd[:3, :3], T_cmd[:3, 3] = rot, pos

@@ -1,6 +1,7 @@
 """Small rotation helpers (quaternions w, x, y, z) on top of MuJoCo's own conversions."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import mujoco
@@ -51,10 +52,12 @@ def rotvec_from_rot(R: np.ndarray) -> np.ndarray:
 
 
 def rot_from_rotvec(v: np.ndarray) -> np.ndarray:
-    v = np.asarray(v, dtype=float)
-    angle = float(np.linalg.norm(v))
+    # The quaternion is formed here as mju_axisAngle2Quat forms it (the scalar norm equals
+    # numpy's for a 3-vector, bit for bit): the scripted teacher calls this every 2 ms, and the
+    # numpy temporaries around MuJoCo's call cost more than the rotation itself.
+    x, y, z = float(v[0]), float(v[1]), float(v[2])
+    angle = math.sqrt(x * x + y * y + z * z)
     if angle < 1e-12:
         return np.eye(3)
-    q = np.zeros(4)
-    mujoco.mju_axisAngle2Quat(q, v / angle, angle)
-    return rot_from_quat(q)
+    s = math.sin(angle * 0.5)
+    return rot_from_quat(np.array([math.cos(angle * 0.5), x / angle * s, y / angle * s, z / angle * s]))
