@@ -5,6 +5,7 @@ so it runs on a fresh clone.
 """
 from __future__ import annotations
 
+import argparse
 import pickle
 
 import numpy as np
@@ -54,9 +55,10 @@ def test_per_sample_means_rows_of_each_dmp_sample():
 
 def test_context_pickles_small(library):
     path, search, _ = library
-    fn = CellRollout(RolloutContext(path, search.skill_id))
-    assert len(pickle.dumps(fn)) < 1000
-    assert pickle.loads(pickle.dumps(fn)) == fn
+    for fn in (CellRollout(RolloutContext(path, search.skill_id)),
+               CellRollout(RolloutContext(path, search.skill_id, verification="corner"))):
+        assert len(pickle.dumps(fn)) < 1000
+        assert pickle.loads(pickle.dumps(fn)) == fn
 
 
 def test_rollout_is_deterministic_and_valid(library):
@@ -127,8 +129,9 @@ def test_corner_verification_judges_the_search_by_its_own_end(library):
     # The same search (same start and seed), judged at its end; no insertion runs after it.
     assert by_corner.info["corner_depth_mm"] == by_insertion.info["corner_depth_mm"]
     assert "insertion_steps" in by_insertion.info and "insertion_steps" not in by_corner.info
-    assert by_corner.reached_target == (by_corner.info["corner_depth_mm"] >= 0.3)
-    assert by_corner.reached_target, f"the library's own search missed the hole: {by_corner.info}"
+    assert by_corner.reached_target and by_corner.info["verified"] is True, \
+        f"the library's own search (seeded start) left no corner in the hole: {by_corner.info}"
+    assert by_corner.info["corner_depth_mm"] > 0.3
     assert np.array_equal(by_corner.rewards * (1.0 if by_insertion.reached_target else 1e-3), by_insertion.rewards)
     # Tilted away from the hole, the corner stays on the plate: not verified, rewards penalised.
     away = RolloutRequest(weights=-search.dmp.weights_, exploration=None, length=search.length,
@@ -161,6 +164,13 @@ def test_corner_verification_is_refused_where_it_cannot_run(library, tmp_path):
         LearningSpec(path, search.skill_id, "improve", "rect", 0, str(tmp_path), verification="camera")
     with pytest.raises(ValueError, match="--verification"):
         Settings(library=path, verification="camera")
+    # The command line refuses it on the graph before starting anything (the node has no corner check).
+    from peghole_learner.learn_cli import learn
+
+    args = argparse.Namespace(runner="graph", verification="corner", process="improve", skill=search.skill_id,
+                              library=path)
+    with pytest.raises(ValueError, match="needs --runner inprocess"):
+        learn(args)
 
 
 def _fake_run(returns, converged, initial=0.5, final=0.8):

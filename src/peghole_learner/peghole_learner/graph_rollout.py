@@ -13,6 +13,8 @@ interfaces, in real time, as it would on a real cell:
    set-point is within ``stop_tolerance`` of X^g, and the partner insertion verifies it,
    succeeding once the TCP is ``verify_depth_mm`` below where the search met the plate; a learned
    insertion stops at full depth (at once with ``stop_at_target``, else after its horizon).
+   Only this verification runs here: a context with ``verification="corner"`` is refused for a
+   hole search (the pair goal does not end at the search).
    An insertion rollout whose fixed hole search fails is reset from a derived start, up to
    ``stage_attempts`` times, as in process.
 3. **Reward.** The result carries the learned stage's trace (DMP set-points and phase, the

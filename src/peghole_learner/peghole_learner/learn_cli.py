@@ -58,6 +58,10 @@ def _summary(record: dict) -> dict:
 
 
 def learn(args) -> dict:
+    if args.runner == "graph" and args.verification != "insertion":
+        # The learner node's pair goal verifies a search by its insertion: refuse, do not ignore.
+        raise ValueError(f"--verification {args.verification} needs --runner inprocess; the node graph verifies a "
+                         "hole search by the partner insertion")
     if args.process == "auto":
         if args.runner != "graph":
             raise ValueError("--process auto takes Algorithm 1's decision from the classifier node: use --runner graph")
@@ -194,7 +198,8 @@ def add_parser(sub) -> None:
     p.add_argument("--no-hmm", action="store_true", help="do not retrain the skill's HMM at the end")
     p.add_argument("--verification", choices=["insertion", "corner"], default="insertion",
                    help="how a hole-search rollout is verified: the partner insertion 5 mm into the hole, or "
-                        "(inprocess only, ~5x cheaper) the peg's lowest corner inside the hole at the search's end")
+                        "(inprocess only, ~4x cheaper per rollout) the peg's lowest corner inside the hole at the "
+                        "search's end; the commit rule (min_successes_to_commit) then counts corner verdicts")
     p.add_argument("--runner", choices=["inprocess", "graph"], default="inprocess")
     p.add_argument("--workers", type=int, default=1, help="inprocess: worker processes for the rollouts")
     p.add_argument("--goal-timeout", type=float, default=120.0, help="graph: longest wait for one episode (s)")

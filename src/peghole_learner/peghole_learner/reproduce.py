@@ -20,7 +20,9 @@ iterations does the averaging) and, every ``--evaluate-every 10`` iterations, on
 rollout of the current policy; T_{k+1} = that iteration's T~ (Algorithm 2 line 16,
 ``length_update: iteration``). The initial policy, the policies at the paper's rows 50, 150 and
 300 (when the run got there) and the final policy are evaluated from ``--eval-starts 4`` starts
-fixed by the seed. ``reproduce table2 --seeds 5 --iterations 300`` runs the paper's budget (50
+fixed by the seed. Verification of a hole search: the learning rollouts take the search's own
+end (``--verification corner``: the peg's lowest corner inside the hole), the evaluations the
+partner insertion 5 mm into the hole (see DEFINITIONS). ``reproduce table2 --seeds 5 --iterations 300`` runs the paper's budget (50
 min on 2 cores, measured); returns follow config/learning.yaml's ``q_normalisation`` (``hold``:
 the learner's return over the initial length T_0, see DEFINITIONS); ``reproduce all`` defaults to ``--iterations 60`` so that all five experiments
 fit in about an hour, and then reports Table 2's rows 150 and 300 at the last iteration run; every
@@ -93,7 +95,7 @@ DEFINITIONS = """\
   values) verify it with the library's insertion run after the search, 5 mm into the hole;
   the learning rollouts (exploration and the per-iteration curves) with
   `--verification corner` (the default) by the search's own end, the peg's lowest corner
-  0.3 mm or more below the plate's surface, i.e. inside the hole, ~5x cheaper (on 96 searches
+  0.3 mm or more below the plate's surface, i.e. inside the hole, ~4x cheaper (on 96 searches
   of the rectangle skills on the five shapes, with and without exploration, the two verdicts
   agreed on 90: in 5 the corner was in the hole and the rectangle insertion then failed, in 1
   the insertion found the hole after a search that had not); with `--verification insertion`
@@ -262,8 +264,9 @@ class Runner:
 
         self.fingerprint = hashlib.sha256(json.dumps(
             {"learner": self.config.to_dict(), "iterations": settings.iterations, "eval_starts": settings.eval_starts,
-             "learning_yaml": settings.learning_yaml, "execution": execution_config_dict(),
-             "verification": settings.verification, "format": 6},
+             "learning_yaml": settings.learning_yaml, "execution": execution_config_dict(), "format": 6,
+             # only when it differs from the original verification: caches of insertion-verified runs stay valid
+             **({"verification": settings.verification} if settings.verification != "insertion" else {})},
             sort_keys=True, default=str).encode()).hexdigest()[:16]
         if self.cache_dir is not None and self.cache_dir.is_dir():
             for path in sorted(self.cache_dir.glob("*.json")):
@@ -1312,8 +1315,8 @@ def add_parser(sub) -> None:
                     help="PoWER's return scale (default the config's)")
     rp.add_argument("--verification", choices=["corner", "insertion"], default="corner",
                     help="how the learning rollouts verify a hole search: its own end (the peg's corner inside the "
-                         "hole, ~5x cheaper) or the partner insertion 5 mm into the hole; evaluations always use the "
-                         "insertion")
+                         "hole, ~4x cheaper per rollout) or the partner insertion 5 mm into the hole; evaluations "
+                         "always use the insertion")
     rp.add_argument("--quiet", action="store_true")
     rp.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     rp.set_defaults(func=cmd_reproduce)

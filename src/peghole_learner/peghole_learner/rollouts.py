@@ -51,7 +51,8 @@ outcome never has more than T samples: Algorithm 2 line 7, T~ = T_k when the tar
 at or after T_k). ``activations`` and ``states`` are the DMP rollout's (the set-point X(t_k);
 gPoWER's new target is a set-point). ``info`` carries the diagnostics the reports use:
 ``steps`` (50 Hz execution rows of the learned skill, overrun included, the paper's "execution
-time steps"), ``dmp_samples``, ``success`` (the whole pair inserted), ``status``, ``reason``,
+time steps"), ``dmp_samples``, ``success`` (the whole pair inserted; a hole search verified by its corner: the
+hole found), ``status``, ``reason``,
 ``return_rows`` (mean reward per execution row after the start) and ``return_samples`` (the
 same per DMP sample: the learner's return with ``q_normalisation: mean``).
 
@@ -141,13 +142,15 @@ class RolloutContext:
         How a hole search is verified. "insertion": the partner insertion, to ``verify_depth_mm``
         (above). "corner": the search itself, at its end: the peg's lowest corner at least
         ``verify_corner_depth_mm`` below the plate's surface, i.e. inside the hole (the plate
-        holds its surface to the 0.1 mm penetration limit everywhere else): the paper's "which
-        of the rollouts actually found the hole", without the 5-19 s of simulated insertion
-        that is ~85 % of a verified search rollout's cost. It credits the search only, not an
+        holds its surface to the penetration limit, ``CellConfig.max_penetration_m``, everywhere
+        else): the paper's "which of the rollouts actually found the hole", without the 5-19 s
+        of simulated insertion after it (a search rollout 2.05 -> 0.48 s of wall time, measured
+        on the rectangle library's four searches). It credits the search only, not an
         insertion that finds the hole by itself after a search that did not.
     verify_corner_depth_mm : float
-        The corner's depth for ``verification="corner"`` (0.3 mm: 3x the penetration limit, half
-        the shallowest corner of a found hole measured on the five shapes, 0.58 mm).
+        The corner's depth for ``verification="corner"`` (0.3 mm: 3x the cell's 0.1 mm
+        penetration limit, which it must exceed; half the shallowest corner of a found hole
+        measured on the five shapes, 0.58 mm).
     """
 
     library: str
@@ -395,9 +398,10 @@ def run_rollout(context: RolloutContext, request: RolloutRequest, cell=None) -> 
                        exploration=request.exploration)
     r1 = run_skill_in_process(cell, hs, skill_time_limit(max(length, hold_until), config, context.max_time),
                               stop_condition=setpoint_at_target)
+    corner_m = cell.lowest_corner_depth_m()  # where the search left the peg (judged below with "corner")
     info.update(status=r1.status, reason=r1.reason, steps=int(r1.n_steps) - hs.target_hold_rows,
                 dmp_samples=int(r1.rollout.n_steps) if r1.rollout is not None else 0,
-                held_samples=hs.target_hold_rows, corner_depth_mm=round(cell.lowest_corner_depth_m() * 1e3, 3))
+                held_samples=hs.target_hold_rows, corner_depth_mm=round(corner_m * 1e3, 3))
     if not r1.success or r1.rollout is None or r1.rollout.n_steps < 2:
         info.update(success=False, verified=False)
         if r1.rollout is None or r1.rollout.n_steps < 2:
@@ -408,7 +412,12 @@ def run_rollout(context: RolloutContext, request: RolloutRequest, cell=None) -> 
     rl = r1.log.rl_state
     rows = reward(rl[:, :3], rl[:, 3:6], rl[:, 6:9])
     if context.verification == "corner":
-        verified = cell.lowest_corner_depth_m() >= float(context.verify_corner_depth_mm) * 1e-3
+        threshold = float(context.verify_corner_depth_mm) * 1e-3
+        if threshold <= cell.config.max_penetration_m:
+            raise ValueError(f"verify_corner_depth_mm {context.verify_corner_depth_mm} is within the plate's "
+                             f"allowed penetration ({cell.config.max_penetration_m * 1e3:g} mm): a corner on the "
+                             "plate would pass")
+        verified = corner_m >= threshold
         info.update(success=verified, verified=verified)
         return skill_outcome(r1, rows, request, verified, 1.0 if verified else context.verification_penalty, info)
     vertical, upright_position = hs.upright_pose
