@@ -44,10 +44,11 @@ power:                          # Kober and Peters' PoWER (peghole_learner.power
                                 # to weights whose bases were never active)
 
 self_learning:                  # iPoWER / gPoWER (peghole_learner.self_learning)
-  # The `reproduce table2` figures quoted below verified every hole-search rollout by the partner
-  # insertion (`--verification insertion`). With reproduce's default since 12-20, the search's own
-  # corner in the hole, the stop ratchet runs on (2 seeds x 60 iterations: T 62 -> 12, 71 -> 10; J
-  # 0.609 -> 0.474, 0.434 -> 0.255): the insertion had stopped it at ~25 by failing short searches.
+  # The `reproduce table2` figures quoted below verify every hole-search rollout by the partner
+  # insertion (the default, `--verification insertion`). With `--verification corner` (the search's
+  # own corner in the hole, ~3x faster search runs) the stop ratchet runs on (2 seeds x 60
+  # iterations: T 62 -> 12, 71 -> 10; J 0.609 -> 0.474, 0.434 -> 0.255): the insertion stops it at
+  # ~25 by failing some short searches.
   rollouts_per_iteration: 10    # K exploration rollouts per iteration (+1 noise-free evaluation)
   max_iterations: 300           # the paper stops unconverged runs at 300 iterations
   sigma0: 0.05                  # initial exploration std ...

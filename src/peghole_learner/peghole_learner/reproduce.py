@@ -20,9 +20,10 @@ iterations does the averaging) and, every ``--evaluate-every 10`` iterations, on
 rollout of the current policy; T_{k+1} = that iteration's T~ (Algorithm 2 line 16,
 ``length_update: iteration``). The initial policy, the policies at the paper's rows 50, 150 and
 300 (when the run got there) and the final policy are evaluated from ``--eval-starts 4`` starts
-fixed by the seed. Verification of a hole search: the learning rollouts take the search's own
-end (``--verification corner``: the peg's lowest corner inside the hole), the evaluations the
-partner insertion 5 mm into the hole (see DEFINITIONS). ``reproduce table2 --seeds 5 --iterations 300`` runs the paper's budget (50
+fixed by the seed. Verification of a hole search: the partner insertion 5 mm into the hole; with
+``--verification corner`` the learning rollouts take the search's own end instead (the peg's
+lowest corner inside the hole; ~3x faster search runs, and the stop ratchet then runs on: see
+DEFINITIONS). ``reproduce table2 --seeds 5 --iterations 300`` runs the paper's budget (50
 min on 2 cores, measured); returns follow config/learning.yaml's ``q_normalisation`` (``hold``:
 the learner's return over the initial length T_0, see DEFINITIONS); ``reproduce all`` defaults to ``--iterations 60`` so that all five experiments
 fit in about an hour, and then reports Table 2's rows 150 and 300 at the last iteration run; every
@@ -93,13 +94,15 @@ DEFINITIONS = """\
 - **Success** of a rollout: the peg at full depth (hole depth - 0.5 mm) with no safety stop;
   for a hole search, that it found the hole. The policies' evaluations (table rows, "final"
   values) verify it with the library's insertion run after the search, 5 mm into the hole;
-  the learning rollouts (exploration and the per-iteration curves) with
-  `--verification corner` (the default) by the search's own end, the peg's lowest corner
-  0.3 mm or more below the plate's surface, i.e. inside the hole, ~4x cheaper (on 96 searches
-  of the rectangle skills on the five shapes, with and without exploration, the two verdicts
-  agreed on 90: in 5 the corner was in the hole and the rectangle insertion then failed, in 1
-  the insertion found the hole after a search that had not); with `--verification insertion`
-  as the evaluations."""
+  the learning rollouts (exploration and the per-iteration curves) the same way (the default,
+  `--verification insertion`) or, with `--verification corner`, by the search's own end: the
+  peg's lowest corner 0.3 mm or more below the plate's surface, i.e. inside the hole, ~4x
+  cheaper per rollout (on 96 searches of the rectangle skills on the five shapes, with and
+  without exploration, the two verdicts agreed on 90: in 5 the corner was in the hole and the
+  rectangle insertion then failed, in 1 the insertion found the hole after a search that had
+  not). With the corner, searches of 7-12 samples still count as found, so iPoWER's stop
+  ratchet (T_{k+1} = the stop step, one sample before T) runs on to T ~ 10 instead of ~25,
+  and the eq. 8 return falls with it."""
 
 
 # ============================================================================ settings
@@ -121,7 +124,7 @@ class Settings:
     target_tolerance: float = 0.002
     patience: int = 10
     q_normalisation: str | None = None
-    verification: str = "corner"
+    verification: str = "insertion"
     trials: int = 20
     eval_starts: int = 4
     shape_libraries: dict = field(default_factory=dict)
@@ -1313,9 +1316,10 @@ def add_parser(sub) -> None:
     rp.add_argument("--patience", type=int, default=10, help="convergence: consecutive stable iterations")
     rp.add_argument("--q-normalisation", choices=["mean", "hold"], default=None,
                     help="PoWER's return scale (default the config's)")
-    rp.add_argument("--verification", choices=["corner", "insertion"], default="corner",
-                    help="how the learning rollouts verify a hole search: its own end (the peg's corner inside the "
-                         "hole, ~4x cheaper per rollout) or the partner insertion 5 mm into the hole; evaluations "
+    rp.add_argument("--verification", choices=["insertion", "corner"], default="insertion",
+                    help="how the learning rollouts verify a hole search: the partner insertion 5 mm into the hole "
+                         "(default) or the search's own end (the peg's corner inside the hole, ~4x cheaper per "
+                         "rollout; iPoWER's stop ratchet then runs on, see the report's definitions); evaluations "
                          "always use the insertion")
     rp.add_argument("--quiet", action="store_true")
     rp.add_argument("--json", action="store_true", help="print one JSON object on stdout")
