@@ -382,3 +382,14 @@ def test_a_hole_search_held_at_its_target_is_rewarded_on_what_it_measured(librar
     assert held.rewards[-1] != plain.rewards[-1]
     with pytest.raises(ValueError, match="in-process runner only"):
         GraphRollout.__call__(object.__new__(GraphRollout), replace(_request(search, 5), hold_until=10))
+
+
+def test_reproduce_caches_are_kept_apart_by_verification(tmp_path):
+    # A finished run is reused only under the same settings: a corner-verified run must never
+    # stand in for an insertion-verified one (nor the reverse).
+    from peghole_learner.reproduce import Runner, Settings
+
+    with RolloutPool(1) as pool:
+        prints = {v: Runner(Settings(library=str(tmp_path), verification=v), pool).fingerprint
+                  for v in ("insertion", "corner")}
+    assert prints["insertion"] != prints["corner"]
