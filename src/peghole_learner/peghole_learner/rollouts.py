@@ -377,7 +377,11 @@ def run_rollout(context: RolloutContext, request: RolloutRequest, cell=None) -> 
         rows = reward(rl[:, :3], rl[:, 3:6], rl[:, 6])
         return skill_outcome(r2, rows, request, reached, 1.0, info)
 
-    # hole search + verification by the partner insertion
+    # hole search + verification by the partner insertion (or by its own corner)
+    corner_threshold = float(context.verify_corner_depth_mm) * 1e-3
+    if context.verification == "corner" and corner_threshold <= cell.config.max_penetration_m:
+        raise ValueError(f"verify_corner_depth_mm {context.verify_corner_depth_mm} is within the plate's allowed "
+                         f"penetration ({cell.config.max_penetration_m * 1e3:g} mm): a corner on the plate would pass")
     new_start(0)
     early = bool(request.stop_at_target)
 
@@ -412,12 +416,7 @@ def run_rollout(context: RolloutContext, request: RolloutRequest, cell=None) -> 
     rl = r1.log.rl_state
     rows = reward(rl[:, :3], rl[:, 3:6], rl[:, 6:9])
     if context.verification == "corner":
-        threshold = float(context.verify_corner_depth_mm) * 1e-3
-        if threshold <= cell.config.max_penetration_m:
-            raise ValueError(f"verify_corner_depth_mm {context.verify_corner_depth_mm} is within the plate's "
-                             f"allowed penetration ({cell.config.max_penetration_m * 1e3:g} mm): a corner on the "
-                             "plate would pass")
-        verified = corner_m >= threshold
+        verified = corner_m >= corner_threshold
         info.update(success=verified, verified=verified)
         return skill_outcome(r1, rows, request, verified, 1.0 if verified else context.verification_penalty, info)
     vertical, upright_position = hs.upright_pose

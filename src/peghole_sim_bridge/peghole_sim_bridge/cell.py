@@ -23,7 +23,7 @@ from peghole_sim_bridge.ft_sensor import FTSensorModel, FTNoise
 from peghole_sim_bridge.sensor_kernels import (COMMAND_LIMITS, COMMAND_NONFINITE, COMMAND_OK,
                                                 payload_compensated_wrench, servo_setpoint)
 from peghole_sim_bridge.model import SERVO_KP, ContactSettings, build_mjcf, tcp_offset
-from peghole_sim_bridge.shapes import DEFAULT_SHAPES_YAML, ShapeCatalogue, ShapeSpec
+from peghole_sim_bridge.shapes import DEFAULT_SHAPES_YAML, ShapeCatalogue, ShapeSpec, lowest_vertex_depth
 from peghole_sim_bridge.transforms import Pose, quat_from_rot, rotz
 from peghole_sim_bridge.vision import VisionError, estimate_hole_pose
 
@@ -440,11 +440,11 @@ class Cell:
         limit, so a vertex more than that below the surface is a corner inside the hole: the
         tilted peg of a hole search that found it.
         """
-        d = self.data
-        rot = d.site_xmat[self._sid_tcp]  # row-major 3 x 3: z row = entries 6, 7, 8
         outline = self.spec.peg_outline
-        z = d.site_xpos[self._sid_tcp][2] + outline[:, 0] * rot[6] + outline[:, 1] * rot[7]
-        return float(self.hole_pose.pos[2] - z.min())
+        outline3 = np.column_stack([outline, np.zeros(len(outline))])
+        d = self.data
+        return lowest_vertex_depth(outline3, d.site_xmat[self._sid_tcp].reshape(3, 3), d.site_xpos[self._sid_tcp],
+                                   float(self.hole_pose.pos[2]))
 
     def peg_in_hole(self, tolerance_m: float = 1e-3) -> bool:
         """Success criterion: the tip is within ``tolerance_m`` of the hole bottom, on the axis."""

@@ -121,6 +121,24 @@ def signed_distance(poly: np.ndarray, points: np.ndarray) -> np.ndarray:
     return np.where(inside, dist, -dist)
 
 
+def lowest_vertex_depth(outline3: np.ndarray, rotation: np.ndarray, position: np.ndarray, surface_z: float) -> float:
+    """How far the lowest vertex of a posed peg outline is below a horizontal surface (m, < 0 above).
+
+    Parameters
+    ----------
+    outline3 : ndarray, shape (N, 3)
+        The peg's bottom outline in the TCP frame (z = 0).
+    rotation : ndarray, shape (3, 3)
+        TCP orientation (world).
+    position : ndarray, shape (3,)
+        TCP position (world).
+    surface_z : float
+        Height of the surface (world), e.g. the plate's top.
+    """
+    points = (rotation @ outline3.T).T + position
+    return float(surface_z - points[:, 2].min())
+
+
 def offset_polygon(poly: np.ndarray, distance: float) -> np.ndarray:
     """Offset a counter-clockwise polygon outward by ``distance`` (intersect offset edge lines).
 

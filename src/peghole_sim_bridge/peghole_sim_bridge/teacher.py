@@ -34,7 +34,7 @@ from peghole_dmp.kinematics import cross3
 from peghole_dmp.kinematics import IKError, flange_transform, inverse_kinematics
 from peghole_dmp.probe import probe_tilt
 from peghole_sim_bridge.freedrive import AdmittanceGains, CartesianAdmittance, contact_wrench_at_tcp
-from peghole_sim_bridge.shapes import ShapeSpec, signed_distance
+from peghole_sim_bridge.shapes import ShapeSpec, lowest_vertex_depth, signed_distance
 from peghole_sim_bridge.transforms import rot_from_rotvec, rotz
 
 #: Skill of each phase ("hole search" = tilt search, "peg insertion" = two-point contact).
@@ -296,8 +296,7 @@ class ScriptedTeacher:
 
     def _lowest_point_depth(self, T_tcp: np.ndarray) -> float:
         """How far the peg's lowest bottom vertex is below the plate top (m, >0 = in hole)."""
-        pts = (T_tcp[:3, :3] @ self._outline3.T).T + T_tcp[:3, 3]
-        return float(self.top - pts[:, 2].min())
+        return lowest_vertex_depth(self._outline3, T_tcp[:3, :3], T_tcp[:3, 3], self.top)
 
     def _retry(self, T_tcp: np.ndarray, t: float) -> None:
         """Lift the peg a few millimetres and start the hole search again from where it is."""
