@@ -147,8 +147,12 @@ def test_wake_runs_an_urgent_tick_at_once_and_rephases():
             time.sleep(0.0002)
         assert (rec.times[before] - woke) * 1e-6 < 8.0  # before the next 10 ms deadline
         time.sleep(0.05)
-        gaps = np.diff(np.array(rec.times[before:]) * 1e-6)
-        assert gaps.min() > 9.0  # never two setpoints closer than a period after the urgent one
+        # Re-phased: tick k after the urgent one is due at urgent + k periods and never runs before
+        # it (the old schedule's next deadline came sooner). A tick the OS wakes late is followed by
+        # an on-time one, so the gap between two ticks can be short; the deadlines cannot.
+        after = (np.array(rec.times[before:]) - rec.times[before]) * 1e-6
+        assert len(after) >= 4
+        assert np.all(after[1:] >= 10.0 * np.arange(1, len(after)) - 0.5), after
         assert stream.stats()["urgent_ticks"] == 1
     finally:
         assert stream.shutdown(2.0)
