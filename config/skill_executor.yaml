@@ -31,6 +31,7 @@ skill_executor:
     realtime_priority: 0
     feedback_rate_hz: 10.0            # action feedback (step, phase, wrench)
     diagnostics_rate_hz: 1.0          # /diagnostics: rate, jitter, overruns, goals, stop latency
+    stop_record_dir: ""               # a safety stop writes the last 2 s of command ticks there (npz; "" = off)
 
     # TCP (peg tip) in the flange frame: the cell's fingers 0.1675 m + peg 0.05 m.
     tcp_xyz_m: [0.0, 0.0, 0.2175]

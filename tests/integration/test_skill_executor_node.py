@@ -76,7 +76,8 @@ class Graph:
     def start_executor(self):
         return self.graph.start("skill_executor", "skill_executor", "skill_executor.yaml",
                                 parameters={"library": str(self.library), "diagnostics_rate_hz": 4.0,
-                                            "realtime_priority": 10})
+                                            "realtime_priority": 10,
+                                            "stop_record_dir": str(self.graph.log_dir / "stops")})
 
     def start_classifier(self):
         return self.graph.start("classifier", "classifier", "classifier.yaml",
@@ -295,6 +296,13 @@ def test_force_limit_stops_within_one_command_period(graph):
         assert len(events) == 1
         event = events[0]
         assert event["force_n"] > 5.0
+        # The flight recorder's figures of the ticks before the stop, and its file of them.
+        recent = event["recent"]
+        assert recent["ticks"] > 100 and recent["state"] in ("approach", "contact"), recent
+        assert recent["force_n_before_ms"]["2"] is not None and recent["max_force_n"] >= event["force_n"] - 1e-2
+        record = np.load(event["record"])
+        assert record["t"].shape[0] > 100 and float(record["force"].max()) >= event["force_n"] - 1e-2
+        assert json.loads(str(record["event"]))["reason"] == "force_limit"
         # From the offending sample (its stamp: when the sensor measured it) to the publication of the
         # first stopping setpoint, and from its arrival at the node.
         print(f"force-limit stop latency: {event['latency_from_stamp_ms']:.3f} ms from the sample's stamp, "
@@ -328,7 +336,7 @@ def test_pair_and_auto_goals_run_to_a_result_and_leave_the_arm_at_rest(graph, di
         # The arm moved: down to the plate at least (the approach), and more.
         positions = graph.tcp_positions(t0)
         assert start[2] - positions[:, 2].min() > 0.02, "the peg did not reach the plate"
-        assert result.steps > 0 and feedback, result.reason
+        assert result.steps > 0 and feedback, f"{result.reason}; stop events: {graph.stop_events(t0)}"
         status = graph.assert_at_rest_and_silent(t_result)
         print(f"{mode} {tag}: {result.reason}, {result.steps} steps; stream {status['stream_rate_hz']} Hz, "
               f"jitter p99 {status['stream_jitter_ms_p99']} ms, max {status['stream_jitter_ms_max']} ms, "

@@ -670,3 +670,30 @@ def test_time_limit_covers_each_skills_phases():
         cfg.time_limit("search", 100)
     with pytest.raises(ValueError, match="n_steps"):
         cfg.time_limit("hole_search", 0)
+
+
+@pytest.mark.parametrize("gap_ticks, seed", [(4, 5), (5, 3)])  # the starts that tripped on wall time
+def test_late_ticks_through_the_contact_phase_run_it_on_the_tick_clock(cell, tilt_dmp, gap_ticks, seed):
+    """A starved command thread ticks every 8-10 ms through the settle and the probe while the
+    cell runs on at the last setpoint: the skill clock advances a period per tick, as the
+    admittance and ruckig do, so the probe's wobble is not chased ahead of them (on wall time:
+    force stops at 45.0 and 41.4 N on these starts, 2 of 24 starts at 8-16 ms; now none)."""
+    config = replace(ExecutionConfig(), contact_settle=0.3, contact_probe_deg=1.5)
+    cell.reset("rect", seed=seed, start_offset_xy=OFFSET)
+    executor = SkillExecutor("hole_search", tilt_dmp, cell.tcp_transform, config=config)
+    t, peak, ticks_in_contact = 0.0, 0.0, 0
+    while executor.state in ("init", "approach") and t < 20.0:
+        slow = executor.contact_time is not None
+        ticks_in_contact += slow
+        q_command, _ = executor.tick(t, cell.joint_positions(), cell.wrench())
+        cell.command_joint_positions(q_command)
+        for _ in range(gap_ticks if slow else 1):
+            cell.step(2)
+            peak = max(peak, float(np.linalg.norm(cell.wrench()[:3])))
+            t += 0.002
+    assert executor.state == "running", (executor.state, executor.result().reason)
+    assert executor.blind_ticks == 0 and executor.late_ticks >= ticks_in_contact - 2
+    # The contact phase took its ticks, not its wall time: ~gap_ticks times longer on the wall.
+    assert ticks_in_contact * 0.002 == pytest.approx(config.contact_phase_s, abs=0.01)
+    assert executor.paused_s == pytest.approx(ticks_in_contact * 0.002 * (gap_ticks - 1), abs=0.01)
+    assert peak < 30.0, peak

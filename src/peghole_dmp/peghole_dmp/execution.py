@@ -201,6 +201,12 @@ class ExecutionConfig:
         the plate, first contact 26.5 N without a stall, 44.6 N after a 40 ms stall, 74.3 N after
         80 ms; a 60-90 ms stall during the contact probe, with only the translation held, 38-72 N
         in 3 of 12 starts (22-23 N without a stall); with the whole skill held, at most 23.7 N.
+        Likewise a late tick (more than 1.5 command periods after the previous one: the
+        command thread itself ran late, its inputs fresh) advances the skill clock by one
+        period, not by the wall time that passed, since the admittance, ruckig and the DMP
+        advance one period per tick: on wall time the probe's wobble ran ahead of the
+        admittance chasing it (measured in process, ticks every 10 ms through the contact
+        phase: a force stop at 41.4 N, peak 50 N, in 1 of 2 starts).
         The executor's 40 N limit stops the goal, and such stalls tripped it on the node graph.
         In process the inputs are never old, so this never acts there.
     approach_surface_z : float or None
@@ -740,9 +746,10 @@ class SkillExecutor:
         self._stop_time: float | None = None
         self._rest_time: float | None = None
         self._approach_start = 0.0
-        self._paused_s = 0.0  # seconds of blind ticks (see ExecutionConfig.max_input_age)
+        self._paused_s = 0.0  # seconds of blind and late ticks (see ExecutionConfig.max_input_age)
         self._last_tick_t: float | None = None
         self.blind_ticks = 0
+        self.late_ticks = 0  # ticks later than 1.5 command periods (see max_input_age)
         self._blind = False  # the last tick stood still
         self._target_hold_left: int | None = None  # see hold_at_target
         self.target_hold_rows = 0
@@ -1009,7 +1016,8 @@ class SkillExecutor:
 
     @property
     def paused_s(self) -> float:
-        """Seconds the skill has stood still for lack of fresh inputs (``max_input_age``)."""
+        """Seconds the skill clock has fallen behind wall time: ticks that stood still for lack of
+        fresh inputs and the lateness of late ticks (``ExecutionConfig.max_input_age``)."""
         return self._paused_s
 
     @property
@@ -1201,6 +1209,11 @@ class SkillExecutor:
             # about the peg tip, lagged in joint space, lifted the tip 0.2 mm off the plate,
             # and the press then landed at 11 mm/s: 55 N, measured.)
             return self._previous_command.copy(), np.zeros(6)
+        if self._last_tick_t is not None:
+            late = t - self._last_tick_t - cfg.command_period
+            if late > 0.5 * cfg.command_period:  # a late tick (see max_input_age)
+                self._paused_s += late
+                self.late_ticks += 1
         self._last_tick_t = t
         self._blind = False
         T_flange = flange_transform(q)

@@ -46,6 +46,7 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "realtime_priority": (0, "0: normal scheduling; 1-99: SCHED_FIFO priority of the node's threads"),
     "feedback_rate_hz": (10.0, "action feedback rate (Hz)"),
     "diagnostics_rate_hz": (1.0, "/diagnostics rate (Hz)"),
+    "stop_record_dir": ("", "write the last 2 s of command ticks before each safety stop there (npz; '' = off)"),
     "tcp_xyz_m": ([0.0, 0.0, 0.2175], "TCP (peg tip) in the flange frame (m); the cell's: fingers 0.1675 + peg 0.05"),
     "wrench_timeout_s": (0.1, "stop when no wrench arrived for this long (s)"),
     "joint_state_timeout_s": (0.1, "stop when no joint state arrived for this long (s)"),
@@ -83,7 +84,7 @@ PARAMETERS: dict[str, tuple[object, str]] = {
 #: Parameters read once at start; every other one may be set at run time (applies from the next goal).
 STARTUP_ONLY = frozenset({"library", "joint_names", "joint_states_topic", "wrench_topic", "command_topic",
                           "classification_topic", "command_rate_hz", "realtime_priority", "feedback_rate_hz",
-                          "diagnostics_rate_hz"})
+                          "diagnostics_rate_hz", "stop_record_dir"})
 
 
 #: ExecutionConfig fields that have parameters of their own above (or are not plain values).

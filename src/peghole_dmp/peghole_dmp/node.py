@@ -26,8 +26,11 @@ Interfaces:
   bridge holds position when the stream stops;
 - ``/peghole/skill_executor/stop`` (std_msgs/String, JSON): one message per stop the goal's
   executors began (the end of a stage, a cancel, a safety stop) with the reason, the stamp of
-  the wrench sample seen on that tick, when the first stopping setpoint was published, and
-  the latency between them;
+  the wrench sample seen on that tick, when the first stopping setpoint was published, the
+  latency between them, and ``recent``: the flight recorder's figures of the last 0.5 s of
+  ticks (:meth:`peghole_dmp.flight_recorder.FlightRecorder.summary`: tick gaps, blind ticks,
+  input ages, the force before the stop); a safety stop also writes the last 2 s of ticks to
+  an npz file (``record``) when ``stop_record_dir`` is set;
 - ``/diagnostics``: command rate, jitter (lateness of the 500 Hz wake-ups), tick time,
   overruns, goals, input ages, the last result and stop latency;
 - parameters: config/skill_executor.yaml; all but the topics, rates, library and priority
@@ -52,6 +55,7 @@ import signal
 import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import rclpy
@@ -71,6 +75,7 @@ from std_msgs.msg import Float64MultiArray, String
 
 from peghole_dmp.command_stream import CommandStream, apply_realtime_priority
 from peghole_dmp.direct_intake import NeverExecuted
+from peghole_dmp.flight_recorder import FlightRecorder
 from peghole_dmp.executor_params import EXECUTION_PREFIX, PARAMETERS, STARTUP_ONLY, settings_from_parameters
 from peghole_dmp.skill_library import LibraryReadError, index_stamp, load_skill_library
 from peghole_dmp.skill_sequence import Classification as ClassificationData
@@ -112,6 +117,8 @@ class _Run:
         self.urgent_sent = False
         self.stops: list[dict] = []  # stop events with their publish times (command thread appends)
         self.stops_reported = 0
+        self.recorder = FlightRecorder(1000)  # the last 2 s of ticks, for a stop's post-mortem
+        self.blind_seen = 0
 
 
 def _unused(_msg) -> None:  # pragma: no cover - the executor never runs these subscriptions
@@ -333,7 +340,9 @@ class SkillExecutorNode(Node):
             q_recv, q = js
             w_recv, w_wall, w_stamp, w = ws
         stops_before = seq.stop_event
+        state = self._executor_state(seq)  # before the tick: what the stop interrupted
         out = seq.tick(t, q, w, q_recv, w_recv, w_stamp)
+        self._record(run, t, q, q_recv, w, w_recv, w_wall, w_stamp, out, state)
         if out is not None:
             msg = Float64MultiArray()
             msg.data = out[0].tolist()
@@ -342,13 +351,32 @@ class SkillExecutorNode(Node):
             event = seq.stop_event
             if event is not None and event is not stops_before and event.tick == seq.ticks:
                 published = time.time()
-                run.stops.append({"event": event, "published_wall": published, "wrench_receive_wall": w_wall})
+                run.stops.append({"event": event, "published_wall": published, "wrench_receive_wall": w_wall,
+                                  "tick_t": t})
                 self._events.trigger()
         if seq.done:
             run.done = True
             self._events.trigger()
             return False
         return True
+
+    @staticmethod
+    def _executor_state(seq: SkillSequence) -> str:
+        ex = seq.executor
+        if ex is None:
+            return "none"
+        if ex.state == "approach" and ex.contact_time is not None:
+            return "contact"
+        return ex.state
+
+    @staticmethod
+    def _record(run: _Run, t, q, q_recv, w, w_recv, w_wall, w_stamp, out, state: str) -> None:
+        seq = run.sequence
+        blind = seq.blind_ticks
+        delivery = None if w_wall is None or w_stamp is None else w_wall - w_stamp
+        run.recorder.record(t, q, q_recv, w, w_recv, delivery, None if out is None else out[0],
+                            blind > run.blind_seen, state)
+        run.blind_seen = blind
 
     def _on_stream_error(self, text: str) -> None:
         self._counters["stream_errors"] += 1
@@ -493,9 +521,28 @@ class SkillExecutorNode(Node):
                 "force_n": round(float(np.linalg.norm(event.wrench[:3])), 3)
                 if np.all(np.isfinite(event.wrench)) else None,
                 "command_period_ms": self.settings.config.command_period * 1e3,
+                "recent": run.recorder.summary(entry["tick_t"]),
             }
+            if event.code not in ("completed", "classified", "at_target", "inserted", "canceled"):
+                info["record"] = self._write_stop_record(run, info)
             self._last_stop = info
             self.pub_stop.publish(String(data=json.dumps(info)))
+
+    def _write_stop_record(self, run: _Run, info: dict) -> str | None:
+        """The flight recorder's rows of a safety stop, as npz in ``stop_record_dir`` (its path),
+        or None when that is off. A failure to write is logged, never raised: the stop stands."""
+        directory = self.params["stop_record_dir"]
+        if not directory:
+            return None
+        path = Path(directory) / (f"stop_{time.strftime('%Y%m%d-%H%M%S', time.gmtime(run.started_wall))}"
+                                  f"_{run.stops_reported:02d}_{info['reason']}.npz")
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            np.savez(path, event=np.array(json.dumps(info)), **run.recorder.snapshot())
+        except OSError as exc:
+            self.get_logger().error(f"could not write the stop record {path}: {exc}")
+            return None
+        return str(path)
 
     def _publish_feedback(self) -> None:
         run = self._run
