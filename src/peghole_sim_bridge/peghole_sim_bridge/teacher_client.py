@@ -17,12 +17,14 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
+from rclpy.exceptions import InvalidHandle
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import Float64MultiArray
 
+from peghole_dmp.direct_intake import NeverExecuted
 from peghole_dmp.kinematics import flange_transform
 from peghole_interfaces.srv import ResetEpisode
 from peghole_sim_bridge.model import tcp_offset
@@ -57,6 +59,10 @@ def _yaw(q) -> float:
     return float(np.arctan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z)))
 
 
+def _never_called(_msg) -> None:  # pragma: no cover - the image subscription is taken directly
+    pass
+
+
 class TeacherClient(Node):
     """A node that runs teaching episodes against the bridge (or a real cell's topics)."""
 
@@ -72,8 +78,12 @@ class TeacherClient(Node):
         self.create_subscription(JointState, "/joint_states", self._on_joints, qos)
         self.create_subscription(WrenchStamped, "/force_torque_sensor_broadcaster/wrench", self._on_wrench, qos)
         self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 10)
-        self._image = None
-        self.create_subscription(Image, "/wrist_camera/image_raw", self._on_image, 2)
+        # Taken only when an episode wants its picture (latest_image), never by the executor: run
+        # as a callback, every 5 Hz frame cost this process's spin thread enough GIL time to starve
+        # the hand's 500 Hz loop (measured on the graph with the camera on, a quiet machine: 0 of 4
+        # rect and star episodes, hand-loop gaps up to 100 ms, 66-186 N; not subscribed, 4 of 4).
+        self.sub_image = self.create_subscription(Image, "/wrist_camera/image_raw", _never_called, 2,
+                                                  callback_group=NeverExecuted())
         self.pub = self.create_publisher(Float64MultiArray, "/forward_position_controller/commands", qos)
         self.reset_client = self.create_client(ResetEpisode, "/peghole/reset_episode")
 
@@ -91,12 +101,21 @@ class TeacherClient(Node):
         with self._lock:
             self._wrench = np.array([f.x, f.y, f.z, t.x, t.y, t.z])
 
-    def _on_image(self, msg: Image) -> None:
-        if msg.encoding != "rgb8":
-            return
-        img = np.frombuffer(bytes(msg.data), dtype=np.uint8).reshape(msg.height, msg.width, 3)
-        with self._lock:
-            self._image = img
+    def latest_image(self) -> np.ndarray | None:
+        """The newest rgb8 wrist-camera frame queued for this node (height, width, 3), or None."""
+        newest = None
+        try:
+            with self.sub_image.handle:
+                while True:
+                    taken = self.sub_image.handle.take_message(Image, False)
+                    if taken is None:
+                        break
+                    newest = taken[0]
+        except InvalidHandle:
+            return None
+        if newest is None or newest.encoding != "rgb8":
+            return None
+        return np.frombuffer(bytes(newest.data), dtype=np.uint8).reshape(newest.height, newest.width, 3).copy()
 
     def _on_diag(self, msg: DiagnosticArray) -> None:
         for st in msg.status:
@@ -203,8 +222,7 @@ class TeacherClient(Node):
                 last_phase = teacher.phase
                 on_phase(teacher.phase, teacher.skill or "", time.time_ns())
             if image is None and teacher.phase == "tilt":
-                with self._lock:
-                    image = None if self._image is None else self._image.copy()
+                image = self.latest_image()
             msg.data = [float(x) for x in q_cmd]
             self.pub.publish(msg)
             trace["t"].append(now - start)
