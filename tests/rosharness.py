@@ -245,6 +245,25 @@ class RosTestClient:
     def publisher(self, msg_type: type, topic: str, depth: int = 100, qos: Any = None):
         return self.node.create_publisher(msg_type, topic, qos if qos is not None else depth)
 
+    def stop_collecting(self, collector: Collector, timeout: float = 5.0) -> None:
+        """Destroy ``collector``'s subscription, on the spinning thread.
+
+        Destroyed from another thread, it races the executor building its wait set: rclpy raised
+        InvalidHandle ("destruction was requested") in the spin thread, which died, and every
+        later service call of the test module timed out (a fresh-clone run: 12 node tests failed).
+        """
+        done = threading.Event()
+
+        def destroy() -> None:
+            try:
+                self.node.destroy_subscription(collector.subscription)
+            finally:
+                done.set()
+
+        self.executor.create_task(destroy)
+        if not done.wait(timeout):
+            raise TimeoutError(f"the client's executor did not destroy a subscription within {timeout:g} s")
+
     def collect(self, msg_type: type, topic: str, depth: int = 200, keep: int = 20000, qos: Any = None) -> Collector:
         """Subscribe to ``topic`` and keep what arrives (the last ``keep`` messages)."""
         collector = Collector(keep)

@@ -278,7 +278,7 @@ def _cancel_stops_the_arm(graph):
         graph.assert_at_rest_and_silent(t_result)
         assert feedback and {f.phase for f in feedback} <= {"approach", "search", "insert", "stopping"}
     finally:
-        graph.client.node.destroy_subscription(joint_states.subscription)
+        graph.client.stop_collecting(joint_states)
 
 
 def test_force_limit_stops_within_one_command_period(graph):
