@@ -11,6 +11,7 @@ node writes them to an npz file when ``stop_record_dir`` is set). Plain numpy: n
 from __future__ import annotations
 
 import math
+import threading
 
 import numpy as np
 
@@ -55,6 +56,9 @@ class FlightRecorder:
         self.rows_ = np.full((capacity, len(COLUMNS)), np.nan)
         self.count_ = 0
         self._last_t = math.nan
+        # The command thread records while the node's executor thread reads a stop's rows: the
+        # lock keeps a reader from copying a row half written (uncontended, well under 1 us).
+        self._lock = threading.Lock()
 
     @property
     def capacity(self) -> int:
@@ -62,9 +66,10 @@ class FlightRecorder:
 
     def clear(self) -> None:
         """Forget every row (a new goal)."""
-        self.rows_.fill(np.nan)
-        self.count_ = 0
-        self._last_t = math.nan
+        with self._lock:
+            self.rows_.fill(np.nan)
+            self.count_ = 0
+            self._last_t = math.nan
 
     def record(self, t: float, q, q_received: float | None, wrench, wrench_received: float | None,
                wrench_delivery: float | None, command, blind: bool, state: str) -> None:
@@ -88,6 +93,10 @@ class FlightRecorder:
         state : str
             One of :data:`STATE_CODES`.
         """
+        with self._lock:
+            self._record(t, q, q_received, wrench, wrench_received, wrench_delivery, command, blind, state)
+
+    def _record(self, t, q, q_received, wrench, wrench_received, wrench_delivery, command, blind, state) -> None:
         row = self.rows_[self.count_ % self.capacity]
         row[0] = t
         row[1] = t - self._last_t
@@ -108,9 +117,10 @@ class FlightRecorder:
 
     def snapshot(self) -> dict[str, np.ndarray]:
         """The recorded rows, oldest first: ``{column: array of shape (n,)}``."""
-        n = min(self.count_, self.capacity)
-        start = self.count_ % self.capacity if self.count_ > self.capacity else 0
-        rows = np.roll(self.rows_, -start, axis=0)[:n].copy()
+        with self._lock:
+            n = min(self.count_, self.capacity)
+            start = self.count_ % self.capacity if self.count_ > self.capacity else 0
+            rows = np.roll(self.rows_, -start, axis=0)[:n].copy()
         return {name: rows[:, i] for i, name in enumerate(COLUMNS)}
 
     def summary(self, t_event: float, window_s: float = 0.5) -> dict:

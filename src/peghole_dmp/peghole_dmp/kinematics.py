@@ -219,7 +219,7 @@ def inverse_kinematics(
     if tcp is None:
         tcp_inv, with_tcp = _IDENTITY, False
     else:
-        tcp_inv, with_tcp = _inverse_transform_cached(np.ascontiguousarray(tcp, dtype=float)), True
+        tcp_inv, with_tcp = inverse_transform_cached(np.ascontiguousarray(tcp, dtype=float)), True
     q = np.empty(6)
     info = np.empty(3)
     status = _kernels.guarded_ik(T_c, tcp_inv, with_tcp, np.ascontiguousarray(ref), DH_D, DH_A, JOINT_LOWER,
@@ -227,23 +227,33 @@ def inverse_kinematics(
                                  float(guard.min_sin_wrist), float(guard.min_wrist_radius), q, info)
     if status == _kernels.IK_OK:
         return q
+    raise ik_failure(status, T_c, q, info, guard)
+
+
+def ik_failure(status: int, T_target: np.ndarray, q: np.ndarray, info: np.ndarray, guard: IKGuard) -> IKError:
+    """The :class:`IKError` for a failed :func:`~peghole_dmp.kinematics_kernels.guarded_ik` call.
+
+    ``status`` is the kernel's code (not ``IK_OK``), ``T_target`` (4, 4) its target, ``q`` (6,)
+    and ``info`` (3,) what it wrote.
+    """
     if status == _kernels.IK_UNREACHABLE:
-        raise IKError("pose is out of reach")
+        return IKError("pose is out of reach")
     if status == _kernels.IK_NONFINITE:
-        raise IKError(f"IK got a non-finite target: {T_c.tolist()}")
+        return IKError(f"IK got a non-finite target: {np.asarray(T_target).tolist()}")
     if status == _kernels.IK_LIMITS:
-        raise IKError(f"IK solution outside joint limits: {[round(x, 3) for x in q.tolist()]}")
+        return IKError(f"IK solution outside joint limits: {[round(x, 3) for x in q.tolist()]}")
     if status == _kernels.IK_JUMP:
-        raise IKError(f"IK solution {info[0]:.3f} rad from the reference (limit {guard.max_joint_jump})")
-    raise IKError(f"IK solution near a singularity (|sin q3|={info[0]:.3f}, |sin q5|={info[1]:.3f}, "
-                  f"wrist radius={info[2]:.3f} m)")
+        return IKError(f"IK solution {info[0]:.3f} rad from the reference (limit {guard.max_joint_jump})")
+    return IKError(f"IK solution near a singularity (|sin q3|={info[0]:.3f}, |sin q5|={info[1]:.3f}, "
+                   f"wrist radius={info[2]:.3f} m)")
 
 
 _IDENTITY = np.eye(4)
 _TCP_INVERSES: dict[bytes, np.ndarray] = {}
 
 
-def _inverse_transform_cached(T: np.ndarray) -> np.ndarray:
+def inverse_transform_cached(T: np.ndarray) -> np.ndarray:
+    """The inverse of the rigid transform ``T`` (4, 4), cached by value (TCP transforms repeat)."""
     key = T.tobytes()
     inv = _TCP_INVERSES.get(key)
     if inv is None:

@@ -79,7 +79,7 @@ from peghole_dmp.flight_recorder import FlightRecorder
 from peghole_dmp.executor_params import EXECUTION_PREFIX, PARAMETERS, STARTUP_ONLY, settings_from_parameters
 from peghole_dmp.skill_library import LibraryReadError, index_stamp, load_skill_library
 from peghole_dmp.skill_sequence import Classification as ClassificationData
-from peghole_dmp.skill_sequence import GoalError, LearningOverride, SkillSequence, plan_goal
+from peghole_dmp.skill_sequence import NORMAL_END_CODES, GoalError, LearningOverride, SkillSequence, plan_goal
 from peghole_interfaces.action import ExecuteSkill
 from peghole_interfaces.msg import Classification
 
@@ -523,7 +523,7 @@ class SkillExecutorNode(Node):
                 "command_period_ms": self.settings.config.command_period * 1e3,
                 "recent": run.recorder.summary(entry["tick_t"]),
             }
-            if event.code not in ("completed", "classified", "at_target", "inserted", "canceled"):
+            if event.code not in NORMAL_END_CODES:
                 info["record"] = self._write_stop_record(run, info)
             self._last_stop = info
             self.pub_stop.publish(String(data=json.dumps(info)))

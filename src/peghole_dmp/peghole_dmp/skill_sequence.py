@@ -76,6 +76,7 @@ __all__ = [
     "SkillSequence",
     "plan_goal",
     "reason_code",
+    "NORMAL_END_CODES",
 ]
 
 GOAL_AUTO = "auto"
@@ -367,6 +368,11 @@ _REASON_CODES = (
     ("joint step", "joint_step_limit"),
     ("limits minus margin", "joint_limit"),
 )
+
+
+#: Stop codes of a goal that ended as planned or as asked (a cancel), not by a safety stop: the
+#: skill's horizon, the classifier's choice, the search's target, the insertion's depth.
+NORMAL_END_CODES = frozenset({"completed", "classified", "at_target", "inserted", "canceled"})
 
 
 def reason_code(detail: str) -> str:

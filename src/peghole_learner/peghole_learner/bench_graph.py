@@ -320,7 +320,9 @@ def run_client(duration: float, skill_id: str = "auto", discovery_timeout: float
         settle = StreamSettle()
         watch = node.create_subscription(WrenchStamped, WRENCH_TOPIC, lambda _msg: settle.arrived(), 100)
         settle.wait(SETTLE_WINDOW_S, SETTLE_TIMEOUT_S)
-        node.destroy_subscription(watch)
+        # Destroyed on the spinning thread: from this one it races the executor's wait set, and
+        # rclpy's InvalidHandle kills the spin thread (tests/rosharness.py stop_collecting).
+        wait_future(executor.create_task(lambda: node.destroy_subscription(watch)), 10.0)
         before = {k: dict(v) for k, v in diag.items()}
         t_start, wall_start = time.monotonic(), time.time()
         goals = []

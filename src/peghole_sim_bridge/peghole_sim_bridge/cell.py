@@ -20,6 +20,7 @@ from peghole_dmp.kinematics import (
     IKError,
 )
 from peghole_sim_bridge.ft_sensor import FTSensorModel, FTNoise
+from peghole_sim_bridge.physics_kernels import NONFINITE_VELOCITY, physics_health
 from peghole_sim_bridge.sensor_kernels import (COMMAND_LIMITS, COMMAND_NONFINITE, COMMAND_OK,
                                                 payload_compensated_wrench, servo_setpoint)
 from peghole_sim_bridge.model import SERVO_KP, ContactSettings, build_mjcf, tcp_offset
@@ -206,6 +207,7 @@ class Cell:
         # Cached views into MjData: attribute access costs microseconds per call from Python.
         self._sensordata = self.data.sensordata
         self._ft_previous = np.zeros(6)  # the FT sensor's raw values of the previous physics step
+        self._ft_average = self.config.ft_average_steps == 2
         self._warning_counts = self.data.warning.number
         self._qvel = self.data.qvel
         self._ctrl = self.data.ctrl  # the six position actuators' setpoints (the model has no others)
@@ -322,10 +324,11 @@ class Cell:
         worst = self.max_penetration_m
         sd, adr, step = self._sensordata, self._adr_contact, mujoco.mj_step
         # The previous step's raw FT values, kept only when the reading averages them.
-        prev = self._ft_previous if self.config.ft_average_steps == 2 else None
+        prev = self._ft_previous if self._ft_average else None
         fa, ta = self._adr_force, self._adr_torque
-        for _ in range(n):
-            if prev is not None:
+        last = n - 1
+        for i in range(n):
+            if prev is not None and i == last:  # only the last step's predecessor is averaged in
                 prev[:3] = sd[fa:fa + 3]
                 prev[3:] = sd[ta:ta + 3]
             step(m, d)
@@ -334,12 +337,14 @@ class Cell:
                 worst = -float(sd[adr + 1])
         self.step_count += n
         self.max_penetration_m = worst
-        if int(self._warning_counts.sum()) != self._warnings0:
+        health = physics_health(self._warning_counts, self._qvel)
+        warnings = int(self._warning_counts.sum()) if health == NONFINITE_VELOCITY else health
+        if warnings != self._warnings0:
             names = [mujoco.mjtWarning(i).name for i in range(len(d.warning.number)) if d.warning.number[i]]
             raise PhysicsError(f"MuJoCo warning at t={d.time:.3f}s: {', '.join(names)}")
         if worst > limit:
             raise PhysicsError(f"peg penetrates the plate by {worst * 1e3:.3f} mm (> {limit * 1e3:.3f} mm) at t={d.time:.3f}s")
-        if not math.isfinite(float(self._qvel.sum())):
+        if health == NONFINITE_VELOCITY:
             raise PhysicsError(f"non-finite joint velocities at t={d.time:.3f}s")
 
     # ----------------------------------------------------------------- state
@@ -377,7 +382,7 @@ class Cell:
         # does with the payload set on the pendant (compiled: :mod:`.sensor_kernels`).
         out = np.empty(6)
         payload_compensated_wrench(self._sensordata, self._adr_force, self._adr_torque, self._ft_previous,
-                                   self.config.ft_average_steps == 2, self._ft_xmat, self._tool_com, self._ft_xpos,
+                                   self._ft_average, self._ft_xmat, self._tool_com, self._ft_xpos,
                                    self._payload_mass, self._gravity, out)
         return out
 
@@ -387,8 +392,11 @@ class Cell:
         One noise sample per physics step: calling twice in the same step returns the same value.
         """
         if self._sensor_cache_step != self.step_count:
-            self._true_cache = self.true_wrench()
-            self._sensor_cache = self._ft.sample(self._true_cache, self.data.time)
+            true = np.empty(6)  # = self.true_wrench(), computed in the same compiled call as the reading
+            self._sensor_cache = self._ft.sample_sensor(
+                self.data.time, self._sensordata, self._adr_force, self._adr_torque, self._ft_previous,
+                self._ft_average, self._ft_xmat, self._tool_com, self._ft_xpos, self._payload_mass, self._gravity, true)
+            self._true_cache = true
             self._sensor_cache_step = self.step_count
         return self._sensor_cache.copy()
 

@@ -74,6 +74,11 @@ class CartesianAdmittance:
         self._law = RobotAdmittance(pos, rot, self.gains.robot_gains())
 
     @property
+    def law(self) -> RobotAdmittance:
+        """The robot-side admittance law this hand drives (its state and gains)."""
+        return self._law
+
+    @property
     def pos(self) -> np.ndarray:
         return self._law.position
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from peghole_sim_bridge.sensor_kernels import noisy_reading
+from peghole_sim_bridge.sensor_kernels import ft300_reading, noisy_reading
 
 _NO_TARE = np.zeros(6)
 
@@ -50,6 +50,7 @@ class FTSensorModel:
         self._bias = rng.normal(0, 1, 6) * self._bias_std
         self._t = 0.0
         self._tare = np.zeros(6)
+        self._time_constant = float(noise.bias_time_constant_s)
         self._buf = np.empty((0, 12))
         self._i = 0
 
@@ -81,7 +82,27 @@ class FTSensorModel:
             self._t = t
         out = np.empty(6)
         noisy_reading(np.ascontiguousarray(true_wrench, dtype=float), self._offset, self._bias, self._white,
-                      self._bias_std, z, float(dt), float(self.noise.bias_time_constant_s), tare, out)
+                      self._bias_std, z, float(dt), self._time_constant, tare, out)
+        return out
+
+    def sample_sensor(self, t: float, sensordata: np.ndarray, force_adr: int, torque_adr: int, previous: np.ndarray,
+                      average: bool, site_xmat: np.ndarray, subtree_com: np.ndarray, site_xpos: np.ndarray,
+                      payload_mass: float, gravity: np.ndarray, true_out: np.ndarray) -> np.ndarray:
+        """Tared reading (6,) at time ``t`` of the payload-compensated wrench of a MuJoCo FT site.
+
+        The same as ``sample(true, t)`` with ``true`` from
+        :func:`~peghole_sim_bridge.sensor_kernels.payload_compensated_wrench` of the other
+        arguments (written to ``true_out`` (6,)), in one compiled call: the cell reads its
+        sensor this way at every command.
+        """
+        z = self._normals()
+        dt = t - self._t
+        if dt > 0:
+            self._t = t
+        out = np.empty(6)
+        ft300_reading(sensordata, force_adr, torque_adr, previous, average, site_xmat, subtree_com, site_xpos,
+                      payload_mass, gravity, self._offset, self._bias, self._white, self._bias_std, z, float(dt),
+                      self._time_constant, self._tare, true_out, out)
         return out
 
     def tare(self, true_wrench: np.ndarray, t: float, n_average: int = 20) -> None:

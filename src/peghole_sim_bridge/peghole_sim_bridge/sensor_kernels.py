@@ -92,3 +92,16 @@ def servo_setpoint(q, qd, with_feedforward, lower, upper, kv_over_kp, ctrl_out):
         for i in range(6):
             ctrl_out[i] = q[i]
     return COMMAND_OK
+
+
+@numba.njit(numba.void(_in_1d, numba.int64, numba.int64, _in_1d, numba.boolean, _in_1d, _in_1d, _in_1d, _f8, _in_1d,
+                       _in_1d, _f8_1d, _in_1d, _in_1d, _in_1d, _f8, _f8, _in_1d, _f8_1d, _f8_1d), cache=True, nogil=True)
+def ft300_reading(sensordata, force_adr, torque_adr, previous, average, site_xmat, subtree_com, site_xpos, payload_mass,
+                  gravity, offset, bias, white_std, bias_std, normals, dt, time_constant, tare, true_out, out):
+    """:func:`payload_compensated_wrench` into ``true_out`` (6,), then :func:`noisy_reading` of it into ``out`` (6,).
+
+    One call for the cell's every reading (its two parts are each a few flops; the calls were the cost).
+    """
+    payload_compensated_wrench(sensordata, force_adr, torque_adr, previous, average, site_xmat, subtree_com,
+                               site_xpos, payload_mass, gravity, true_out)
+    noisy_reading(true_out, offset, bias, white_std, bias_std, normals, dt, time_constant, tare, out)

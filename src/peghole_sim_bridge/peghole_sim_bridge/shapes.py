@@ -135,8 +135,9 @@ def lowest_vertex_depth(outline3: np.ndarray, rotation: np.ndarray, position: np
     surface_z : float
         Height of the surface (world), e.g. the plate's top.
     """
-    points = (rotation @ outline3.T).T + position
-    return float(surface_z - points[:, 2].min())
+    # Only the heights matter: the third row of the rotation (one product instead of the whole pose).
+    heights = outline3 @ rotation[2] + position[2]
+    return float(surface_z - heights.min())
 
 
 def offset_polygon(poly: np.ndarray, distance: float) -> np.ndarray:

@@ -31,11 +31,14 @@ import numpy as np
 
 from peghole_dmp.kinematics import cross3
 
-from peghole_dmp.kinematics import IKError, flange_transform, inverse_kinematics
+from peghole_dmp.kinematics import (DH_A, DH_ALPHA, DH_D, JOINT_LOWER, JOINT_UPPER, IKGuard, flange_transform,
+                                    ik_failure, inverse_transform_cached)
+from peghole_dmp.kinematics_kernels import IK_OK
 from peghole_dmp.probe import probe_tilt
-from peghole_sim_bridge.freedrive import AdmittanceGains, CartesianAdmittance, contact_wrench_at_tcp
+from peghole_sim_bridge.freedrive import AdmittanceGains, CartesianAdmittance
+from peghole_sim_bridge.hand_kernels import hand_command, hand_sense, turned
 from peghole_sim_bridge.shapes import ShapeSpec, lowest_vertex_depth, signed_distance
-from peghole_sim_bridge.transforms import rot_from_rotvec, rotz
+from peghole_sim_bridge.transforms import rotz
 
 #: Skill of each phase ("hole search" = tilt search, "peg insertion" = two-point contact).
 PHASE_SKILL = {
@@ -192,6 +195,43 @@ _PEG_DOWN.setflags(write=False)
 #: Tremor normals drawn per block: the stream is the same as one draw of 3 per tick (the
 #: teacher's rng is drawn by nothing else once the teacher exists).
 _TREMOR_BLOCK = 256
+#: The arm's kinematics and the IK guard, as :func:`~peghole_sim_bridge.hand_kernels.hand_command` takes them.
+_IK_GUARD = IKGuard()
+_KINEMATICS = np.ascontiguousarray(np.vstack([DH_D, DH_A, JOINT_LOWER, JOINT_UPPER]), dtype=float)
+_KINEMATICS.setflags(write=False)
+_GUARD = np.array([_IK_GUARD.max_joint_jump, _IK_GUARD.min_sin_elbow, _IK_GUARD.min_sin_wrist,
+                   _IK_GUARD.min_wrist_radius])
+_GUARD.setflags(write=False)
+
+
+def _joint_vector(values) -> np.ndarray:
+    """A contiguous float (6,) array (no copy when it already is one): joints or a wrench."""
+    v = np.ascontiguousarray(values, dtype=float)
+    if v.shape != (6,):
+        raise ValueError(f"expected 6 values (joints or a wrench), got shape {v.shape}")
+    return v
+
+
+def _turned(axis: np.ndarray, angle: float, rotation: np.ndarray) -> np.ndarray:
+    """The orientation (3, 3) ``rotation`` turned by ``angle`` (rad) about the world ``axis`` (3,) (unit,
+    or any rotation vector with ``angle`` 1)."""
+    out = np.empty((3, 3))
+    turned(float(axis[0]) * angle, float(axis[1]) * angle, float(axis[2]) * angle, rotation, out)
+    return out
+
+
+def _vec3(values) -> np.ndarray:
+    v = np.ascontiguousarray(values, dtype=float)
+    if v.shape != (3,):
+        raise ValueError(f"expected a 3-vector, got shape {v.shape}")
+    return v
+
+
+def _mat3(values) -> np.ndarray:
+    m = np.ascontiguousarray(values, dtype=float)
+    if m.shape != (3, 3):
+        raise ValueError(f"expected a (3, 3) matrix, got shape {m.shape}")
+    return m
 
 
 class ScriptedTeacher:
@@ -212,7 +252,11 @@ class ScriptedTeacher:
 
     def __init__(self, spec: ShapeSpec, plan: TeachingPlan, tcp: np.ndarray, plate_top_z: float,
                  rng: np.random.Generator):
-        self.spec, self.plan, self.tcp = spec, plan, tcp
+        self.spec, self.plan = spec, plan
+        self.tcp = np.ascontiguousarray(tcp, dtype=float)
+        if self.tcp.shape != (4, 4) or not np.all(np.isfinite(self.tcp)):
+            raise ValueError(f"tcp must be a finite (4, 4) transform, got shape {self.tcp.shape}")
+        self._tcp_inverse = inverse_transform_cached(self.tcp)
         self.top = plate_top_z
         self.rng = rng
         self.phase = "approach"
@@ -221,6 +265,8 @@ class ScriptedTeacher:
         self._t0 = None
         self.admittance: CartesianAdmittance | None = None
         self._w_filt = np.zeros(6)
+        self._sense_scratch = np.empty((4, 4)), np.empty((4, 4)), np.empty(3), np.empty(3)
+        self._command_scratch = np.empty(3), np.empty((4, 4))
         self._tremor = np.zeros(3)
         self._tremor_draws = np.empty((0, 3))
         self._tremor_i = 0
@@ -319,6 +365,30 @@ class ScriptedTeacher:
         return self._tremor_draws[self._tremor_i - 1]
 
     # ------------------------------------------------------------------ control
+    def _command(self, hand_pos, hand_rot, f_hand, f_c, m_c, k_lin, k_rot, d_rot, v_max, w_max):
+        """The freedrive admittance's step toward the hand (its aim plus tremor) and the joints for it.
+
+        Returns (q (6,), qd (6,)), or (None, None) with ``self.reason`` set when the IK refuses
+        the pose (the admittance has moved on either way, as the arm's controller would).
+        """
+        law = self.admittance.law
+        g = law.gains
+        pos, vel, rot, omega = np.empty(3), np.empty(3), np.empty((3, 3)), np.empty(3)
+        q, qd = np.empty(6), np.empty(6)
+        info, T_cmd = self._command_scratch  # read only when the IK refuses, at once
+        status = hand_command(
+            CONTROL_DT, g.mass, g.inertia, law.position, law.velocity, law.rotation, law.angular_velocity,
+            _vec3(hand_pos), self._tremor, _mat3(hand_rot), f_c, f_hand, k_lin, g.damping, m_c, _ZERO3, k_rot,
+            g.rotational_damping if d_rot is None else d_rot, g.max_speed if v_max is None else float(v_max),
+            g.max_angular_speed if w_max is None else float(w_max), pos, vel, rot, omega, self._tcp_inverse,
+            self._q_prev, _KINEMATICS, _GUARD, T_cmd, q, qd, info)
+        # New arrays every step, as the law's own update does: callers may keep the previous pose.
+        law.position, law.velocity, law.rotation, law.angular_velocity = pos, vel, rot, omega
+        if status != IK_OK:
+            self.reason = f"IK: {ik_failure(status, T_cmd, q, info, _IK_GUARD)}"
+            return None, None
+        return q, qd
+
     def tick(self, obs: Observation) -> tuple[np.ndarray, np.ndarray]:
         """One command period: returns (joint setpoint (6,), setpoint velocity (6,))."""
         if self._t0 is None:
@@ -332,13 +402,13 @@ class ScriptedTeacher:
         t = obs.t - self._t0
         tp = obs.t - self._phase_t0
         p = self.plan
-        T_flange = flange_transform(obs.q)
-        T_tcp = T_flange @ self.tcp
-        # Light smoothing (2 ms): more would add lag to a stiff contact loop and make it chatter.
-        self._w_filt += 0.5 * (obs.wrench - self._w_filt)
-        f_c, m_c = contact_wrench_at_tcp(self._w_filt, T_flange[:3, :3], T_flange[:3, 3], T_tcp[:3, 3])
+        # Scratch of this tick only (nothing keeps a reference: what outlives the tick is copied).
+        T_flange, T_tcp, f_c, m_c = self._sense_scratch
+        # Forward kinematics, the wrench filter (light, 2 ms: more would add lag to a stiff
+        # contact loop and make it chatter), the tremor and the contact wrench, in one call.
+        hand_sense(_joint_vector(obs.q), _joint_vector(obs.wrench), self.tcp, DH_D, DH_A, DH_ALPHA, self._w_filt,
+                   self._tremor_normal(), self._tremor, T_flange, T_tcp, f_c, m_c)
         press = f_c[2]  # how hard the plate pushes back up = how hard we press
-        self._tremor += 0.05 * (self._tremor_normal() - self._tremor)
         depth = self.top - T_tcp[2, 3]  # tip below the plate surface
         adm = self.admittance
         hand_pos = self._hand_pos.copy()
@@ -394,7 +464,7 @@ class ScriptedTeacher:
             f_hand[2] = -p.press_force
             hand_pos[:2] = self._anchor_xy
             tilt, done = probe_tilt(tp, np.radians(p.probe_deg), p.probe_period, PROBE_RAMP_S)
-            hand_rot = rot_from_rotvec(self.R_vertical @ tilt) @ self.R_vertical
+            hand_rot = _turned(self.R_vertical @ tilt, 1.0, self.R_vertical)
             k_rot = SEARCH_K_ROT
             w_max = 0.25  # the wobble turns the tilt at 0.16 rad/s
             if done:
@@ -402,7 +472,7 @@ class ScriptedTeacher:
         elif self.phase in ("tilt", "slide"):
             f_hand[2] = -p.press_force
             self._tilt = min(p.tilt, self._tilt + p.tilt / p.tilt_time * CONTROL_DT)
-            hand_rot = rot_from_rotvec(self.tilt_axis * self._tilt) @ self.R_vertical
+            hand_rot = _turned(self.tilt_axis, self._tilt, self.R_vertical)
             k_rot = SEARCH_K_ROT
             if self.phase == "tilt":
                 hand_pos[:2] = self._anchor_xy
@@ -432,7 +502,7 @@ class ScriptedTeacher:
             # held at once and tilting on would plunge it deep and wedge the tilted peg.
             if self._lowest_point_depth(T_tcp) < p.corner_depth_m * np.tan(self.corner_half_angle):
                 self._tilt = min(p.tilt, self._tilt + p.tilt / p.tilt_time * CONTROL_DT)
-            hand_rot = rot_from_rotvec(self.tilt_axis * self._tilt) @ self.R_vertical
+            hand_rot = _turned(self.tilt_axis, self._tilt, self.R_vertical)
             # Yaw stays stiff while sliding: rim friction would otherwise twist the peg.
             k_rot = SEARCH_K_ROT
             # 5 s: a staged start 10 mm off slides about 8 mm at 2.5 mm/s before the corner meets the wall.
@@ -445,7 +515,7 @@ class ScriptedTeacher:
             f_hand[2] = -p.insert_press_ratio * p.press_force
             f_hand[:2] = self.c[:2] * p.lateral_force * ALIGN_PUSH_RATIO
             k_lin = _ZERO3
-            hand_rot = rot_from_rotvec(self.tilt_axis * self._tilt) @ self.R_vertical
+            hand_rot = _turned(self.tilt_axis, self._tilt, self.R_vertical)
             k_rot = _K_ROT_ALIGN
             d_rot = _D_ROT_ALIGN  # light: the alignment torques are small
             if tp > 0.3 and abs(adm.omega[2]) < np.radians(0.5) or tp > 1.5:
@@ -459,7 +529,7 @@ class ScriptedTeacher:
             # Upright about the current yaw (the walls' alignment), not the estimate.
             yaw_now = np.arctan2(adm.rot[1, 0], adm.rot[0, 0])
             R_upright = rotz(yaw_now) @ _PEG_DOWN
-            hand_rot = rot_from_rotvec(self.tilt_axis * self._tilt0 * (1 - s)) @ R_upright
+            hand_rot = _turned(self.tilt_axis, self._tilt0 * (1 - s), R_upright)
             # Nearly free and lightly damped in yaw: the walls at the corner align it.
             k_rot = _K_ROT_UPRIGHT
             d_rot = _D_ROT_FREE_YAW
@@ -507,18 +577,10 @@ class ScriptedTeacher:
             hand_rot = adm.rot.copy()
             k_lin = k_rot = m_c = f_c = _ZERO3
 
-        hand_pos = hand_pos + self._tremor
-        pos, rot = adm.update(CONTROL_DT, hand_pos, hand_rot, f_hand, _ZERO3, f_c, m_c, k_lin=k_lin, k_rot=k_rot, d_rot=d_rot,
-                             v_max=v_max, w_max=w_max)
-        T_cmd = np.eye(4)
-        T_cmd[:3, :3], T_cmd[:3, 3] = rot, pos
-        try:
-            q = inverse_kinematics(T_cmd, self._q_prev, self.tcp)
-        except IKError as exc:
-            self.reason = f"IK: {exc}"
+        q, qd = self._command(hand_pos, hand_rot, f_hand, f_c, m_c, k_lin, k_rot, d_rot, v_max, w_max)
+        if q is None:
             self._enter("failed", obs.t)
-            q = self._q_prev.copy()
-        qd = (q - self._q_prev) / CONTROL_DT
+            q, qd = self._q_prev.copy(), np.zeros(6)
         self._q_prev = q
         self.log.t.append(t)
         self.log.phase.append(self.phase)

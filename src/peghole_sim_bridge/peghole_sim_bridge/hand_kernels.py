@@ -1,0 +1,110 @@
+"""Compiled arithmetic of the teaching hand's 500 Hz tick (numba): what it feels, how it commands.
+
+Why compiled and fused: the hand's tick (:meth:`~peghole_sim_bridge.teacher.ScriptedTeacher.tick`)
+called forward kinematics, a 4 x 4 product, the wrench filter, the contact-wrench transform,
+the admittance step and the inverse kinematics one by one, each a compiled kernel or a numpy
+expression on 3-vectors and 4 x 4 transforms: a microsecond of arithmetic and 2-10 us of
+argument checks, dispatch and temporaries each, 45 us of every 2 ms command on a 2-core VM.
+With the physics at about 50 us per command that made the controller, not MuJoCo, the limit of
+``peghole bench sim``. Here the work before the hand's phase logic is one call
+(:func:`hand_sense`) and the work after it another (:func:`hand_command`); both call the
+kernels the separate functions use (:func:`~peghole_dmp.kinematics_kernels.dh_chain`,
+:func:`~peghole_dmp.admittance_kernels.contact_wrench`,
+:func:`~peghole_dmp.admittance_kernels.admittance_step`,
+:func:`~peghole_dmp.kinematics_kernels.guarded_ik`), so the formulas are theirs. Only the
+flange-to-TCP product is summed in index order here, where numpy's ``@`` goes through BLAS:
+the two can differ in the last bit.
+"""
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from peghole_dmp.admittance_kernels import admittance_step, contact_wrench, rotation_of
+from peghole_dmp.kinematics_kernels import dh_chain, guarded_ik
+
+_f8 = numba.float64
+_f8_1d = numba.float64[::1]
+_f8_2d = numba.float64[:, ::1]
+_in_1d = numba.types.Array(numba.float64, 1, "C", readonly=True)
+_in_2d = numba.types.Array(numba.float64, 2, "C", readonly=True)
+
+#: Rows of the ``kinematics`` argument of :func:`hand_command`.
+KIN_D, KIN_A, KIN_LOWER, KIN_UPPER = 0, 1, 2, 3
+#: Entries of the ``guard`` argument of :func:`hand_command` (:class:`~peghole_dmp.kinematics.IKGuard`).
+GUARD_JUMP, GUARD_SIN_ELBOW, GUARD_SIN_WRIST, GUARD_WRIST_RADIUS = 0, 1, 2, 3
+
+
+@numba.njit(numba.void(_in_1d, _in_1d, _in_2d, _in_1d, _in_1d, _in_1d, _f8_1d, _in_1d, _f8_1d,
+                       _f8_2d, _f8_2d, _f8_1d, _f8_1d), cache=True, nogil=True)
+def hand_sense(q, wrench, tcp, dh_d, dh_a, dh_alpha, w_filt, tremor_draw, tremor, T_flange, T_tcp, force, moment):
+    """What the hand feels at the joints ``q`` (6,) with the FT ``wrench`` (6,).
+
+    Writes the flange pose ``T_flange`` (4, 4), the TCP pose ``T_tcp`` = T_flange ``tcp`` (4, 4),
+    and the contact ``force`` and ``moment`` (3,) the plate exerts (world, about the TCP) from the
+    filtered wrench; updates in place the wrench filter ``w_filt`` (6,) (w += 0.5 (wrench - w))
+    and the hand's tremor ``tremor`` (3,) (t += 0.05 (draw - t)).
+    """
+    dh_chain(q, dh_d, dh_a, dh_alpha, T_flange)
+    for r in range(4):
+        for c in range(4):
+            T_tcp[r, c] = (T_flange[r, 0] * tcp[0, c] + T_flange[r, 1] * tcp[1, c]
+                           + T_flange[r, 2] * tcp[2, c] + T_flange[r, 3] * tcp[3, c])
+    for i in range(6):
+        w_filt[i] += 0.5 * (wrench[i] - w_filt[i])
+    for i in range(3):
+        tremor[i] += 0.05 * (tremor_draw[i] - tremor[i])
+    rotation = np.ascontiguousarray(T_flange[:3, :3])
+    contact_wrench(w_filt, rotation, T_flange[:3, 3].copy(), T_tcp[:3, 3].copy(), force, moment)
+
+
+@numba.njit(numba.int64(_f8, _f8, _in_1d, _in_1d, _in_1d, _in_2d, _in_1d, _in_1d, _in_1d, _in_2d,
+                        _in_1d, _in_1d, _in_1d, _in_1d, _in_1d, _in_1d, _in_1d, _in_1d, _f8, _f8,
+                        _f8_1d, _f8_1d, _f8_2d, _f8_1d, _in_2d, _in_1d, _in_2d, _in_1d,
+                        _f8_2d, _f8_1d, _f8_1d, _f8_1d), cache=True, nogil=True)
+def hand_command(dt, mass, inertia, position, velocity, rotation, omega, reference, offset, reference_rotation,
+                 force, exerted, k, d, moment, exerted_moment, k_r, d_r, v_cap, w_cap,
+                 position_out, velocity_out, rotation_out, omega_out, tcp_inverse, q_reference, kinematics, guard,
+                 T_command, q_out, qd_out, info):
+    """One admittance step toward ``reference + offset``, then the joints that command it.
+
+    The admittance arguments are :func:`~peghole_dmp.admittance_kernels.admittance_step`'s (the
+    reference position is ``reference`` + ``offset``, the hand's aim plus its tremor); the new
+    state goes to the four ``*_out`` arrays. The new commanded TCP pose is written to
+    ``T_command`` (4, 4) and solved by :func:`~peghole_dmp.kinematics_kernels.guarded_ik` next to
+    ``q_reference`` (6,) with ``kinematics`` (4, 6: DH d, DH a, lower and upper joint limits) and
+    ``guard`` (4,: max jump, min |sin q3|, min |sin q5|, min wrist radius). Writes ``q_out`` (6,),
+    ``qd_out`` = (q_out - q_reference) / dt and ``info`` (3,), and returns guarded_ik's status.
+    """
+    target = np.empty(3)
+    for i in range(3):
+        target[i] = reference[i] + offset[i]
+    admittance_step(dt, mass, inertia, position, velocity, rotation, omega, target, reference_rotation, force,
+                    exerted, k, d, moment, exerted_moment, k_r, d_r, v_cap, w_cap,
+                    position_out, velocity_out, rotation_out, omega_out)
+    for r in range(3):
+        for c in range(3):
+            T_command[r, c] = rotation_out[r, c]
+        T_command[r, 3] = position_out[r]
+        T_command[3, r] = 0.0
+    T_command[3, 3] = 1.0
+    status = guarded_ik(T_command, tcp_inverse, True, q_reference, kinematics[KIN_D], kinematics[KIN_A],
+                        kinematics[KIN_LOWER], kinematics[KIN_UPPER], guard[GUARD_JUMP], guard[GUARD_SIN_ELBOW],
+                        guard[GUARD_SIN_WRIST], guard[GUARD_WRIST_RADIUS], q_out, info)
+    for j in range(6):
+        qd_out[j] = (q_out[j] - q_reference[j]) / dt
+    return status
+
+
+@numba.njit(numba.void(_f8, _f8, _f8, _in_2d, _f8_2d), cache=True, nogil=True)
+def turned(x, y, z, rotation, out):
+    """``out`` (3, 3) = the rotation of rotation vector (x, y, z) (world) applied to ``rotation`` (3, 3).
+
+    The hand's tilts: Rodrigues' formula (:func:`~peghole_dmp.admittance_kernels.rotation_of`)
+    followed by the 3 x 3 product in index order.
+    """
+    D = np.empty((3, 3))
+    rotation_of(x, y, z, D)
+    for r in range(3):
+        for c in range(3):
+            out[r, c] = D[r, 0] * rotation[0, c] + D[r, 1] * rotation[1, c] + D[r, 2] * rotation[2, c]
