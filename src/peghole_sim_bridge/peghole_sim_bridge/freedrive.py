@@ -26,7 +26,7 @@ import numpy as np
 
 from peghole_dmp.admittance import AdmittanceGains as RobotAdmittanceGains
 from peghole_dmp.admittance import CartesianAdmittance as RobotAdmittance
-from peghole_dmp.admittance import contact_wrench_at_tcp  # noqa: F401  (the teacher imports it from here)
+from peghole_dmp.admittance import contact_wrench_at_tcp  # noqa: F401  (part of the freedrive emulation's API)
 
 
 @dataclass
