@@ -1,4 +1,4 @@
-r"""``peghole reproduce table2|fig8|fig9|table3|fig10_11|all`` and ``peghole bench rollouts``.
+r"""``peghole reproduce table2|fig8|fig9|table3|fig10_11|all|landscape`` and ``peghole bench rollouts``.
 
 The paper's Section 3.3 results, rerun in process on the MuJoCo cell with the self-learning
 library (:mod:`peghole_learner.self_learning`) and the episodes of :mod:`peghole_learner.rollouts`.
@@ -54,6 +54,8 @@ from peghole_learner.self_learning import GPoWER, IPoWER, LearnerConfig, Rollout
 DIRECTIONS = (30.0, 120.0, 210.0, 300.0)
 SKILL_TYPES = ("hole_search", "peg_insertion")
 EXPERIMENTS = ("table2", "fig8", "fig9", "table3", "fig10_11")
+#: Diagnostics beside the paper's results, not run by ``all``.
+EXTRA_EXPERIMENTS = ("landscape",)
 TABLE2_ROWS = (1, 50, 150, 300)
 FIG10_SHAPES = ("pentagon", "hexagon", "triangle", "star")
 
@@ -1065,7 +1067,67 @@ class Fig10_11(Experiment):
         plt.close(fig)
 
 
-EXPERIMENT_CLASSES = {"table2": Table2, "fig8": Fig8, "fig9": Fig9, "table3": Table3, "fig10_11": Fig10_11}
+class Landscape(Experiment):
+    """Not a result of the paper: the return of every initial skill when only its length T changes
+    (:mod:`peghole_learner.length_landscape`), to read Table 2 with. Not part of ``all``."""
+
+    name = "landscape"
+
+    def run(self) -> dict:
+        from peghole_learner import length_landscape as ll
+
+        s, config = self.settings, self.runner.config
+        lib = s.library
+        seeds = [s.seed * 100000 + 9000 + i for i in range(s.eval_starts)]
+        hold = config.target_hold == "measured" and config.power.q_normalisation == "hold"
+        rows = []
+        for skill_type in SKILL_TYPES:
+            for d in DIRECTIONS:
+                sid = _skill_for(self.runner, lib, skill_type, d)
+                skill = self.runner.library(lib)[sid]
+                requests = ll.length_requests(skill, seeds, min_length=config.min_length,
+                                              stop_tolerance=config.stop_tolerance, hold_until=hold)
+                context = RolloutContext(lib, sid, shape="rect", direction_deg=d, learning_yaml=s.learning_yaml,
+                                         verification=s.verification)
+                self.runner.progress(f"landscape {sid}: {len(requests)} rollouts")
+                outcomes = self.runner.pool.map(CellRollout(context), [r for _, _, r in requests])
+                rows += ll.landscape_rows(skill, requests, outcomes, config.power.q_normalisation)
+        summary = ll.summarise(rows)
+        ll.plot(rows, self.out / "landscape.png", _plt())
+        _write_csv(self.out / "landscape.csv", rows)
+        report = ["# Return against length: the initial skills with only T changed", "",
+                  f"Command: `peghole reproduce landscape --seed {s.seed} --eval-starts {s.eval_starts} --workers "
+                  f"{s.workers} --verification {s.verification} --library {lib}`", "",
+                  "Not a figure of the paper. Each skill's initial DMP (weights unchanged) time-scaled to T = f T_0, "
+                  f"f in {', '.join(f'{f:.2f}' for f in ll.FRACTIONS)}, noise-free, from {s.eval_starts} random "
+                  "starts toward its direction, with iPoWER's stop signal, scored as the learner scores a rollout "
+                  f"(reward to go over the horizon T_0, q_normalisation {config.power.q_normalisation}, target_hold "
+                  f"{config.target_hold}). iPoWER can raise the return by shortening T only where it is higher "
+                  "below T_0; Table 2's rise of the return must otherwise come from the path.", "",
+                  "## Summary (mean over the four directions)", "",
+                  "| skill type | return at T_0 | return by T / T_0 | steps by T / T_0 | best T / T_0 | "
+                  "gain from length alone |", "|---|---|---|---|---|---|"]
+        for t, v in summary.items():
+            report.append(f"| {t} | {v['return_at_T0']} | {v['return_by_fraction']} | {v['steps_by_fraction']} | "
+                          f"{v['best_fraction']} | {v['best_gain']:+.4f} |")
+        report += ["", "## Per skill and length", "",
+                   "| skill | T | T / T_0 | return (mean +- sd) | last reward | steps | reached | max tilt lag (rad) |",
+                   "|---|---|---|---|---|---|---|---|"]
+        for r in rows:
+            lag = "-" if r["max_setpoint_lag_rad"] is None else r["max_setpoint_lag_rad"]
+            report.append(f"| {r['skill_id']} | {r['T']} | {r['T_over_T0']} | {r['return_mean']} +- {r['return_sd']} | "
+                          f"{r['last_reward_mean']} | {r['steps_mean']} | {r['reached']}/{r['starts']} | {lag} |")
+        report += ["", "![return against T / T_0](landscape.png)", "", "## Configuration", "", "```json",
+                   json.dumps({"settings": s.to_dict(), "learner": config.to_dict(), "start_seeds": seeds},
+                              indent=1, default=str), "```", ""]
+        (self.out / "report.md").write_text("\n".join(report))
+        result = {"experiment": self.name, "run_dir": str(self.out), "skill_types": summary, "rows": rows}
+        (self.out / "result.json").write_text(json.dumps(result, indent=1, default=str))
+        return result
+
+
+EXPERIMENT_CLASSES = {"table2": Table2, "fig8": Fig8, "fig9": Fig9, "table3": Table3, "fig10_11": Fig10_11,
+                      "landscape": Landscape}
 
 
 # ============================================================================ entry points
@@ -1094,8 +1156,9 @@ def _default_library(out: Path, seed: int, progress) -> str:
 
 def reproduce(experiment: str, settings: Settings) -> dict:
     """Run one experiment (or ``all``) and return its JSON result."""
-    if experiment not in EXPERIMENTS + ("all",):
-        raise ValueError(f"unknown experiment {experiment!r}; choose from {', '.join(EXPERIMENTS + ('all',))}")
+    if experiment not in EXPERIMENTS + EXTRA_EXPERIMENTS + ("all",):
+        raise ValueError(f"unknown experiment {experiment!r}; choose from "
+                         f"{', '.join(EXPERIMENTS + EXTRA_EXPERIMENTS + ('all',))}")
     started = time.perf_counter()
     stamp = time.strftime("%Y%m%d-%H%M%S")
     out = Path(settings.out) if settings.out else Path("runs") / f"{experiment}-{stamp}"
@@ -1233,6 +1296,11 @@ def _summary_text(result: dict) -> str:
     elif name == "table3":
         for r in result["rows"]:
             lines.append(f"  {r['case']:42s} {_fmt(r['iterations'], 1)} (paper {r['paper_iterations']})")
+    elif name == "landscape":
+        for t, v in result["skill_types"].items():
+            lines.append(f"  {t}: return at T0 {v['return_at_T0']}, by T/T0 {v['return_by_fraction']}, steps "
+                         f"{v['steps_by_fraction']}, best gain from length alone {v['best_gain']:+.4f} at "
+                         f"{v['best_fraction']}")
     elif name == "fig10_11":
         for s, v in result["shapes"].items():
             lines.append(f"  {s:9s} before {v['before_successes']}/{v['trials']} after {v['after_successes']}/{v['trials']}")
@@ -1288,7 +1356,9 @@ def add_parser(sub) -> None:
         "deterministic for a seed whatever the worker count) and writes a run directory with CSV, PNG plots and "
         "a markdown report beside the paper's numbers. The budget is scaled down from the paper's 300 iterations "
         "(see --iterations, --rollouts); the report states it.")
-    rp.add_argument("experiment", choices=EXPERIMENTS + ("all",))
+    rp.add_argument("experiment", choices=EXPERIMENTS + EXTRA_EXPERIMENTS + ("all",),
+                    help="a result of the paper, all of them, or `landscape` (not in all): the initial skills' return "
+                    "against their length T alone, what iPoWER's shortening can gain")
     rp.add_argument("--library", default=None, help="rectangle skill library (default: teach and learn one)")
     rp.add_argument("--seeds", type=int, default=5, help="learning runs per case (seed, seed+1, ...)")
     rp.add_argument("--seed", type=int, default=0, help="first seed")

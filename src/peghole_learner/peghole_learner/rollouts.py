@@ -53,8 +53,9 @@ gPoWER's new target is a set-point). ``info`` carries the diagnostics the report
 ``steps`` (50 Hz execution rows of the learned skill, overrun included, the paper's "execution
 time steps"), ``dmp_samples``, ``success`` (the whole pair inserted; a hole search verified by its corner: the
 hole found), ``status``, ``reason``,
-``return_rows`` (mean reward per execution row after the start) and ``return_samples`` (the
-same per DMP sample: the learner's return with ``q_normalisation: mean``).
+``return_rows`` (mean reward per execution row after the start), ``return_samples`` (the
+same per DMP sample: the learner's return with ``q_normalisation: mean``) and, for a hole search,
+``max_setpoint_lag`` (rad: the largest |commanded - measured| tilt of its samples).
 
 A context is a small frozen dataclass (paths and names, no arrays), so the callable pickles in
 a few hundred bytes; each worker process builds one :class:`~peghole_sim_bridge.cell.Cell` and
@@ -68,7 +69,7 @@ import math
 import multiprocessing
 import os
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -406,6 +407,9 @@ def run_rollout(context: RolloutContext, request: RolloutRequest, cell=None) -> 
     info.update(status=r1.status, reason=r1.reason, steps=int(r1.n_steps) - hs.target_hold_rows,
                 dmp_samples=int(r1.rollout.n_steps) if r1.rollout is not None else 0,
                 held_samples=hs.target_hold_rows, corner_depth_mm=round(corner_m * 1e3, 3))
+    if r1.log is not None and r1.log.n_samples:
+        # How far the measured tilt trailed the commanded one (rad): a fast tilt in contact lags.
+        info["max_setpoint_lag"] = round(float(np.max(np.abs(r1.log.dmp_setpoint - r1.log.dmp_measured))), 5)
     if not r1.success or r1.rollout is None or r1.rollout.n_steps < 2:
         info.update(success=False, verified=False)
         if r1.rollout is None or r1.rollout.n_steps < 2:

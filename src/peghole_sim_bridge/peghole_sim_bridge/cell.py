@@ -213,6 +213,9 @@ class Cell:
         self._ctrl = self.data.ctrl  # the six position actuators' setpoints (the model has no others)
         self._ft_xmat = self.data.site_xmat[self._sid_ft]
         self._ft_xpos = self.data.site_xpos[self._sid_ft]
+        self._tcp_xpos = self.data.site_xpos[self._sid_tcp]
+        # The hole's centre on the plate top (floats): insertion_depth_m runs on every tick of a rollout's stop test.
+        self._hole_x, self._hole_y, self._hole_z = (float(v) for v in self.hole_pose.pos)
         self._tool_com = self.data.subtree_com[self._bid_tool]
         self._gravity = self.model.opt.gravity
         self._tcp = np.eye(4)
@@ -435,11 +438,10 @@ class Cell:
         Zero when the tip is not within 1 mm of the hole axis (it cannot be below the surface
         anywhere else on the plate).
         """
-        tip = self.data.site_xpos[self._sid_tcp]
-        lateral = np.hypot(*(tip[:2] - self.hole_pose.pos[:2]))
-        if lateral > 1e-3:
+        tip = self._tcp_xpos
+        if math.hypot(float(tip[0]) - self._hole_x, float(tip[1]) - self._hole_y) > 1e-3:
             return 0.0
-        return float(max(0.0, self.hole_pose.pos[2] - tip[2]))
+        return max(0.0, self._hole_z - float(tip[2]))
 
     def lowest_corner_depth_m(self) -> float:
         """How far the peg's lowest bottom vertex is below the plate's top surface (m, < 0 above).
