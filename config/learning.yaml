@@ -70,6 +70,9 @@ self_learning:                  # iPoWER / gPoWER (peghole_learner.self_learning
                                 # reproduce table2, 60 iterations, hole search seed 0: without it T 61 -> 11,
                                 # J 0.54 -> 0.11, 1/4 found; with 4: T 61 -> 16, J 0.54 -> 0.32, 3/4
   max_length_factor: 4.0        # gPoWER grows T by eps_T in [1, T/4]: cap at 4 T_0
+  length_exploration: 0.0       # iPoWER: explore T_k +- this fraction (the T update may then lengthen, <= T_0);
+                                # 0: Algorithm 2 as printed. An insertion reaches depth only at its horizon, so
+                                # its stop signal never shortens it (`peghole reproduce landscape`)
   evaluate_every: 1             # the noise-free evaluation rollout every n iterations (and at k = 0)
   length_update: pool           # iPoWER T_{k+1}: "iteration" = this iteration's T~ (Algorithm 2 line 16
                                 # as printed; with K = 1 the rollout's own stop step), "pool" = the

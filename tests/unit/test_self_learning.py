@@ -502,3 +502,56 @@ def test_a_measured_target_hold_asks_the_runner_to_hold_to_the_initial_length():
         assert seen and set(seen) == {expected}
     with pytest.raises(ValueError, match="target_hold"):
         LearnerConfig(target_hold="held")
+
+
+def _horizon_goal_fn(request: RolloutRequest) -> RolloutOutcome:
+    """The goal is reached only at the horizon (an insertion arriving at depth at T), so the stop
+    signal never fires early; the reward is flat per rollout and best at T = 20 (a faster push pays
+    down to there, below it the peg wedges), and a rollout shorter than 10 misses."""
+    T = request.length
+    reward = float(np.exp(-((T - 20.0) / 15.0) ** 2))
+    return RolloutOutcome(rewards=np.full(T, reward), activations=np.ones((T, 6)) / 6.0, states=np.zeros((T, 1)),
+                          reached_target=T >= 10)
+
+
+def test_ipower_length_exploration_moves_t_toward_the_better_return():
+    def run(exploration, T0=40, update="pool"):
+        config = LearnerConfig(sigma0=0.05, sigma0_scale="absolute", rollouts_per_iteration=2, patience=1000,
+                               length_update=update, length_exploration=exploration,
+                               power=PoWERConfig(q_normalisation="hold"))
+        learner = IPoWER(_horizon_goal_fn, np.full((1, 6), 0.5), [1.0], T0, seed=3, config=config)
+        return learner, learner.run(60)
+
+    plain, history = run(0.0)
+    assert {m.length for m in history} == {40}  # Algorithm 2: T~ = T, the stop signal never shortens
+    explored, history = run(0.25)
+    assert 18 <= explored.length_ <= 22  # at the best length, 20 (5 seeds: 20 each)
+    assert max(m.length for m in history) <= 40  # never above T_0
+    # From below the best length, the update lengthens T again (toward 20, never past T_0).
+    config = LearnerConfig(sigma0=0.05, sigma0_scale="absolute", rollouts_per_iteration=2, patience=1000,
+                           length_update="pool", length_exploration=0.25, power=PoWERConfig(q_normalisation="hold"))
+    low = IPoWER(_horizon_goal_fn, np.full((1, 6), 0.5), [1.0], 40, seed=4, config=config)
+    low.length_ = 11
+    low.run(60)
+    assert low.length_ > 11
+
+
+def test_ipower_length_exploration_draws_lengths_around_t_within_the_bounds():
+    config = LearnerConfig(sigma0=0.05, sigma0_scale="absolute", rollouts_per_iteration=40, length_exploration=0.25,
+                           min_length=8)
+    learner = IPoWER(_horizon_goal_fn, np.full((1, 6), 0.5), [1.0], 40, seed=0, config=config)
+    lengths = [r.length for r in learner._requests(0, 0)[1:]]
+    assert min(lengths) >= 30 and max(lengths) == 40 and len(set(lengths)) > 3  # 40 +- 10, capped at T_0
+    learner.length_ = 10
+    lengths = [r.length for r in learner._requests(0, 1)[1:]]
+    assert min(lengths) == 8 and max(lengths) <= 12  # +- max(1, round(2.5)), floored at min_length
+    # Off: every exploration rollout at T_k, and the exploration noise is the same stream as before.
+    off = IPoWER(_horizon_goal_fn, np.full((1, 6), 0.5), [1.0], 40, seed=0,
+                 config=LearnerConfig(sigma0=0.05, sigma0_scale="absolute", rollouts_per_iteration=3))
+    assert {r.length for r in off._requests(0, 0)} == {40}
+
+
+@pytest.mark.parametrize("bad", [-0.1, 0.6, float("nan")])
+def test_length_exploration_must_be_a_sane_fraction(bad):
+    with pytest.raises(ValueError, match="length_exploration"):
+        LearnerConfig(length_exploration=bad)

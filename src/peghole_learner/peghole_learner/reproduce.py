@@ -126,6 +126,7 @@ class Settings:
     target_tolerance: float = 0.002
     patience: int = 10
     q_normalisation: str | None = None
+    length_exploration: float | None = None
     verification: str = "insertion"
     trials: int = 20
     eval_starts: int = 4
@@ -147,6 +148,8 @@ class Settings:
                        weight_tolerance=float(self.weight_tolerance), length_tolerance=int(self.length_tolerance),
                        target_tolerance=float(self.target_tolerance), patience=int(self.patience),
                        evaluate_every=int(self.evaluate_every), length_update=str(self.length_update),
+                       length_exploration=float(self.length_exploration if self.length_exploration is not None
+                                                else base.length_exploration),
                        stop_tolerance=float(self.stop_tolerance if self.stop_tolerance is not None
                                             else base.stop_tolerance), power=power)
 
@@ -267,8 +270,11 @@ class Runner:
         # probe, a new insertion regime) is not the same result.
         from peghole_learner.skills import execution_config_dict
 
+        learner = self.config.to_dict()
+        if not learner.get("length_exploration"):
+            del learner["length_exploration"]  # off, as before the setting existed: earlier caches stay valid
         self.fingerprint = hashlib.sha256(json.dumps(
-            {"learner": self.config.to_dict(), "iterations": settings.iterations, "eval_starts": settings.eval_starts,
+            {"learner": learner, "iterations": settings.iterations, "eval_starts": settings.eval_starts,
              "learning_yaml": settings.learning_yaml, "execution": execution_config_dict(), "format": 6,
              # only when it differs from the original verification: caches of insertion-verified runs stay valid
              **({"verification": settings.verification} if settings.verification != "insertion" else {})},
@@ -590,7 +596,8 @@ class Experiment:
                 f"at most {s.iterations} iterations of {s.rollouts} exploration rollout(s) each (+1 noise-free "
                 f"evaluation every {s.evaluate_every}), the initial policy, the policies at rows 50/150/300 reached "
                 f"and the final policy evaluated from {s.eval_starts} starts; the PoWER pool keeps the 10 best "
-                f"rollouts of all iterations as in the paper; T update: {s.length_update}. "
+                f"rollouts of all iterations as in the paper; T update: {s.length_update}"
+                f"{f', T explored +- {self.runner.config.length_exploration:g} T_k' if self.runner.config.length_exploration else ''}. "
                 "Convergence test scaled with it (below). HMMs are not re-estimated after learning "
                 "(Algorithm 2/3 line 15 is available through `SelfLearner.finish`, not needed for these numbers; "
                 "skills are chosen by the staged direction, not by the classifier).", "",
@@ -1274,7 +1281,8 @@ def _settings_from_args(args) -> Settings:
                     length_tolerance=args.length_tolerance, target_tolerance=args.target_tolerance,
                     patience=args.patience, q_normalisation=args.q_normalisation, trials=args.trials,
                     eval_starts=args.eval_starts, evaluate_every=args.evaluate_every, length_update=args.length_update,
-                    shape_libraries=shape_libraries, verification=args.verification, quiet=args.quiet)
+                    shape_libraries=shape_libraries, verification=args.verification,
+                    length_exploration=args.length_exploration, quiet=args.quiet)
 
 
 def _summary_text(result: dict) -> str:
@@ -1384,6 +1392,9 @@ def add_parser(sub) -> None:
     rp.add_argument("--length-tolerance", type=int, default=0, help="convergence: |T change| in samples")
     rp.add_argument("--target-tolerance", type=float, default=0.002, help="convergence: target change (state units)")
     rp.add_argument("--patience", type=int, default=10, help="convergence: consecutive stable iterations")
+    rp.add_argument("--length-exploration", type=float, default=None,
+                    help="iPoWER: explore T_k +- this fraction of it, the T update following the return both ways "
+                    "(<= T_0); default the config's 0: Algorithm 2 as printed")
     rp.add_argument("--q-normalisation", choices=["mean", "hold"], default=None,
                     help="PoWER's return scale (default the config's)")
     rp.add_argument("--verification", choices=["insertion", "corner"], default="insertion",

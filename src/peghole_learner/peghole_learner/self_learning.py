@@ -32,7 +32,10 @@ Definitions the paper leaves open, as chosen here (state them with any reported 
   iterations: a slower, smoothed shortening, anchored by the old long rollouts of the pool).
   Never above T_k (iPoWER only shortens) nor below ``min_length``; with ``length_recovery`` > 0
   an iteration whose rollouts all missed the target lengthens T by that many samples instead
-  (up to T_0: ours, against the ratchet described there).
+  (up to T_0: ours, against the ratchet described there). With ``length_exploration`` > 0
+  (ours, off by default) the exploration rollouts also vary T_k by up to that fraction and the
+  same weighted mean may lengthen T, up to T_0: for a skill whose goal is reached only at its
+  horizon, where T~ = T and the stop signal alone never moves T.
 - **Returns with** ``q_normalisation="hold"``: iPoWER pads every rollout to the initial length
   T_0 with its last reward (the robot holds at the target), one horizon for the whole run, so
   that a rollout reaching the target earlier is worth more; ``"mean"`` (mean reward per executed
@@ -261,6 +264,16 @@ class LearnerConfig:
         successes 4/4 -> 1/4).
     max_length_factor : float
         Upper bound on T as a multiple of the initial length (gPoWER grows T).
+    length_exploration : float
+        iPoWER: each exploration rollout runs T_k + u samples, u a uniform integer in [-m, m],
+        m = max(1, round(``length_exploration`` T_k)), clipped to [``min_length``, T_0]; the T
+        update (``length_update``: the return-weighted T~ of the iteration's or the pool's
+        rollouts) may then also lengthen T, up to T_0: PoWER's return-weighted average applied
+        to the length. 0 (the default): Algorithm 2 as printed, T changes only through the stop
+        signal. Why: a skill whose goal is reached only at its horizon (the insertion: the peg
+        arrives at depth at T or in the overrun after it) has T~ = T whatever T is, so the stop
+        signal never shortens it, although a shorter T can pay (``peghole reproduce
+        landscape``: the insertions' return 0.570 at T_0, 0.716 at T_0 / 3).
     evaluate_every : int
         The noise-free evaluation rollout runs at iterations k = 0, n, 2n ... (1: every
         iteration). Skipping it halves the cost of K = 1 iterations; the metrics of the others
@@ -297,6 +310,7 @@ class LearnerConfig:
     min_length: int = 5
     length_recovery: int = 0
     max_length_factor: float = 4.0
+    length_exploration: float = 0.0
     evaluate_every: int = 1
     length_update: str = "pool"
     hmm_rollouts: int = 0
@@ -323,6 +337,10 @@ class LearnerConfig:
                 bound = "> 0" if low is None else f">= {low}"
                 raise ValueError(f"{name} must be a finite number {bound}, got {getattr(self, name)!r}")
             object.__setattr__(self, name, value)
+        exploration = float(self.length_exploration)
+        if not (math.isfinite(exploration) and 0.0 <= exploration <= 0.5):
+            raise ValueError(f"length_exploration must be a fraction of T in [0, 0.5], got {self.length_exploration!r}")
+        object.__setattr__(self, "length_exploration", exploration)
         if isinstance(self.length_tolerance, bool) or int(self.length_tolerance) != self.length_tolerance \
                 or self.length_tolerance < 0:
             raise ValueError(f"length_tolerance must be an integer >= 0, got {self.length_tolerance!r}")
@@ -796,6 +814,14 @@ class IPoWER(SelfLearner):
     algorithm = "ipower"
     stop_at_target = True
 
+    def _rollout_length(self, rng: np.random.Generator) -> int:
+        fraction = self.config.length_exploration
+        if fraction <= 0.0:
+            return self.length_  # no draw: the exploration stream is Algorithm 2's
+        m = max(1, int(round(fraction * self.length_)))
+        u = int(rng.integers(-m, m, endpoint=True))
+        return int(min(int(self.initial_length), max(self.config.min_length, self.length_ + u)))
+
     def _horizon(self, planned: int) -> int:
         # One horizon for the whole run, the initial T_0: a rollout that stops at the target early
         # holds its last reward for the rest of the original skill's duration, so that reaching
@@ -837,7 +863,10 @@ class IPoWER(SelfLearner):
         if not len(returns) or returns.sum() <= 0.0:
             return
         proposal = int(math.floor(float(returns @ lengths) / float(returns.sum()) + 0.5))
-        self.length_ = max(self.config.min_length, min(self.length_, proposal))
+        # Without length exploration T~ <= T_k, and T only shortens (Algorithm 2); with it the
+        # weighted average may lie above T_k, never above T_0.
+        ceiling = int(self.initial_length) if self.config.length_exploration > 0.0 else self.length_
+        self.length_ = max(self.config.min_length, min(ceiling, proposal))
 
 
 class GPoWER(SelfLearner):

@@ -204,12 +204,12 @@ _GUARD = np.array([_IK_GUARD.max_joint_jump, _IK_GUARD.min_sin_elbow, _IK_GUARD.
 _GUARD.setflags(write=False)
 
 
-def _joint_vector(values) -> np.ndarray:
-    """A contiguous float (6,) array (no copy when it already is one): joints or a wrench."""
-    v = np.ascontiguousarray(values, dtype=float)
-    if v.shape != (6,):
-        raise ValueError(f"expected 6 values (joints or a wrench), got shape {v.shape}")
-    return v
+def _contiguous(values, shape: tuple, what: str) -> np.ndarray:
+    """A contiguous float array of ``shape`` (no copy when it already is one), as the kernels take them."""
+    array = np.ascontiguousarray(values, dtype=float)
+    if array.shape != shape:
+        raise ValueError(f"{what} must have shape {shape}, got {array.shape}")
+    return array
 
 
 def _turned(axis: np.ndarray, angle: float, rotation: np.ndarray) -> np.ndarray:
@@ -218,20 +218,6 @@ def _turned(axis: np.ndarray, angle: float, rotation: np.ndarray) -> np.ndarray:
     out = np.empty((3, 3))
     turned(float(axis[0]) * angle, float(axis[1]) * angle, float(axis[2]) * angle, rotation, out)
     return out
-
-
-def _vec3(values) -> np.ndarray:
-    v = np.ascontiguousarray(values, dtype=float)
-    if v.shape != (3,):
-        raise ValueError(f"expected a 3-vector, got shape {v.shape}")
-    return v
-
-
-def _mat3(values) -> np.ndarray:
-    m = np.ascontiguousarray(values, dtype=float)
-    if m.shape != (3, 3):
-        raise ValueError(f"expected a (3, 3) matrix, got shape {m.shape}")
-    return m
 
 
 class ScriptedTeacher:
@@ -378,7 +364,8 @@ class ScriptedTeacher:
         info, T_cmd = self._command_scratch  # read only when the IK refuses, at once
         status = hand_command(
             CONTROL_DT, g.mass, g.inertia, law.position, law.velocity, law.rotation, law.angular_velocity,
-            _vec3(hand_pos), self._tremor, _mat3(hand_rot), f_c, f_hand, k_lin, g.damping, m_c, _ZERO3, k_rot,
+            _contiguous(hand_pos, (3,), "hand position"), self._tremor,
+            _contiguous(hand_rot, (3, 3), "hand rotation"), f_c, f_hand, k_lin, g.damping, m_c, _ZERO3, k_rot,
             g.rotational_damping if d_rot is None else d_rot, g.max_speed if v_max is None else float(v_max),
             g.max_angular_speed if w_max is None else float(w_max), pos, vel, rot, omega, self._tcp_inverse,
             self._q_prev, _KINEMATICS, _GUARD, T_cmd, q, qd, info)
@@ -406,8 +393,8 @@ class ScriptedTeacher:
         T_flange, T_tcp, f_c, m_c = self._sense_scratch
         # Forward kinematics, the wrench filter (light, 2 ms: more would add lag to a stiff
         # contact loop and make it chatter), the tremor and the contact wrench, in one call.
-        hand_sense(_joint_vector(obs.q), _joint_vector(obs.wrench), self.tcp, DH_D, DH_A, DH_ALPHA, self._w_filt,
-                   self._tremor_normal(), self._tremor, T_flange, T_tcp, f_c, m_c)
+        hand_sense(_contiguous(obs.q, (6,), "joint positions"), _contiguous(obs.wrench, (6,), "wrench"), self.tcp,
+                   DH_D, DH_A, DH_ALPHA, self._w_filt, self._tremor_normal(), self._tremor, T_flange, T_tcp, f_c, m_c)
         press = f_c[2]  # how hard the plate pushes back up = how hard we press
         depth = self.top - T_tcp[2, 3]  # tip below the plate surface
         adm = self.admittance
