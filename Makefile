@@ -24,8 +24,13 @@ $(STAMP): $(SETUP_INPUTS)
 	VENV=$(VENV) bash scripts/setup.sh
 	@touch $@
 
+# The test process's own ROS participants (the harness's client) keep their Fast DDS port
+# segments mapped until it exits, so no test can remove them: they are removed after it, if no
+# live process maps them (peghole_sim_bridge.ros_processes.remove_unmapped_port_segments).
 test: $(STAMP)
-	$(PY) -m pytest tests $(PYTEST_ARGS)
+	@status=0; $(PY) -m pytest tests $(PYTEST_ARGS) || status=$$?; \
+	$(PY) -m peghole_sim_bridge.ros_processes --remove-unmapped-port-segments; \
+	exit $$status
 
 demo: $(STAMP)
 	ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-57} $(VENV)/bin/peghole demo

@@ -340,3 +340,23 @@ def clean_fastdds_shm(timeout_s: float = 20.0) -> str:
     return report + (f"removed {len(removed)} unmapped port segment files\n" if removed else "")
 
 
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m peghole_sim_bridge.ros_processes --remove-unmapped-port-segments``: what ``make
+    test`` runs after the test process has exited (its own participants' port segments stay
+    mapped, so in use, until then)."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m peghole_sim_bridge.ros_processes")
+    parser.add_argument("--remove-unmapped-port-segments", action="store_true", required=True,
+                        help="remove the Fast DDS port segments in /dev/shm that no live process maps")
+    parser.parse_args(argv)
+    removed = remove_unmapped_port_segments()
+    if removed:
+        print(f"[shm] removed {len(removed)} Fast DDS port segment files no live process maps: {', '.join(removed)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
