@@ -94,26 +94,23 @@ class FlightRecorder:
             One of :data:`STATE_CODES`.
         """
         with self._lock:
-            self._record(t, q, q_received, wrench, wrench_received, wrench_delivery, command, blind, state)
-
-    def _record(self, t, q, q_received, wrench, wrench_received, wrench_delivery, command, blind, state) -> None:
-        row = self.rows_[self.count_ % self.capacity]
-        row[0] = t
-        row[1] = t - self._last_t
-        row[2] = math.nan if q_received is None else t - q_received
-        row[3] = math.nan if wrench_received is None else t - wrench_received
-        row[4] = math.nan if wrench_delivery is None else wrench_delivery
-        row[_W:_W + 6] = wrench
-        row[_COL["force"]] = math.sqrt(float(row[_W] ** 2 + row[_W + 1] ** 2 + row[_W + 2] ** 2))
-        row[_COL["blind"]] = 1.0 if blind else 0.0
-        row[_COL["state"]] = STATE_CODES.index(state) if state in STATE_CODES else len(STATE_CODES) - 1
-        row[_Q:_Q + 6] = q
-        if command is None:
-            row[_CMD:_CMD + 6] = math.nan
-        else:
-            row[_CMD:_CMD + 6] = command
-        self._last_t = t
-        self.count_ += 1
+            row = self.rows_[self.count_ % self.capacity]
+            row[0] = t
+            row[1] = t - self._last_t
+            row[2] = math.nan if q_received is None else t - q_received
+            row[3] = math.nan if wrench_received is None else t - wrench_received
+            row[4] = math.nan if wrench_delivery is None else wrench_delivery
+            row[_W:_W + 6] = wrench
+            row[_COL["force"]] = math.sqrt(float(row[_W] ** 2 + row[_W + 1] ** 2 + row[_W + 2] ** 2))
+            row[_COL["blind"]] = 1.0 if blind else 0.0
+            row[_COL["state"]] = STATE_CODES.index(state) if state in STATE_CODES else len(STATE_CODES) - 1
+            row[_Q:_Q + 6] = q
+            if command is None:
+                row[_CMD:_CMD + 6] = math.nan
+            else:
+                row[_CMD:_CMD + 6] = command
+            self._last_t = t
+            self.count_ += 1
 
     def snapshot(self) -> dict[str, np.ndarray]:
         """The recorded rows, oldest first: ``{column: array of shape (n,)}``."""

@@ -75,14 +75,19 @@ class FTSensorModel:
         """Tared reading at time ``t``, shape (6,)."""
         return self._reading(true_wrench, t, self._tare)
 
-    def _reading(self, true_wrench: np.ndarray, t: float, tare: np.ndarray) -> np.ndarray:
+    def _advance(self, t: float) -> tuple[np.ndarray, float]:
+        """The reading's 12 normals and the time since the previous reading (the clock moves on)."""
         z = self._normals()
         dt = t - self._t
         if dt > 0:  # exact Ornstein-Uhlenbeck step over the time since the last reading
             self._t = t
+        return z, float(dt)
+
+    def _reading(self, true_wrench: np.ndarray, t: float, tare: np.ndarray) -> np.ndarray:
+        z, dt = self._advance(t)
         out = np.empty(6)
         noisy_reading(np.ascontiguousarray(true_wrench, dtype=float), self._offset, self._bias, self._white,
-                      self._bias_std, z, float(dt), self._time_constant, tare, out)
+                      self._bias_std, z, dt, self._time_constant, tare, out)
         return out
 
     def sample_sensor(self, t: float, sensordata: np.ndarray, force_adr: int, torque_adr: int, previous: np.ndarray,
@@ -95,13 +100,10 @@ class FTSensorModel:
         arguments (written to ``true_out`` (6,)), in one compiled call: the cell reads its
         sensor this way at every command.
         """
-        z = self._normals()
-        dt = t - self._t
-        if dt > 0:
-            self._t = t
+        z, dt = self._advance(t)
         out = np.empty(6)
         ft300_reading(sensordata, force_adr, torque_adr, previous, average, site_xmat, subtree_com, site_xpos,
-                      payload_mass, gravity, self._offset, self._bias, self._white, self._bias_std, z, float(dt),
+                      payload_mass, gravity, self._offset, self._bias, self._white, self._bias_std, z, dt,
                       self._time_constant, self._tare, true_out, out)
         return out
 

@@ -340,8 +340,6 @@ def clean_fastdds_shm(timeout_s: float = 20.0) -> str:
     return report + (f"removed {len(removed)} unmapped port segment files\n" if removed else "")
 
 
-
-
 def main(argv: list[str] | None = None) -> int:
     """``python -m peghole_sim_bridge.ros_processes --remove-unmapped-port-segments``: what ``make
     test`` runs after the test process has exited (its own participants' port segments stay
