@@ -296,9 +296,16 @@ def test_joint_trajectory_is_interpolated_with_reordered_names(bridge):
     states = bridge.states_since(t_sent)
     wrist3 = np.array([m.position[5] for m in states]) - q0[5]
     assert wrist3.max() == pytest.approx(0.15, abs=5e-3)  # passed through the first point
-    # Linear interpolation: a quarter of the way through the first segment, a quarter of 0.15.
-    quarter = [m.position[5] - q0[5] for m in states if abs((_stamp_ns(m) - t_sent) * 1e-9 - 0.125) < 0.02]
-    assert quarter and all(0.01 < v < 0.07 for v in quarter), quarter
+    # Linear interpolation: through the middle of the first segment the joint moves at 0.15 rad / 0.5 s.
+    # Fitted over whatever states arrived (a loaded machine may delay or drop some of a 500 Hz stream;
+    # a fixed time window once caught none), not read at one instant: a jump to the point would pass
+    # the middle band in a few servo periods, far faster than 0.3 rad/s.
+    stamps_s = np.array([(_stamp_ns(m) - t_sent) * 1e-9 for m in states])
+    rising = np.arange(len(wrist3)) < np.argmax(wrist3)  # the second segment passes the band going back
+    middle = (wrist3 > 0.03) & (wrist3 < 0.12) & rising
+    assert middle.sum() >= 10, f"{middle.sum()} states in the first segment's middle"
+    slope = np.polyfit(stamps_s[middle], wrist3[middle], 1)[0]
+    assert slope == pytest.approx(0.3, rel=0.2)
     # A goal naming a joint the arm does not have is refused and does not move it.
     bad = JointTrajectory(joint_names=names[:5] + ["gripper_joint"], points=[goal.points[0]])
     bridge.trajectory.publish(bad)
