@@ -35,6 +35,6 @@ done
 # Compile the numba kernels once into their on-disk cache, so that node processes started
 # together (tests, the demo) load them instead of each compiling them at start-up.
 echo "[setup] compiling the numba kernels"
-"$VENV/bin/python" -c 'import peghole_dmp.kinematics, peghole_dmp.admittance, peghole_sim_bridge.cell, peghole_sim_bridge.teacher, peghole_classifier.online_scorer' \
+"$VENV/bin/python" -c 'import peghole_dmp.kinematics, peghole_dmp.admittance, peghole_dmp.execution, peghole_sim_bridge.cell, peghole_sim_bridge.teacher, peghole_classifier.online_scorer' \
   || { echo "[setup] kernel compilation failed"; exit 1; }
 echo "[setup] done: $("$VENV/bin/python" -c 'import mujoco; print("mujoco", mujoco.__version__)')"

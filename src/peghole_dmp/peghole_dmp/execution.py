@@ -68,12 +68,25 @@ from peghole_dmp.admittance import (
     OrientationHold,
     AdmittanceGains,
     CartesianAdmittance,
-    contact_wrench_at_tcp,
     rotation_matrix_from_rotvec,
     rotvec_from_rotation_matrix,
 )
+from peghole_dmp import command_kernels as _kernels
+from peghole_dmp.admittance import _ZERO3, _mat3, _vec3
 from peghole_dmp.dmp import DMP, DMPRunner, Rollout
-from peghole_dmp.kinematics import IKError, IKGuard, flange_transform, inverse_kinematics
+from peghole_dmp.kinematics import (
+    DH_A,
+    DH_ALPHA,
+    DH_D,
+    JOINT_LOWER,
+    JOINT_UPPER,
+    IKError,
+    IKGuard,
+    flange_transform,
+    ik_failure,
+    inverse_kinematics,
+    inverse_transform_cached,
+)
 from peghole_dmp.probe import probe_duration, probe_tilt
 from peghole_dmp.rotations import quaternion_from_matrix
 from peghole_dmp.safety import SafetyLimits, SafetyMonitor
@@ -774,6 +787,11 @@ class SkillExecutor:
 
         n = dmp.n_dims
         self._sensor_at_flange = bool(np.array_equal(cfg.sensor_in_flange, np.eye(4)))
+        # What the compiled tick (command_kernels) takes, prepared once.
+        self._tcp_inverse = inverse_transform_cached(np.ascontiguousarray(self.tcp))
+        guard = cfg.ik_guard
+        self._ik_guard_array = np.array([guard.max_joint_jump, guard.min_sin_elbow, guard.min_sin_wrist,
+                                         guard.min_wrist_radius], dtype=float)
         if skill_type == "hole_search":
             self._stiffness = np.array([cfg.search_stiffness_xy, cfg.search_stiffness_xy, 0.0])
             self._rotational_stiffness = cfg.search_rotational_stiffness
@@ -1044,6 +1062,12 @@ class SkillExecutor:
         self._stop_time = t
         self.state = _STOPPING
 
+    def _ik_stop(self, t: float, error: IKError):
+        """Stop for an IK failure (latched in the safety monitor) and return the first stop command."""
+        self.safety.trip(f"IK: {error}", t)
+        self._begin_stop(t, STATUS_SAFETY, f"IK: {error}")
+        return self._stop_command(t)
+
     def _stop_command(self, t: float):
         position, velocity = self.smoother.stop_step()
         if self.smoother.at_rest:
@@ -1216,26 +1240,31 @@ class SkillExecutor:
                 self.late_ticks += 1
         self._last_tick_t = t
         self._blind = False
-        T_flange = flange_transform(q)
-        T_tcp = T_flange @ self.tcp
-        ok, reason = self.safety.check_workspace(t, T_tcp[:3, 3], "measured TCP")
-        if not ok:
+        # Forward kinematics, the workspace check, the wrench's bin and filter and the contact
+        # wrench at the TCP: one compiled call (command_kernels.executor_sense).
+        T_flange, T_tcp, sensor = np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4))
+        contact_force, contact_moment = np.empty(3), np.empty(3)
+        if cfg.wrench_filter >= 1.0:
+            filter_mode, filtered = _kernels.FILTER_NONE, self._wrench_bin  # (not read)
+        elif self._filtered_wrench is None:
+            filter_mode, filtered = _kernels.FILTER_START, np.empty(6)
+        else:
+            filter_mode, filtered = _kernels.FILTER_UPDATE, self._filtered_wrench
+        safety = self.safety
+        if not _kernels.executor_sense(
+                np.ascontiguousarray(q), np.ascontiguousarray(wrench), self.tcp, cfg.sensor_in_flange,
+                self._sensor_at_flange, DH_D, DH_A, DH_ALPHA, safety.box_lo_array, safety.box_hi_array,
+                cfg.wrench_filter, filter_mode, filtered, self._wrench_bin, T_flange, T_tcp, sensor, contact_force,
+                contact_moment):
+            ok, reason = safety.check_workspace(t, T_tcp[:3, 3], "measured TCP")
+            if ok:  # the kernel's box test and the monitor's are the same expression
+                ok, reason = safety.trip(f"measured TCP {T_tcp[:3, 3].tolist()} outside the workspace", t)
             self._begin_stop(t, STATUS_SAFETY, reason)
             return self._stop_command(t)
-        sensor = T_flange if self._sensor_at_flange else T_flange @ cfg.sensor_in_flange
-        self._wrench_bin += wrench
+        if filter_mode == _kernels.FILTER_START:
+            self._filtered_wrench = filtered
         self._wrench_bin_ticks += 1
-        if cfg.wrench_filter < 1.0:
-            if self._filtered_wrench is None:
-                self._filtered_wrench = wrench.copy()
-            else:
-                self._filtered_wrench += cfg.wrench_filter * (wrench - self._filtered_wrench)
-            used_wrench = self._filtered_wrench
-        else:
-            used_wrench = wrench
         sensor_rotation = sensor[:3, :3]
-        contact_force, contact_moment = contact_wrench_at_tcp(used_wrench, sensor_rotation, sensor[:3, 3],
-                                                              T_tcp[:3, 3])
         adm = self.admittance
         max_speed = None
         max_angular_speed = None
@@ -1334,21 +1363,37 @@ class SkillExecutor:
                         # Half the push: rim friction would otherwise hold the yaw.
                         exerted = np.array([exerted[0], exerted[1], 0.5 * exerted[2]])
 
-        adm.update(cfg.command_period, self._hold_position, reference_rotation, contact_force, contact_moment,
-                   exerted, None, stiffness=self._stiffness,
-                   rotational_stiffness=cfg.rim_rock_stiffness if rocking else self._rotational_stiffness,
-                   damping=self._damping, max_speed=max_speed, max_angular_speed=max_angular_speed)
-        pose = adm.pose_matrix()
+        rotational_stiffness = cfg.rim_rock_stiffness if rocking else self._rotational_stiffness
         if self.state == _APPROACH and cfg.contact_settle > 0.0 and self._probe_start is None:
+            adm.update(cfg.command_period, self._hold_position, reference_rotation, contact_force, contact_moment,
+                       exerted, None, stiffness=self._stiffness, rotational_stiffness=rotational_stiffness,
+                       damping=self._damping, max_speed=max_speed, max_angular_speed=max_angular_speed)
+            pose = adm.pose_matrix()
             # After the admittance, so the loop sees only the servo (the admittance's own
             # rotational dynamics, 0.1 s, made it oscillate).
             pose[:3, :3] = self._orientation_hold.update(adm.rotation, T_tcp[:3, :3])
-        try:
-            q_target = inverse_kinematics(pose, self._ik_reference, self.tcp, guard=cfg.ik_guard)
-        except IKError as error:
-            self.safety.trip(f"IK: {error}", t)
-            self._begin_stop(t, STATUS_SAFETY, f"IK: {error}")
-            return self._stop_command(t)
+            try:
+                q_target = inverse_kinematics(pose, self._ik_reference, self.tcp, guard=cfg.ik_guard)
+            except IKError as error:
+                return self._ik_stop(t, error)
+        else:
+            # The admittance step, its pose and the IK: one compiled call, the same arithmetic
+            # as CartesianAdmittance.update, pose_matrix and inverse_kinematics.
+            g = adm.gains
+            position, velocity, rotation, omega = np.empty(3), np.empty(3), np.empty((3, 3)), np.empty(3)
+            pose, q_target, info = np.empty((4, 4)), np.empty(6), np.empty(3)
+            status = _kernels.admittance_to_joints(
+                cfg.command_period, g.mass, g.inertia, adm.position, adm.velocity, adm.rotation,
+                adm.angular_velocity, _vec3(self._hold_position), _ZERO3, _mat3(reference_rotation),
+                contact_force, _ZERO3 if exerted is None else _vec3(exerted), _vec3(self._stiffness), _vec3(self._damping), _vec3(contact_moment),
+                _ZERO3, _vec3(rotational_stiffness), g.rotational_damping,
+                float(g.max_speed if max_speed is None else max_speed),
+                float(g.max_angular_speed if max_angular_speed is None else max_angular_speed),
+                position, velocity, rotation, omega, self._tcp_inverse, self._ik_reference, _KINEMATICS,
+                self._ik_guard_array, pose, q_target, np.empty(6), info)
+            adm.position, adm.velocity, adm.rotation, adm.angular_velocity = position, velocity, rotation, omega
+            if status != _kernels.IK_OK:
+                return self._ik_stop(t, ik_failure(status, pose, q_target, info, cfg.ik_guard))
         self._ik_reference = q_target
         smoother = self.smoother
         saved = smoother.snapshot()
@@ -1361,6 +1406,10 @@ class SkillExecutor:
             return self._stop_command(t)
         self._previous_command = position
         return position, velocity
+
+
+_KINEMATICS = np.ascontiguousarray(np.vstack([DH_D, DH_A, JOINT_LOWER, JOINT_UPPER]), dtype=float)
+_KINEMATICS.setflags(write=False)
 
 
 def run_skill_in_process(

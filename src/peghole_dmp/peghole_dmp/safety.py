@@ -19,8 +19,11 @@ The first violation latches: :attr:`SafetyMonitor.tripped` stays True, with its
 returns (False, that reason). The monitor only decides; the executor performs the stop
 (through ruckig, :meth:`peghole_dmp.smoothing.JointSmoother.stop_step`).
 
-The checks are scalar arithmetic on Python floats (``ndarray.tolist()`` once per input):
-tiny-array numpy calls would cost more than the checks themselves.
+The common case, every check clear, is decided in one compiled call per check
+(:func:`~peghole_dmp.command_kernels.inputs_within_limits`,
+:func:`~peghole_dmp.command_kernels.command_within_limits`); anything else, and any input that
+is not a contiguous float array, goes through the checks in Python (scalar arithmetic on
+floats, ``ndarray.tolist()`` once per input), which find the first violation and name it.
 """
 from __future__ import annotations
 
@@ -29,6 +32,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from peghole_dmp import command_kernels as _kernels
 from peghole_dmp.kinematics import JOINT_LOWER, JOINT_UPPER, JOINT_VELOCITY_MAX
 
 __all__ = ["SafetyLimits", "SafetyMonitor"]
@@ -146,6 +150,11 @@ class SafetyMonitor:
         self._lower_max, self._upper_min = max(self._lower), min(self._upper)
         self._box_lo = self.limits.workspace_min
         self._box_hi = self.limits.workspace_max
+        # The same limits as arrays, for the compiled checks of the common case (all clear).
+        self.lower_array = _frozen(self._lower)
+        self.upper_array = _frozen(self._upper)
+        self.box_lo_array = _frozen(self._box_lo)
+        self.box_hi_array = _frozen(self._box_hi)
         self.reset()
 
     def reset(self) -> None:
@@ -194,6 +203,16 @@ class SafetyMonitor:
         """
         if self.tripped:
             return False, self.reason
+        lim = self.limits
+        if tcp_position is None and _is_six(q) and _is_six(wrench) and _kernels.inputs_within_limits(
+                t, self._last_time is not None, 0.0 if self._last_time is None else self._last_time, q, wrench,
+                q_stamp is not None, 0.0 if q_stamp is None else q_stamp, lim.joint_state_timeout,
+                wrench_stamp is not None, 0.0 if wrench_stamp is None else wrench_stamp, lim.wrench_timeout,
+                lim.max_force, lim.max_moment, self.lower_array, self.upper_array):
+            # All clear, decided in one compiled call (command_kernels); anything else is
+            # decided, and named, by the checks below.
+            self._last_time = float(t)
+            return True, ""
         t = float(t)
         if not math.isfinite(t):
             return self.trip(f"non-finite time {t}", None)
@@ -204,7 +223,6 @@ class SafetyMonitor:
             return self.trip(f"non-finite joint state {q_list}", t)
         if not math.isfinite(sum(w_list)):
             return self.trip(f"non-finite wrench {w_list}", t)
-        lim = self.limits
         if self._last_time is not None and t < self._last_time:
             return self.trip(f"time ran backwards ({t:.4f} s after {self._last_time:.4f} s)", t)
         self._last_time = t
@@ -269,13 +287,19 @@ class SafetyMonitor:
         """
         if self.tripped:
             return False, self.reason
+        lim = self.limits
+        if _is_six(q_command) and _is_six(q_previous_command) and _is_six(q_measured) and (
+                tcp_command is None or _is_three(tcp_command)) and _kernels.command_within_limits(
+                q_command, q_previous_command, q_measured, _ZERO3 if tcp_command is None else tcp_command,
+                tcp_command is not None, self.lower_array, self.upper_array, self.box_lo_array, self.box_hi_array,
+                lim.max_joint_step, lim.max_following_error):
+            return True, ""  # all clear (command_kernels); anything else is named below
         c = _as_list(q_command, 6, "q_command")
         if not math.isfinite(sum(c)):
             return self.trip(f"non-finite joint command {c}", t)
         reason = self._joint_limit_reason(c, "joint command")
         if reason:
             return self.trip(reason, t)
-        lim = self.limits
         previous = _as_list(q_previous_command, 6, "q_previous_command")
         step = max([abs(a - b) for a, b in zip(c, previous)])
         if step > lim.max_joint_step:
@@ -303,6 +327,25 @@ class SafetyMonitor:
             if not (lo <= x <= hi):  # also catches NaN
                 return f"{what} {axis} = {x:.4f} m outside the workspace [{lo:.3f}, {hi:.3f}]"
         return ""
+
+
+_ZERO3 = np.zeros(3)
+_ZERO3.setflags(write=False)
+
+
+def _frozen(values) -> np.ndarray:
+    array = np.array(values, dtype=float)
+    array.setflags(write=False)
+    return array
+
+
+def _is_six(value) -> bool:
+    """A contiguous float (6,) array, as the compiled checks take it (anything else: the Python checks)."""
+    return type(value) is np.ndarray and value.shape == (6,) and value.dtype == np.float64 and value.flags.c_contiguous
+
+
+def _is_three(value) -> bool:
+    return type(value) is np.ndarray and value.shape == (3,) and value.dtype == np.float64 and value.flags.c_contiguous
 
 
 def _as_list(value, size: int, name: str) -> list:

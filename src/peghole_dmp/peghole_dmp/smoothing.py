@@ -44,11 +44,13 @@ finite state, so a stop never fails.
 from __future__ import annotations
 
 import math
+import operator
 from dataclasses import dataclass, field
 
 import numpy as np
 from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig, RuckigError, Synchronization
 
+from peghole_dmp import command_kernels as _kernels
 from peghole_dmp.kinematics import JOINT_LOWER, JOINT_UPPER, JOINT_VELOCITY_MAX
 
 __all__ = ["JointLimits", "UR3_LIMITS", "JointSmoother", "COMMAND_PERIOD"]
@@ -64,7 +66,7 @@ _SYNCHRONIZATIONS = {
 
 
 def _six(value, name: str, positive: bool = True) -> np.ndarray:
-    array = np.asarray(value, dtype=float)
+    array = np.ascontiguousarray(value, dtype=float)  # contiguous: the compiled pass-through takes them
     if array.ndim == 0:
         array = np.full(6, float(array))
     if array.shape != (6,):
@@ -179,11 +181,7 @@ class JointSmoother:
         self._brake.target_velocity = [0.0] * 6
         self._brake.target_acceleration = [0.0] * 6
         self._output = OutputParameter(6)
-        self._v_list = self.limits.velocity.tolist()
         self._a_list = self.limits.acceleration.tolist()
-        self._j_list = self.limits.jerk.tolist()
-        self._lower = self.limits.lower.tolist()
-        self._upper = self.limits.upper.tolist()
         self._v_max = self.limits.velocity
         self._a_max = self.limits.acceleration
         # Target accelerations must leave room to brake to the target velocity within the
@@ -218,12 +216,15 @@ class JointSmoother:
         self.fault = ""
         self.shaped_ticks = 0  # ticks on which ruckig had to shape the target (limits binding)
         self.passed_ticks = 0  # ticks on which the target was within the limits and passed through
-        self._discrete_velocity = self.velocity.tolist()
-        self._discrete_acceleration = self.acceleration.tolist()
-        self._position_list = self.position.tolist()
+        # The setpoint sequence as the servo sees it: the last setpoint and its backward
+        # differences. These arrays are replaced, never written in place, so that a snapshot
+        # can hold them by reference.
+        self._discrete_velocity = self.velocity.copy()
+        self._discrete_acceleration = self.acceleration.copy()
+        self._setpoint = self.position.copy()
         self._continuous = True  # self.velocity/acceleration are ruckig's continuous state
         self._settled = True  # passing through, or ruckig reached its last target state
-        self._history = (self._position_list, self._position_list)  # targets q_{k-1}, q_{k-2}
+        self._history = (self._setpoint, self._setpoint)  # targets q_{k-1}, q_{k-2}
         self._n_targets = 0
 
     @property
@@ -264,52 +265,45 @@ class JointSmoother:
         """
         if self.stopping:
             raise RuntimeError("the smoother is stopping: call stop_step() or reset()")
-        # Scalar arithmetic on lists: at 500 Hz and thousands of rollouts, six-element numpy
-        # calls would cost more than the arithmetic itself.
-        q = _finite_six(target_position, "target_position")
-        lower, upper = self._lower, self._upper
-        q = [lo if x < lo else hi if x > hi else x for x, lo, hi in zip(q, lower, upper)]
+        target = target_position
+        if not (type(target) is np.ndarray and target.shape == (6,) and target.dtype == np.float64
+                and target.flags.c_contiguous):
+            target = np.array(_finite_six(target, "target_position"))
+        dt = self.dt
+        inv_dt = 1.0 / dt
+        limits = self.limits
+        # Within the limits (as the servo sees them: backward differences of the setpoints,
+        # with room to bring the acceleration back to zero without exceeding the speed): pass
+        # the target through unchanged. No lag, and no time-optimal re-planning of sensor
+        # noise, which a bang-bang planner turns into acceleration chatter. Hand-back from a
+        # shaped phase needs either ruckig to have reached its target state, or the target to
+        # be well inside the limits (half of them): hysteresis, so a noisy stream returns to
+        # pass-through quickly while a target still being caught up with (a lag, hence large
+        # differences) stays with ruckig. Clipping and the test are one compiled call: at
+        # 500 Hz and thousands of rollouts the Python arithmetic cost more than the planner.
+        q, v_c, a_c = np.empty(6), np.empty(6), np.empty(6)
+        outcome = _kernels.pass_through_step(
+            target, limits.lower, limits.upper, self._setpoint, self._discrete_velocity, self._discrete_acceleration,
+            limits.velocity, limits.acceleration, limits.jerk, 1.0 if self._settled else 0.5, inv_dt,
+            self.pass_through, q, v_c, a_c)
+        if outcome == _kernels.TARGET_NOT_FINITE:
+            _finite_six(target, "target_position")  # raises, naming the value
         q1, q2 = self._history
         n_targets = self._n_targets
         self._history = (q, q1)
         self._n_targets = n_targets + 1
-        dt = self.dt
-        inv_dt = 1.0 / dt
+        if outcome == _kernels.TARGET_PASSED:
+            self._settled = True
+            self._setpoint = q
+            self._discrete_velocity = v_c
+            self._discrete_acceleration = a_c
+            self.position = q.copy()
+            self.velocity = v_c.copy()
+            self.acceleration = a_c.copy()
+            self._continuous = False
+            self.passed_ticks += 1
+            return self.position, self.velocity
 
-        # Within the limits (as the servo sees them: backward differences of the setpoints,
-        # with room to bring the acceleration back to zero without exceeding the speed): pass
-        # the target through unchanged. No lag, and no time-optimal re-planning of sensor
-        # noise, which a bang-bang planner turns into acceleration chatter.
-        if self.pass_through:
-            # Hand-back from a shaped phase needs either ruckig to have reached its target
-            # state, or the target to be well inside the limits (half of them): hysteresis, so
-            # a noisy stream returns to pass-through quickly while a target still being caught
-            # up with (a lag, hence large differences) stays with ruckig.
-            margin = 1.0 if self._settled else 0.5
-            position = self._position_list
-            v_c = [(x - p) * inv_dt for x, p in zip(q, position)]
-            a_c = [(v - vd) * inv_dt for v, vd in zip(v_c, self._discrete_velocity)]
-            feasible = True
-            for v, acc, ad, v_max, a_max, j_max in zip(v_c, a_c, self._discrete_acceleration,
-                                                       self._v_list, self._a_list, self._j_list):
-                if (abs((acc - ad) * inv_dt) > margin * j_max or abs(acc) > margin * a_max
-                        or abs(v + acc * abs(acc) / (2.0 * j_max)) > v_max):
-                    feasible = False
-                    break
-            if feasible:
-                self._settled = True
-                self._position_list = q
-                self._discrete_velocity = v_c
-                self._discrete_acceleration = a_c
-                self.position = np.array(q)
-                self.velocity = np.array(v_c)
-                self.acceleration = np.array(a_c)
-                self._continuous = False
-                self.passed_ticks += 1
-                return self.position, self.velocity
-
-        q = np.array(q)
-        q1, q2 = np.array(q1), np.array(q2)
         if target_velocity is None:
             if n_targets >= 2:
                 v = (3.0 * q - 4.0 * q1 + q2) / (2.0 * dt)
@@ -330,7 +324,7 @@ class JointSmoother:
         if not self._continuous:
             # Backward differences describe the middle of the last tick; ruckig wants the
             # state at its end (constant acceleration over the tick).
-            self.velocity = np.array(self._discrete_velocity) + 0.5 * dt * np.array(self._discrete_acceleration)
+            self.velocity = self._discrete_velocity + 0.5 * dt * self._discrete_acceleration
         previous_position = self.position
         inp = self._track
         inp.current_position = self.position.tolist()
@@ -357,9 +351,9 @@ class JointSmoother:
         # re-entry from the middle of a shaped motion would step the acceleration).
         self._settled = result == Result.Finished or self._output.trajectory.duration <= dt * (1.0 + 1e-9)
         velocity = (self.position - previous_position) / dt
-        self._discrete_acceleration = ((velocity - np.array(self._discrete_velocity)) / dt).tolist()
-        self._discrete_velocity = velocity.tolist()
-        self._position_list = self.position.tolist()
+        self._discrete_acceleration = (velocity - self._discrete_velocity) / dt
+        self._discrete_velocity = velocity
+        self._setpoint = self.position.copy()
         return self.position, self.velocity
 
     def _tracking_update(self, inp: InputParameter):
@@ -386,11 +380,13 @@ class JointSmoother:
             return Result.ErrorExecutionTimeCalculation
 
     _STATE = ("position", "velocity", "acceleration", "_discrete_velocity", "_discrete_acceleration",
-              "_position_list", "_history", "_n_targets", "_continuous", "_settled")
+              "_setpoint", "_history", "_n_targets", "_continuous", "_settled")
+
+    _state_of = operator.attrgetter(*_STATE)  # one call for the tuple, every tick
 
     def snapshot(self) -> tuple:
         """The full internal state (to undo a setpoint that a later check rejects)."""
-        return tuple(getattr(self, name) for name in self._STATE)
+        return self._state_of(self)  # (an attrgetter does not bind: it takes the instance)
 
     def restore(self, snapshot: tuple) -> None:
         """Return to a state taken with :meth:`snapshot`."""
@@ -416,7 +412,7 @@ class JointSmoother:
         """
         self.stopping = True
         if not self._continuous:
-            self.velocity = np.array(self._discrete_velocity) + 0.5 * self.dt * np.array(self._discrete_acceleration)
+            self.velocity = self._discrete_velocity + 0.5 * self.dt * self._discrete_acceleration
             self._continuous = True
         if self.at_rest:
             self.velocity = np.zeros(6)

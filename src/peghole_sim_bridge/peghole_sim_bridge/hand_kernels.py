@@ -7,8 +7,9 @@ expression on 3-vectors and 4 x 4 transforms: a microsecond of arithmetic and 2-
 argument checks, dispatch and temporaries each, 45 us of every 2 ms command on a 2-core VM.
 With the physics at about 50 us per command that made the controller, not MuJoCo, the limit of
 ``peghole bench sim``. Here the work before the hand's phase logic is one call
-(:func:`hand_sense`) and the work after it another (:func:`hand_command`); both call the
-kernels the separate functions use (:func:`~peghole_dmp.kinematics_kernels.dh_chain`,
+(:func:`hand_sense`) and the work after it another (:func:`hand_command`, the skill
+executor's :func:`~peghole_dmp.command_kernels.admittance_to_joints`); both call the kernels
+the separate functions use (:func:`~peghole_dmp.kinematics_kernels.dh_chain`,
 :func:`~peghole_dmp.admittance_kernels.contact_wrench`,
 :func:`~peghole_dmp.admittance_kernels.admittance_step`,
 :func:`~peghole_dmp.kinematics_kernels.guarded_ik`), so the formulas are theirs. Only the
@@ -20,8 +21,9 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from peghole_dmp.admittance_kernels import admittance_step, contact_wrench, rotation_of
-from peghole_dmp.kinematics_kernels import dh_chain, guarded_ik
+from peghole_dmp.admittance_kernels import contact_wrench, rotation_of
+from peghole_dmp.command_kernels import admittance_to_joints
+from peghole_dmp.kinematics_kernels import dh_chain
 
 _f8 = numba.float64
 _f8_1d = numba.float64[::1]
@@ -29,10 +31,9 @@ _f8_2d = numba.float64[:, ::1]
 _in_1d = numba.types.Array(numba.float64, 1, "C", readonly=True)
 _in_2d = numba.types.Array(numba.float64, 2, "C", readonly=True)
 
-#: Rows of the ``kinematics`` argument of :func:`hand_command`.
-KIN_D, KIN_A, KIN_LOWER, KIN_UPPER = 0, 1, 2, 3
-#: Entries of the ``guard`` argument of :func:`hand_command` (:class:`~peghole_dmp.kinematics.IKGuard`).
-GUARD_JUMP, GUARD_SIN_ELBOW, GUARD_SIN_WRIST, GUARD_WRIST_RADIUS = 0, 1, 2, 3
+#: What the hand commands after its phase logic: one admittance step toward its aim plus its
+#: tremor, then the joints (the skill executor's kernel, which the hand shares).
+hand_command = admittance_to_joints
 
 
 @numba.njit(numba.void(_in_1d, _in_1d, _in_2d, _in_1d, _in_1d, _in_1d, _f8_1d, _in_1d, _f8_1d,
@@ -56,44 +57,6 @@ def hand_sense(q, wrench, tcp, dh_d, dh_a, dh_alpha, w_filt, tremor_draw, tremor
         tremor[i] += 0.05 * (tremor_draw[i] - tremor[i])
     rotation = np.ascontiguousarray(T_flange[:3, :3])
     contact_wrench(w_filt, rotation, T_flange[:3, 3].copy(), T_tcp[:3, 3].copy(), force, moment)
-
-
-@numba.njit(numba.int64(_f8, _f8, _in_1d, _in_1d, _in_1d, _in_2d, _in_1d, _in_1d, _in_1d, _in_2d,
-                        _in_1d, _in_1d, _in_1d, _in_1d, _in_1d, _in_1d, _in_1d, _in_1d, _f8, _f8,
-                        _f8_1d, _f8_1d, _f8_2d, _f8_1d, _in_2d, _in_1d, _in_2d, _in_1d,
-                        _f8_2d, _f8_1d, _f8_1d, _f8_1d), cache=True, nogil=True)
-def hand_command(dt, mass, inertia, position, velocity, rotation, omega, reference, offset, reference_rotation,
-                 force, exerted, k, d, moment, exerted_moment, k_r, d_r, v_cap, w_cap,
-                 position_out, velocity_out, rotation_out, omega_out, tcp_inverse, q_reference, kinematics, guard,
-                 T_command, q_out, qd_out, info):
-    """One admittance step toward ``reference + offset``, then the joints that command it.
-
-    The admittance arguments are :func:`~peghole_dmp.admittance_kernels.admittance_step`'s (the
-    reference position is ``reference`` + ``offset``, the hand's aim plus its tremor); the new
-    state goes to the four ``*_out`` arrays. The new commanded TCP pose is written to
-    ``T_command`` (4, 4) and solved by :func:`~peghole_dmp.kinematics_kernels.guarded_ik` next to
-    ``q_reference`` (6,) with ``kinematics`` (4, 6: DH d, DH a, lower and upper joint limits) and
-    ``guard`` (4,: max jump, min |sin q3|, min |sin q5|, min wrist radius). Writes ``q_out`` (6,),
-    ``qd_out`` = (q_out - q_reference) / dt and ``info`` (3,), and returns guarded_ik's status.
-    """
-    target = np.empty(3)
-    for i in range(3):
-        target[i] = reference[i] + offset[i]
-    admittance_step(dt, mass, inertia, position, velocity, rotation, omega, target, reference_rotation, force,
-                    exerted, k, d, moment, exerted_moment, k_r, d_r, v_cap, w_cap,
-                    position_out, velocity_out, rotation_out, omega_out)
-    for r in range(3):
-        for c in range(3):
-            T_command[r, c] = rotation_out[r, c]
-        T_command[r, 3] = position_out[r]
-        T_command[3, r] = 0.0
-    T_command[3, 3] = 1.0
-    status = guarded_ik(T_command, tcp_inverse, True, q_reference, kinematics[KIN_D], kinematics[KIN_A],
-                        kinematics[KIN_LOWER], kinematics[KIN_UPPER], guard[GUARD_JUMP], guard[GUARD_SIN_ELBOW],
-                        guard[GUARD_SIN_WRIST], guard[GUARD_WRIST_RADIUS], q_out, info)
-    for j in range(6):
-        qd_out[j] = (q_out[j] - q_reference[j]) / dt
-    return status
 
 
 @numba.njit(numba.void(_f8, _f8, _f8, _in_2d, _f8_2d), cache=True, nogil=True)
