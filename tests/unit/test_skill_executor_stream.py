@@ -219,8 +219,21 @@ def test_a_failing_tick_stops_the_stream_and_is_reported():
         assert stream.shutdown(2.0)
 
 
+def _until(predicate, timeout_s: float = 5.0, what: str = "the condition") -> None:
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{what} not reached within {timeout_s} s")
+        time.sleep(0.001)
+
+
 def test_custom_wait_and_idle_hooks():
-    """The node's input wait: an early return without urgency waits again; True ticks now."""
+    """The node's input wait: an early return without urgency waits again; True ticks now.
+
+    Decided by counts, not by sleeps of fixed length (a loaded machine stretches those): an
+    input wakes the wait every 0.5 ms, twenty times per 10 ms period, yet only the deadlines
+    tick; a wait that returns True ticks at once, as an urgent tick.
+    """
     calls = {"wait": 0, "idle": 0}
     urgent_at = {"n": None}
     rec = _Recorder()
@@ -238,14 +251,20 @@ def test_custom_wait_and_idle_hooks():
     stream = CommandStream(0.010, rec, wait=wait, on_idle=idle, idle_period_s=0.01)
     stream.start()
     try:
-        time.sleep(0.06)
-        assert calls["idle"] >= 3 and rec.times == []
+        _until(lambda: calls["idle"] >= 3, what="3 idle polls")
+        assert rec.times == [] and calls["wait"] == 0  # idle: no waits, no ticks
         stream.activate()
-        time.sleep(0.045)
-        n = len(rec.times)
-        assert 4 <= n <= 6  # the early input wake-ups did not tick
-        urgent_at["n"] = calls["wait"] + 2
-        time.sleep(0.004)
+        _until(lambda: len(rec.times) >= 6, what="6 ticks")
+        waits, ticks = calls["wait"], len(rec.times)
+        assert waits >= 3 * ticks, (waits, ticks)  # the early wake-ups did not tick
+        assert stream.stats()["urgent_ticks"] == 0
+        # A True return ticks at once (urgent) unless the deadline came first (then an ordinary
+        # tick): try until one lands between deadlines, as nearly every one does.
+        for _attempt in range(5):
+            urgent_at["n"] = calls["wait"] + 2
+            _until(lambda: calls["wait"] > urgent_at["n"], what="the urgent wait")
+            if stream.stats()["urgent_ticks"]:
+                break
         assert stream.stats()["urgent_ticks"] == 1
     finally:
         assert stream.shutdown(2.0)

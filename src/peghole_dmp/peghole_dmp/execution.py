@@ -1245,7 +1245,7 @@ class SkillExecutor:
         T_flange, T_tcp, sensor = np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4))
         contact_force, contact_moment = np.empty(3), np.empty(3)
         if cfg.wrench_filter >= 1.0:
-            filter_mode, filtered = _kernels.FILTER_NONE, self._wrench_bin  # (not read)
+            filter_mode, filtered = _kernels.FILTER_NONE, _NOT_FILTERED
         elif self._filtered_wrench is None:
             filter_mode, filtered = _kernels.FILTER_START, np.empty(6)
         else:
@@ -1385,8 +1385,8 @@ class SkillExecutor:
             status = _kernels.admittance_to_joints(
                 cfg.command_period, g.mass, g.inertia, adm.position, adm.velocity, adm.rotation,
                 adm.angular_velocity, _vec3(self._hold_position), _ZERO3, _mat3(reference_rotation),
-                contact_force, _ZERO3 if exerted is None else _vec3(exerted), _vec3(self._stiffness), _vec3(self._damping), _vec3(contact_moment),
-                _ZERO3, _vec3(rotational_stiffness), g.rotational_damping,
+                contact_force, _ZERO3 if exerted is None else _vec3(exerted), _vec3(self._stiffness),
+                _vec3(self._damping), _vec3(contact_moment), _ZERO3, _vec3(rotational_stiffness), g.rotational_damping,
                 float(g.max_speed if max_speed is None else max_speed),
                 float(g.max_angular_speed if max_angular_speed is None else max_angular_speed),
                 position, velocity, rotation, omega, self._tcp_inverse, self._ik_reference, _KINEMATICS,
@@ -1408,8 +1408,12 @@ class SkillExecutor:
         return position, velocity
 
 
+#: The arm's kinematics as command_kernels.admittance_to_joints takes them (DH d, DH a, joint limits).
 _KINEMATICS = np.ascontiguousarray(np.vstack([DH_D, DH_A, JOINT_LOWER, JOINT_UPPER]), dtype=float)
 _KINEMATICS.setflags(write=False)
+#: The filter state handed to command_kernels.executor_sense when there is no filter (neither
+#: read nor written; writable only because the kernel's argument type is).
+_NOT_FILTERED = np.zeros(6)
 
 
 def run_skill_in_process(
