@@ -48,6 +48,15 @@ FILTER_NONE, FILTER_START, FILTER_UPDATE = 0, 1, 2
 TARGET_NOT_FINITE, TARGET_SHAPED, TARGET_PASSED = -1, 0, 1
 
 
+@numba.njit(numba.void(_in_2d, _in_2d, _f8_2d), cache=True, nogil=True)
+def transform_product(A, B, out):
+    """``out`` (4, 4) = ``A`` ``B``, summed in index order (numpy's ``@`` goes through BLAS, which can
+    round differently: for a translation-only B, as the TCP, the two agree exactly)."""
+    for r in range(4):
+        for c in range(4):
+            out[r, c] = A[r, 0] * B[0, c] + A[r, 1] * B[1, c] + A[r, 2] * B[2, c] + A[r, 3] * B[3, c]
+
+
 @numba.njit(_b1(_in_1d, _in_1d, _in_2d, _in_2d, _b1, _in_1d, _in_1d, _in_1d, _in_1d, _in_1d, _f8, _i8,
                 _f8_1d, _f8_1d, _f8_2d, _f8_2d, _f8_2d, _f8_1d, _f8_1d), cache=True, nogil=True)
 def executor_sense(q, wrench, tcp, sensor_in_flange, sensor_at_flange, dh_d, dh_a, dh_alpha, box_lo, box_hi,
@@ -64,21 +73,15 @@ def executor_sense(q, wrench, tcp, sensor_in_flange, sensor_at_flange, dh_d, dh_
     about the TCP (3,) of the used wrench, and returns True.
     """
     dh_chain(q, dh_d, dh_a, dh_alpha, T_flange)
-    for r in range(4):
-        for c in range(4):
-            T_tcp[r, c] = (T_flange[r, 0] * tcp[0, c] + T_flange[r, 1] * tcp[1, c]
-                           + T_flange[r, 2] * tcp[2, c] + T_flange[r, 3] * tcp[3, c])
+    transform_product(T_flange, tcp, T_tcp)
     for i in range(3):
         x = T_tcp[i, 3]
         if not (box_lo[i] <= x <= box_hi[i]):
             return False
-    for r in range(4):
-        for c in range(4):
-            if sensor_at_flange:
-                sensor[r, c] = T_flange[r, c]
-            else:
-                sensor[r, c] = (T_flange[r, 0] * sensor_in_flange[0, c] + T_flange[r, 1] * sensor_in_flange[1, c]
-                                + T_flange[r, 2] * sensor_in_flange[2, c] + T_flange[r, 3] * sensor_in_flange[3, c])
+    if sensor_at_flange:
+        sensor[:, :] = T_flange
+    else:
+        transform_product(T_flange, sensor_in_flange, sensor)
     for i in range(6):
         wrench_bin[i] += wrench[i]
     if filter_mode == FILTER_START:

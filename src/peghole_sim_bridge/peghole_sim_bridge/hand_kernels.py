@@ -22,7 +22,7 @@ import numba
 import numpy as np
 
 from peghole_dmp.admittance_kernels import contact_wrench, rotation_of
-from peghole_dmp.command_kernels import admittance_to_joints
+from peghole_dmp.command_kernels import admittance_to_joints, transform_product
 from peghole_dmp.kinematics_kernels import dh_chain
 
 _f8 = numba.float64
@@ -47,10 +47,7 @@ def hand_sense(q, wrench, tcp, dh_d, dh_a, dh_alpha, w_filt, tremor_draw, tremor
     and the hand's tremor ``tremor`` (3,) (t += 0.05 (draw - t)).
     """
     dh_chain(q, dh_d, dh_a, dh_alpha, T_flange)
-    for r in range(4):
-        for c in range(4):
-            T_tcp[r, c] = (T_flange[r, 0] * tcp[0, c] + T_flange[r, 1] * tcp[1, c]
-                           + T_flange[r, 2] * tcp[2, c] + T_flange[r, 3] * tcp[3, c])
+    transform_product(T_flange, tcp, T_tcp)
     for i in range(6):
         w_filt[i] += 0.5 * (wrench[i] - w_filt[i])
     for i in range(3):
