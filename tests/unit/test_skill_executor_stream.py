@@ -96,6 +96,14 @@ def test_bad_parameters_are_named():
 
 
 # ----------------------------------------------------------------------------- the stream
+def _until(predicate, timeout_s: float = 5.0, what: str = "the condition") -> None:
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{what} not reached within {timeout_s} s")
+        time.sleep(0.001)
+
+
 class _Recorder:
     def __init__(self, n_ticks: int | None = None):
         self.times: list[int] = []
@@ -111,6 +119,10 @@ class _Recorder:
 
 
 def test_ticks_at_the_rate_on_absolute_deadlines_and_idles_after_the_run():
+    """Decided by the schedule's arithmetic, not by how late a loaded machine wakes the thread:
+    with absolute deadlines the run lasts its 249 periods plus the deadlines it skipped (each
+    overrun counts them), plus the last tick's lateness within its period; sleeping a period
+    after each tick instead would add every tick's lateness (tens of ms over 249 ticks)."""
     rec = _Recorder(n_ticks=250)  # 0.5 s at 500 Hz
     stream = CommandStream(0.002, rec)
     stream.start()
@@ -119,41 +131,69 @@ def test_ticks_at_the_rate_on_absolute_deadlines_and_idles_after_the_run():
         assert rec.times == []  # idle: no ticks before activation
         stream.activate()
         assert rec.done.wait(5.0)
-        time.sleep(0.05)
+        _until(lambda: not stream.active, what="the stream idle after its last tick")
+        time.sleep(0.05)  # a chance for a tick after the run, which must not come
         assert not stream.active and len(rec.times) == 250  # nothing after the run ended
         t = np.array(rec.times) * 1e-9
         span = t[-1] - t[0]
-        # Absolute deadlines: the run lasts 249 periods, plus the last tick's lateness (generous:
-        # a loaded CI machine may be late; jitter figures belong to `peghole bench graph`).
-        assert 249 * 0.002 - 1e-4 <= span < 249 * 0.002 + 0.1
         stats = stream.stats()
-        assert stats["ticks"] == 250 and abs(stats["rate_hz"] - 500.0) < 100.0
+        assert stats["ticks"] == 250 and stats["urgent_ticks"] == 0
+        # (The tolerances below zero: the first tick runs a moment after the run's t0.)
+        assert np.all(t - t[0] >= 0.002 * np.arange(250) - 5e-4)  # no tick before its deadline
+        # The last tick's lateness past its deadline t0 + (249 + skipped) periods: under a period.
+        residue = span - (249 + stats["skipped_deadlines"]) * 0.002
+        assert -5e-4 <= residue < 0.002, (residue, stats)
+        # The rate is the ticks over their span: never above the command rate.
+        assert stats["rate_hz"] == pytest.approx(249 / span, rel=1e-3) and stats["rate_hz"] < 500.0 * 1.001
     finally:
         assert stream.shutdown(2.0)
 
 
 def test_wake_runs_an_urgent_tick_at_once_and_rephases():
-    rec = _Recorder()
-    stream = CommandStream(0.010, rec)  # 10 ms period: an urgent tick is easy to tell apart
+    """wake() ticks before the next deadline (an urgent tick; one the deadline beats is an
+    ordinary tick), and the schedule then runs from the urgent tick on.
+
+    Decided by the stream's own bookkeeping, not by a latency bound on the wall clock: each tick
+    records the urgent count at its start, and the wake is sent just after a tick (a whole
+    period before the next deadline), again if a loaded machine let the deadline come first.
+    """
+    times: list[int] = []
+    urgent_seen: list[int] = []
+    stream = None
+
+    def tick(now_ns):
+        times.append(now_ns)
+        urgent_seen.append(stream.urgent_ticks)  # counted before the tick runs
+        return True
+
+    stream = CommandStream(0.010, tick)  # 10 ms period: an urgent tick is easy to tell apart
     stream.start()
     try:
         stream.activate()
-        time.sleep(0.055)
-        before = len(rec.times)
-        woke = time.monotonic_ns()
-        stream.wake()
-        deadline = time.monotonic() + 1.0
-        while len(rec.times) == before and time.monotonic() < deadline:
-            time.sleep(0.0002)
-        assert (rec.times[before] - woke) * 1e-6 < 8.0  # before the next 10 ms deadline
-        time.sleep(0.05)
+        _until(lambda: len(times) >= 3, what="3 ticks")
+        for _attempt in range(5):
+            n = len(times)
+            _until(lambda: len(times) > n, what="a tick")  # just after a tick: the deadline is a period away
+            before = len(times)
+            woke = time.monotonic_ns()
+            stream.wake()
+            # Two ticks: a wake that lands while a tick runs is taken by the next wait at once.
+            _until(lambda: len(times) > before + 1, what="two ticks after the wake")
+            if stream.stats()["urgent_ticks"]:
+                break
+        assert stream.stats()["urgent_ticks"] == 1
+        urgent = urgent_seen.index(1)  # the urgent tick
+        # The first tick after the wake (the second when the wake came during a tick) ...
+        assert urgent in (before, before + 1) and times[urgent] >= woke, (urgent, before)
+        # ... at once: before the old schedule's next deadline, at most a period after the last tick.
+        assert times[urgent] - times[urgent - 1] < 10_000_000
+        _until(lambda: len(times) >= urgent + 5, what="4 ticks after the urgent one")
         # Re-phased: tick k after the urgent one is due at urgent + k periods and never runs before
         # it (the old schedule's next deadline came sooner). A tick the OS wakes late is followed by
         # an on-time one, so the gap between two ticks can be short; the deadlines cannot.
-        after = (np.array(rec.times[before:]) - rec.times[before]) * 1e-6
-        assert len(after) >= 4
+        after = (np.array(times[urgent:]) - times[urgent]) * 1e-6
         assert np.all(after[1:] >= 10.0 * np.arange(1, len(after)) - 0.5), after
-        assert stream.stats()["urgent_ticks"] == 1
+        assert stream.stats()["urgent_ticks"] == 1 and urgent_seen[-1] == 1
     finally:
         assert stream.shutdown(2.0)
 
@@ -210,21 +250,12 @@ def test_a_failing_tick_stops_the_stream_and_is_reported():
     stream.start()
     try:
         stream.activate()
-        deadline = time.monotonic() + 2.0
-        while not errors and time.monotonic() < deadline:
-            time.sleep(0.005)
-        time.sleep(0.02)
-        assert errors and "boom" in errors[0] and not stream.active and stream.ticks == 1
+        # on_error runs on the stream's thread before it counts the tick and goes idle: wait for both.
+        _until(lambda: errors and not stream.active, timeout_s=5.0, what="the error reported, the stream idle")
+        time.sleep(0.02)  # a chance for another tick, which must not come
+        assert "boom" in errors[0] and len(errors) == 1 and not stream.active and stream.ticks == 1
     finally:
         assert stream.shutdown(2.0)
-
-
-def _until(predicate, timeout_s: float = 5.0, what: str = "the condition") -> None:
-    deadline = time.monotonic() + timeout_s
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{what} not reached within {timeout_s} s")
-        time.sleep(0.001)
 
 
 def test_custom_wait_and_idle_hooks():
