@@ -75,6 +75,18 @@ class Bridge:
         msg = self.joint_states.wait_for(lambda m: _stamp_ns(m) > now, timeout=5.0, what="fresh joint state")
         return np.array(msg.position)
 
+    def wait_for_states(self, n: int, newer_than_ns: int, what: str, timeout: float = 10.0) -> None:
+        """Wait for ``n`` joint states stamped after ``newer_than_ns``: ``n`` publish periods the
+        bridge simulated (at 500 Hz, 2 ms each; skipped steps publish nothing), however late."""
+        seen = []
+
+        def nth(msg) -> bool:
+            if _stamp_ns(msg) > newer_than_ns:
+                seen.append(msg)
+            return len(seen) >= n
+
+        self.joint_states.wait_for(nth, timeout=timeout, what=what)
+
     def states_since(self, t_ns: int) -> list[JointState]:
         return [m for m in self.joint_states.snapshot() if _stamp_ns(m) > t_ns]
 
@@ -203,8 +215,10 @@ def test_watchdog_holds_when_commands_stop(bridge):
     bridge.stream(setpoint, 0.3)
     status = bridge.status(predicate=lambda s: s["watchdog_trips"] > before["watchdog_trips"], timeout=5.0)
     assert status["mode"] == "hold"
-    # Once held, the arm stays still: compare states well after the trip.
-    time.sleep(0.2 + WATCHDOG_TIMEOUT_S)  # let the stop transient settle before measuring stillness
+    # Once held, the arm stays still: compare states well after the trip. The stop transient
+    # settles in simulated time: counted in joint states (one per 2 ms simulated), not slept for
+    # (a loaded machine makes the bridge skip steps: a wall-clock wait may hold fewer of them).
+    bridge.wait_for_states(150, newer_than_ns=time.time_ns(), what="0.3 s of held joint states")
     q_a = bridge.position()
     t_a = time.time_ns()
     bridge.joint_states.wait_for(lambda m: _stamp_ns(m) > t_a + 400_000_000, timeout=5.0, what="state 0.4 s later")
