@@ -405,14 +405,20 @@ def test_frozen_sensor_streams_stop_the_command_stream(graph):
         reason = wrapped.result.reason
         assert wrapped.status == GoalStatus.STATUS_ABORTED
         assert reason.startswith(("stale_joint_states", "stale_wrench")), reason
-        # Detected within the 100 ms timeout (+ a tick), the goal over soon after (a blind ruckig stop).
+        # Detected within the 100 ms timeout (+ a tick) of the last sample the node received, the
+        # goal over soon after (a blind ruckig stop). Timed from that arrival (the middleware's
+        # receive time), not from this process's SIGSTOP: samples already sent still arrive after
+        # it, later on a loaded machine (CI measured 20 ms deliveries).
         event = [e for e in graph.stop_events(t0) if e["reason"].startswith("stale")][0]
-        assert (event["first_stop_setpoint_wall"] * 1e9 - t_freeze) * 1e-9 < 0.1 + 0.02
+        print(f"{event['reason']} stop: {event['latency_from_receive_ms']:.1f} ms after the last sample's arrival, "
+              f"{(event['first_stop_setpoint_wall'] * 1e9 - t_freeze) * 1e-6:.1f} ms after the SIGSTOP")
+        assert event["first_stop_setpoint_wall"] * 1e9 > t_freeze  # the freeze's stop, not an earlier one
+        assert event["latency_from_receive_ms"] < (0.1 + 0.02) * 1e3, event
         assert (t_result - t_freeze) * 1e-9 < 1.5
         # The bridge runs again and holds the arm still (its watchdog: the stream stopped).
         resumed = time.time_ns()
-        graph.tcp.wait_for(lambda m: _stamp_ns(m) > resumed, timeout=5.0, what="TCP pose after SIGCONT")
-        time.sleep(0.5)
+        graph.tcp.wait_for(lambda m: _stamp_ns(m) > resumed + 500_000_000, timeout=5.0,
+                           what="TCP poses 0.5 s after SIGCONT")  # waited for: a loaded client lags
         positions = graph.tcp_positions(resumed + 100_000_000)
         assert len(positions) >= 10 and np.ptp(positions, axis=0).max() < 5e-4
 
@@ -435,7 +441,8 @@ def test_sigint_during_a_goal_stops_the_arm_then_the_node_exits_cleanly(graph):
         assert code == 0
         assert wrapped.status == GoalStatus.STATUS_ABORTED and wrapped.result.reason.startswith("shutdown"), \
             wrapped.result.reason
-        time.sleep(0.4)
+        graph.tcp.wait_for(lambda m: _stamp_ns(m) > t_result + 400_000_000, timeout=5.0,
+                           what="TCP poses 0.4 s after the result")  # waited for: a loaded client lags
         positions = graph.tcp_positions(t_result + 300_000_000)
         assert len(positions) >= 5 and np.ptp(positions, axis=0).max() < 2e-4
 
