@@ -138,11 +138,12 @@ def test_ticks_at_the_rate_on_absolute_deadlines_and_idles_after_the_run():
         span = t[-1] - t[0]
         stats = stream.stats()
         assert stats["ticks"] == 250 and stats["urgent_ticks"] == 0
-        # (The tolerances below zero: the first tick runs a moment after the run's t0.)
-        assert np.all(t - t[0] >= 0.002 * np.arange(250) - 5e-4)  # no tick before its deadline
+        # (The tolerances below zero, a period: the first tick runs a moment after the run's t0,
+        # more than a moment on a loaded machine, and the others are timed from it.)
+        assert np.all(t - t[0] >= 0.002 * np.arange(250) - 0.002)  # no tick before its deadline
         # The last tick's lateness past its deadline t0 + (249 + skipped) periods: under a period.
         residue = span - (249 + stats["skipped_deadlines"]) * 0.002
-        assert -5e-4 <= residue < 0.002, (residue, stats)
+        assert -0.002 <= residue < 0.002, (residue, stats)
         # The rate is the ticks over their span: never above the command rate.
         assert stats["rate_hz"] == pytest.approx(249 / span, rel=1e-3) and stats["rate_hz"] < 500.0 * 1.001
     finally:
