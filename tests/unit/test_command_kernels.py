@@ -203,3 +203,52 @@ def test_command_check_all_clear_agrees_with_the_python_checks():
                                       None if tcp is None else tcp.tolist())
         assert fast.check_command(1.0, command, previous, measured, tcp) == expected, name
         assert (fast.tripped, fast.reason) == (slow.tripped, slow.reason), name
+
+
+def _approach_and_search(shape: str, direction_deg: float, compiled: bool):
+    from peghole_dmp.execution import SkillExecutor, run_skill_in_process
+    from peghole_dmp.skill_sequence import constant_dmp
+    from peghole_learner.skills import execution_config, random_start
+    from peghole_sim_bridge.cell import Cell
+
+    config = execution_config()
+    cell = Cell()
+    random_start(cell, shape, direction_deg, np.random.default_rng(5), seed=5)
+    n = 30
+    executor = SkillExecutor("hole_search", constant_dmp(3, n), cell.tcp_transform, n_steps=n, config=config)
+    executor.compiled_command = compiled
+    return run_skill_in_process(cell, executor, config.approach_timeout + 2.0)
+
+
+def test_the_executors_compiled_command_gives_the_python_classes_setpoints():
+    """The executor's arguments to admittance_to_joints (the hold position, the reference, the
+    gains and caps of each phase) against CartesianAdmittance.update + pose_matrix +
+    inverse_kinematics: a seeded approach, contact probe and hole search, bit for bit."""
+    compiled = _approach_and_search("rect", 120.0, True)
+    python = _approach_and_search("rect", 120.0, False)
+    assert compiled.status == python.status and len(compiled.log.q) > 20
+    for name in ("q", "wrench", "tcp_position", "dmp_setpoint"):
+        np.testing.assert_array_equal(getattr(compiled.log, name), getattr(python.log, name), err_msg=name)
+
+
+def test_a_kernel_modules_cache_older_than_a_module_it_calls_is_dropped(tmp_path):
+    import os
+
+    from peghole_dmp.kernel_cache import drop_stale_cache
+
+    module, dependency = tmp_path / "caller_kernels.py", tmp_path / "callee_kernels.py"
+    module.write_text("")
+    dependency.write_text("")
+    cache = tmp_path / "__pycache__"
+    cache.mkdir()
+    entries = [cache / name for name in ("caller_kernels.step-12.py311.nbi", "caller_kernels.step-12.py311.1.nbc")]
+    others = [cache / "callee_kernels.step-3.py311.nbi", cache / "caller_kernels.cpython-311.pyc"]
+    for path in entries + others:
+        path.write_text("x")
+    for path in entries + others + [module]:
+        os.utime(path, (1_000.0, 1_000.0))
+    os.utime(dependency, (500.0, 500.0))  # the callee older than the cache: nothing to do
+    assert drop_stale_cache(str(module), [str(dependency)]) == 0
+    os.utime(dependency, (2_000.0, 2_000.0))  # edited after the caller was cached
+    assert drop_stale_cache(str(module), [str(dependency)]) == 2
+    assert not any(p.exists() for p in entries) and all(p.exists() for p in others)

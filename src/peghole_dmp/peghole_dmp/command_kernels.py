@@ -13,7 +13,9 @@ failure goes back to the original Python, which finds the same failure and words
 
 Each function is the arithmetic of the code it stands in for, operation for operation (the
 same IEEE operations in the same order, no fast-math), so the executor's setpoints are
-bit-identical to the unfused path (``tests/unit/test_command_kernels.py``). Signatures are
+bit-identical to the unfused path (``tests/unit/test_command_kernels.py``), with one
+exception: 4 x 4 products are summed in index order where numpy's ``@`` uses BLAS, which agree
+exactly for this cell's TCP and sensor frames (:func:`transform_product`). Signatures are
 explicit: the kernels compile (or load from numba's on-disk cache) on import, never in a
 control loop.
 """
@@ -24,8 +26,13 @@ import math
 import numba
 import numpy as np
 
+from peghole_dmp import admittance_kernels, kinematics_kernels
 from peghole_dmp.admittance_kernels import admittance_step, contact_wrench
+from peghole_dmp.kernel_cache import drop_stale_cache
 from peghole_dmp.kinematics_kernels import IK_OK, dh_chain, guarded_ik
+
+# These kernels compile the two modules' kernels into themselves: recompile after an edit there.
+drop_stale_cache(__file__, [admittance_kernels.__file__, kinematics_kernels.__file__])
 
 __all__ = ["IK_OK", "executor_sense", "admittance_to_joints", "pass_through_step", "inputs_within_limits",
            "command_within_limits"]
@@ -50,8 +57,12 @@ TARGET_NOT_FINITE, TARGET_SHAPED, TARGET_PASSED = -1, 0, 1
 
 @numba.njit(numba.void(_in_2d, _in_2d, _f8_2d), cache=True, nogil=True)
 def transform_product(A, B, out):
-    """``out`` (4, 4) = ``A`` ``B``, summed in index order (numpy's ``@`` goes through BLAS, which can
-    round differently: for a translation-only B, as the TCP, the two agree exactly)."""
+    """``out`` (4, 4) = ``A`` ``B``, summed in index order.
+
+    numpy's ``@`` goes through BLAS, which can round differently in the last bit: for this cell's
+    TCP (a translation along the flange's z only) the two agree exactly (tested on random
+    poses), for a general transform they mostly do not.
+    """
     for r in range(4):
         for c in range(4):
             out[r, c] = A[r, 0] * B[0, c] + A[r, 1] * B[1, c] + A[r, 2] * B[2, c] + A[r, 3] * B[3, c]

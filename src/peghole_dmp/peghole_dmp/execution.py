@@ -459,7 +459,7 @@ class ExecutionConfig:
         if not 0.0 < alpha <= 1.0:
             raise ValueError(f"ExecutionConfig.wrench_filter must be in (0, 1], got {self.wrench_filter!r}")
         object.__setattr__(self, "wrench_filter", alpha)
-        sensor = np.asarray(self.sensor_in_flange, dtype=float)
+        sensor = np.ascontiguousarray(self.sensor_in_flange, dtype=float)  # as the compiled tick takes it
         if sensor.shape != (4, 4) or not np.all(np.isfinite(sensor)):
             raise ValueError(f"ExecutionConfig.sensor_in_flange must be a finite (4, 4) transform, got {sensor.shape}")
         object.__setattr__(self, "sensor_in_flange", sensor)
@@ -693,6 +693,12 @@ class SkillExecutor:
         The DMP horizon in samples (``n_steps``, or the DMP's own length).
     """
 
+    #: The admittance step, its pose and the IK in one compiled call
+    #: (:func:`~peghole_dmp.command_kernels.admittance_to_joints`); False takes the Python classes
+    #: (CartesianAdmittance.update, pose_matrix, inverse_kinematics) instead, which give the same
+    #: setpoints: for comparison (tests/unit/test_command_kernels.py).
+    compiled_command = True
+
     def __init__(
         self,
         skill_type: str,
@@ -721,7 +727,8 @@ class SkillExecutor:
             raise ValueError(f"tcp must be a finite (4, 4) transform, got shape {tcp.shape}")
         self.skill_type = skill_type
         self.dmp = dmp
-        self.tcp = tcp.copy()
+        self.tcp = np.array(tcp, order="C")  # an own copy, frozen: the IK's inverse of it is computed once
+        self.tcp.setflags(write=False)
         self.config = config or ExecutionConfig()
         cfg = self.config
         ratio = dmp.dt / cfg.command_period
@@ -1364,14 +1371,16 @@ class SkillExecutor:
                         exerted = np.array([exerted[0], exerted[1], 0.5 * exerted[2]])
 
         rotational_stiffness = cfg.rim_rock_stiffness if rocking else self._rotational_stiffness
-        if self.state == _APPROACH and cfg.contact_settle > 0.0 and self._probe_start is None:
+        held_flat = self.state == _APPROACH and cfg.contact_settle > 0.0 and self._probe_start is None
+        if held_flat or not self.compiled_command:
             adm.update(cfg.command_period, self._hold_position, reference_rotation, contact_force, contact_moment,
                        exerted, None, stiffness=self._stiffness, rotational_stiffness=rotational_stiffness,
                        damping=self._damping, max_speed=max_speed, max_angular_speed=max_angular_speed)
             pose = adm.pose_matrix()
-            # After the admittance, so the loop sees only the servo (the admittance's own
-            # rotational dynamics, 0.1 s, made it oscillate).
-            pose[:3, :3] = self._orientation_hold.update(adm.rotation, T_tcp[:3, :3])
+            if held_flat:
+                # After the admittance, so the loop sees only the servo (the admittance's own
+                # rotational dynamics, 0.1 s, made it oscillate).
+                pose[:3, :3] = self._orientation_hold.update(adm.rotation, T_tcp[:3, :3])
             try:
                 q_target = inverse_kinematics(pose, self._ik_reference, self.tcp, guard=cfg.ik_guard)
             except IKError as error:

@@ -203,17 +203,17 @@ class SafetyMonitor:
         """
         if self.tripped:
             return False, self.reason
+        t = float(t)
         lim = self.limits
         if tcp_position is None and _is_six(q) and _is_six(wrench) and _kernels.inputs_within_limits(
                 t, self._last_time is not None, 0.0 if self._last_time is None else self._last_time, q, wrench,
-                q_stamp is not None, 0.0 if q_stamp is None else q_stamp, lim.joint_state_timeout,
-                wrench_stamp is not None, 0.0 if wrench_stamp is None else wrench_stamp, lim.wrench_timeout,
+                q_stamp is not None, 0.0 if q_stamp is None else float(q_stamp), lim.joint_state_timeout,
+                wrench_stamp is not None, 0.0 if wrench_stamp is None else float(wrench_stamp), lim.wrench_timeout,
                 lim.max_force, lim.max_moment, self.lower_array, self.upper_array):
             # All clear, decided in one compiled call (command_kernels); anything else is
             # decided, and named, by the checks below.
-            self._last_time = float(t)
+            self._last_time = t
             return True, ""
-        t = float(t)
         if not math.isfinite(t):
             return self.trip(f"non-finite time {t}", None)
         q_list = _as_list(q, 6, "q")

@@ -66,9 +66,10 @@ _SYNCHRONIZATIONS = {
 
 
 def _six(value, name: str, positive: bool = True) -> np.ndarray:
-    array = np.ascontiguousarray(value, dtype=float)  # contiguous: the compiled pass-through takes them
+    array = np.asarray(value, dtype=float)
     if array.ndim == 0:
         array = np.full(6, float(array))
+    array = np.ascontiguousarray(array)  # the compiled pass-through takes contiguous arrays
     if array.shape != (6,):
         raise ValueError(f"{name} must have shape (6,), got {array.shape}")
     if not np.all(np.isfinite(array)) or (positive and np.any(array <= 0.0)):
@@ -268,7 +269,7 @@ class JointSmoother:
         target = target_position
         if not (type(target) is np.ndarray and target.shape == (6,) and target.dtype == np.float64
                 and target.flags.c_contiguous):
-            target = np.array(_finite_six(target, "target_position"))
+            target = np.array(_finite_six(target, "target_position"), dtype=float)
         dt = self.dt
         inv_dt = 1.0 / dt
         limits = self.limits
@@ -288,6 +289,7 @@ class JointSmoother:
             self.pass_through, q, v_c, a_c)
         if outcome == _kernels.TARGET_NOT_FINITE:
             _finite_six(target, "target_position")  # raises, naming the value
+            raise ValueError(f"target_position must be finite, got {target.tolist()}")
         q1, q2 = self._history
         n_targets = self._n_targets
         self._history = (q, q1)

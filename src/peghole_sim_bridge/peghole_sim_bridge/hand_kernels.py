@@ -21,9 +21,14 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from peghole_dmp import admittance_kernels, command_kernels, kinematics_kernels
 from peghole_dmp.admittance_kernels import contact_wrench, rotation_of
 from peghole_dmp.command_kernels import admittance_to_joints, transform_product
+from peghole_dmp.kernel_cache import drop_stale_cache
 from peghole_dmp.kinematics_kernels import dh_chain
+
+# These kernels compile peghole_dmp's into themselves: recompile after an edit there.
+drop_stale_cache(__file__, [admittance_kernels.__file__, command_kernels.__file__, kinematics_kernels.__file__])
 
 _f8 = numba.float64
 _f8_1d = numba.float64[::1]
