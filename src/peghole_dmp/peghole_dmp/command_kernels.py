@@ -29,12 +29,14 @@ import numpy as np
 from peghole_dmp import admittance_kernels, kinematics_kernels
 from peghole_dmp.admittance_kernels import admittance_step, contact_wrench
 from peghole_dmp.kernel_cache import drop_stale_cache
+from peghole_dmp.kinematics import DH_A, DH_D, JOINT_LOWER, JOINT_UPPER, IKGuard
 from peghole_dmp.kinematics_kernels import IK_OK, dh_chain, guarded_ik
 
 # These kernels compile the two modules' kernels into themselves: recompile after an edit there.
 drop_stale_cache(__file__, [admittance_kernels.__file__, kinematics_kernels.__file__])
 
-__all__ = ["IK_OK", "executor_sense", "admittance_to_joints", "pass_through_step", "inputs_within_limits",
+__all__ = ["IK_OK", "ARM_KINEMATICS", "ZERO3", "ik_guard_array", "is_float_vector", "executor_sense",
+           "admittance_to_joints", "transform_product", "pass_through_step", "inputs_within_limits",
            "command_within_limits"]
 
 _f8 = numba.float64
@@ -49,6 +51,28 @@ _in_2d = numba.types.Array(numba.float64, 2, "C", readonly=True)
 KIN_D, KIN_A, KIN_LOWER, KIN_UPPER = 0, 1, 2, 3
 #: Entries of the ``guard`` argument of :func:`admittance_to_joints` (:class:`~peghole_dmp.kinematics.IKGuard`).
 GUARD_JUMP, GUARD_SIN_ELBOW, GUARD_SIN_WRIST, GUARD_WRIST_RADIUS = 0, 1, 2, 3
+#: The UR3's kinematics as :func:`admittance_to_joints` takes them (rows KIN_*).
+ARM_KINEMATICS = np.ascontiguousarray(np.vstack([DH_D, DH_A, JOINT_LOWER, JOINT_UPPER]), dtype=float)
+ARM_KINEMATICS.setflags(write=False)
+#: A zero 3-vector for read-only kernel arguments (no exerted force or moment, no offset).
+ZERO3 = np.zeros(3)
+ZERO3.setflags(write=False)
+
+
+def ik_guard_array(guard: IKGuard) -> np.ndarray:
+    """``guard`` as :func:`admittance_to_joints` takes it (entries GUARD_*), read-only."""
+    array = np.array([guard.max_joint_jump, guard.min_sin_elbow, guard.min_sin_wrist, guard.min_wrist_radius],
+                     dtype=float)
+    array.setflags(write=False)
+    return array
+
+
+def is_float_vector(value, size: int) -> bool:
+    """True for a contiguous float64 array of shape (size,): what the kernels take without conversion."""
+    return (type(value) is np.ndarray and value.shape == (size,) and value.dtype == np.float64
+            and value.flags.c_contiguous)
+
+
 #: Wrench filter modes of :func:`executor_sense`: none, start the filter at this reading, filter.
 FILTER_NONE, FILTER_START, FILTER_UPDATE = 0, 1, 2
 #: Results of :func:`pass_through_step`.

@@ -68,18 +68,17 @@ from peghole_dmp.admittance import (
     OrientationHold,
     AdmittanceGains,
     CartesianAdmittance,
+    _mat3,
+    _vec3,
     rotation_matrix_from_rotvec,
     rotvec_from_rotation_matrix,
 )
 from peghole_dmp import command_kernels as _kernels
-from peghole_dmp.admittance import _ZERO3, _mat3, _vec3
 from peghole_dmp.dmp import DMP, DMPRunner, Rollout
 from peghole_dmp.kinematics import (
     DH_A,
     DH_ALPHA,
     DH_D,
-    JOINT_LOWER,
-    JOINT_UPPER,
     IKError,
     IKGuard,
     flange_transform,
@@ -795,10 +794,8 @@ class SkillExecutor:
         n = dmp.n_dims
         self._sensor_at_flange = bool(np.array_equal(cfg.sensor_in_flange, np.eye(4)))
         # What the compiled tick (command_kernels) takes, prepared once.
-        self._tcp_inverse = inverse_transform_cached(np.ascontiguousarray(self.tcp))
-        guard = cfg.ik_guard
-        self._ik_guard_array = np.array([guard.max_joint_jump, guard.min_sin_elbow, guard.min_sin_wrist,
-                                         guard.min_wrist_radius], dtype=float)
+        self._tcp_inverse = inverse_transform_cached(self.tcp)
+        self._ik_guard_array = _kernels.ik_guard_array(cfg.ik_guard)
         if skill_type == "hole_search":
             self._stiffness = np.array([cfg.search_stiffness_xy, cfg.search_stiffness_xy, 0.0])
             self._rotational_stiffness = cfg.search_rotational_stiffness
@@ -1393,12 +1390,13 @@ class SkillExecutor:
             pose, q_target, info = np.empty((4, 4)), np.empty(6), np.empty(3)
             status = _kernels.admittance_to_joints(
                 cfg.command_period, g.mass, g.inertia, adm.position, adm.velocity, adm.rotation,
-                adm.angular_velocity, _vec3(self._hold_position), _ZERO3, _mat3(reference_rotation),
-                contact_force, _ZERO3 if exerted is None else _vec3(exerted), _vec3(self._stiffness),
-                _vec3(self._damping), _vec3(contact_moment), _ZERO3, _vec3(rotational_stiffness), g.rotational_damping,
+                adm.angular_velocity, _vec3(self._hold_position), _kernels.ZERO3, _mat3(reference_rotation),
+                contact_force, _kernels.ZERO3 if exerted is None else _vec3(exerted), _vec3(self._stiffness),
+                _vec3(self._damping), _vec3(contact_moment), _kernels.ZERO3, _vec3(rotational_stiffness),
+                g.rotational_damping,
                 float(g.max_speed if max_speed is None else max_speed),
                 float(g.max_angular_speed if max_angular_speed is None else max_angular_speed),
-                position, velocity, rotation, omega, self._tcp_inverse, self._ik_reference, _KINEMATICS,
+                position, velocity, rotation, omega, self._tcp_inverse, self._ik_reference, _kernels.ARM_KINEMATICS,
                 self._ik_guard_array, pose, q_target, np.empty(6), info)
             adm.position, adm.velocity, adm.rotation, adm.angular_velocity = position, velocity, rotation, omega
             if status != _kernels.IK_OK:
@@ -1417,9 +1415,6 @@ class SkillExecutor:
         return position, velocity
 
 
-#: The arm's kinematics as command_kernels.admittance_to_joints takes them (DH d, DH a, joint limits).
-_KINEMATICS = np.ascontiguousarray(np.vstack([DH_D, DH_A, JOINT_LOWER, JOINT_UPPER]), dtype=float)
-_KINEMATICS.setflags(write=False)
 #: The filter state handed to command_kernels.executor_sense when there is no filter (neither
 #: read nor written; writable only because the kernel's argument type is).
 _NOT_FILTERED = np.zeros(6)

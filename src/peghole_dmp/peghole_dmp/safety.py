@@ -205,7 +205,8 @@ class SafetyMonitor:
             return False, self.reason
         t = float(t)
         lim = self.limits
-        if tcp_position is None and _is_six(q) and _is_six(wrench) and _kernels.inputs_within_limits(
+        if tcp_position is None and _kernels.is_float_vector(q, 6) and _kernels.is_float_vector(wrench, 6) \
+                and _kernels.inputs_within_limits(
                 t, self._last_time is not None, 0.0 if self._last_time is None else self._last_time, q, wrench,
                 q_stamp is not None, 0.0 if q_stamp is None else float(q_stamp), lim.joint_state_timeout,
                 wrench_stamp is not None, 0.0 if wrench_stamp is None else float(wrench_stamp), lim.wrench_timeout,
@@ -288,9 +289,10 @@ class SafetyMonitor:
         if self.tripped:
             return False, self.reason
         lim = self.limits
-        if _is_six(q_command) and _is_six(q_previous_command) and _is_six(q_measured) and (
-                tcp_command is None or _is_three(tcp_command)) and _kernels.command_within_limits(
-                q_command, q_previous_command, q_measured, _ZERO3 if tcp_command is None else tcp_command,
+        vector = _kernels.is_float_vector
+        if vector(q_command, 6) and vector(q_previous_command, 6) and vector(q_measured, 6) and (
+                tcp_command is None or vector(tcp_command, 3)) and _kernels.command_within_limits(
+                q_command, q_previous_command, q_measured, _kernels.ZERO3 if tcp_command is None else tcp_command,
                 tcp_command is not None, self.lower_array, self.upper_array, self.box_lo_array, self.box_hi_array,
                 lim.max_joint_step, lim.max_following_error):
             return True, ""  # all clear (command_kernels); anything else is named below
@@ -329,23 +331,10 @@ class SafetyMonitor:
         return ""
 
 
-_ZERO3 = np.zeros(3)
-_ZERO3.setflags(write=False)
-
-
 def _frozen(values) -> np.ndarray:
     array = np.array(values, dtype=float)
     array.setflags(write=False)
     return array
-
-
-def _is_six(value) -> bool:
-    """A contiguous float (6,) array, as the compiled checks take it (anything else: the Python checks)."""
-    return type(value) is np.ndarray and value.shape == (6,) and value.dtype == np.float64 and value.flags.c_contiguous
-
-
-def _is_three(value) -> bool:
-    return type(value) is np.ndarray and value.shape == (3,) and value.dtype == np.float64 and value.flags.c_contiguous
 
 
 def _as_list(value, size: int, name: str) -> list:

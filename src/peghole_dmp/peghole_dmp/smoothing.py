@@ -267,8 +267,7 @@ class JointSmoother:
         if self.stopping:
             raise RuntimeError("the smoother is stopping: call stop_step() or reset()")
         target = target_position
-        if not (type(target) is np.ndarray and target.shape == (6,) and target.dtype == np.float64
-                and target.flags.c_contiguous):
+        if not _kernels.is_float_vector(target, 6):
             target = np.array(_finite_six(target, "target_position"), dtype=float)
         dt = self.dt
         inv_dt = 1.0 / dt

@@ -29,10 +29,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from peghole_dmp.kinematics import cross3
-
-from peghole_dmp.kinematics import (DH_A, DH_ALPHA, DH_D, JOINT_LOWER, JOINT_UPPER, IKGuard, flange_transform,
-                                    ik_failure, inverse_transform_cached)
+from peghole_dmp.command_kernels import ARM_KINEMATICS, ik_guard_array
+from peghole_dmp.kinematics import (DH_A, DH_ALPHA, DH_D, IKGuard, cross3, flange_transform, ik_failure,
+                                    inverse_transform_cached)
 from peghole_dmp.kinematics_kernels import IK_OK
 from peghole_dmp.probe import probe_tilt
 from peghole_sim_bridge.freedrive import AdmittanceGains, CartesianAdmittance
@@ -195,13 +194,9 @@ _PEG_DOWN.setflags(write=False)
 #: Tremor normals drawn per block: the stream is the same as one draw of 3 per tick (the
 #: teacher's rng is drawn by nothing else once the teacher exists).
 _TREMOR_BLOCK = 256
-#: The arm's kinematics and the IK guard, as :func:`~peghole_sim_bridge.hand_kernels.hand_command` takes them.
+#: The IK guard, also as :func:`~peghole_sim_bridge.hand_kernels.hand_command` takes it.
 _IK_GUARD = IKGuard()
-_KINEMATICS = np.ascontiguousarray(np.vstack([DH_D, DH_A, JOINT_LOWER, JOINT_UPPER]), dtype=float)
-_KINEMATICS.setflags(write=False)
-_GUARD = np.array([_IK_GUARD.max_joint_jump, _IK_GUARD.min_sin_elbow, _IK_GUARD.min_sin_wrist,
-                   _IK_GUARD.min_wrist_radius])
-_GUARD.setflags(write=False)
+_GUARD = ik_guard_array(_IK_GUARD)
 
 
 def _contiguous(values, shape: tuple, what: str) -> np.ndarray:
@@ -368,7 +363,7 @@ class ScriptedTeacher:
             _contiguous(hand_rot, (3, 3), "hand rotation"), f_c, f_hand, k_lin, g.damping, m_c, _ZERO3, k_rot,
             g.rotational_damping if d_rot is None else d_rot, g.max_speed if v_max is None else float(v_max),
             g.max_angular_speed if w_max is None else float(w_max), pos, vel, rot, omega, self._tcp_inverse,
-            self._q_prev, _KINEMATICS, _GUARD, T_cmd, q, qd, info)
+            self._q_prev, ARM_KINEMATICS, _GUARD, T_cmd, q, qd, info)
         # New arrays every step, as the law's own update does: callers may keep the previous pose.
         law.position, law.velocity, law.rotation, law.angular_velocity = pos, vel, rot, omega
         if status != IK_OK:
