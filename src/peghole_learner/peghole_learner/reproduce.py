@@ -11,8 +11,11 @@ Seeds. Run i of N (``--seeds N``) uses learner seed ``seed + i`` and starts towa
 direction ``(30, 120, 210, 300)[i % 4]``; the learner derives every episode's seed from it, so
 all cases of one seed see the same sequence of starts (common random numbers), and the results
 do not depend on ``--workers``. Runs shared between experiments (the iPoWER runs of Table 2 are
-Figure 8's "ipower", Figure 9's "hmm_dmp" and Table 3's "improve rect") are run once per
-invocation of ``reproduce all``.
+Figure 8's "ipower", Figure 9's "hmm_dmp" and Table 3's "improve rect"; the first seed's
+generalisations of Figures 10/11 are Table 3's "from initial rect") are run once per invocation
+of ``reproduce all``, which puts every experiment's runs and trials into the pool at once (the
+workers' busy fraction is in its result). Ctrl-C stops the pool at once; the finished runs are
+in the run directory's cache, and the same command resumes from them.
 
 Budget. The paper runs up to 300 iterations. An iteration here is Kober's PoWER iteration: one
 exploration rollout (``--rollouts 1``; the importance sampling pool of the 10 best rollouts of all
@@ -41,7 +44,7 @@ import os
 import sys
 import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import FIRST_EXCEPTION, ThreadPoolExecutor, wait
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -201,12 +204,24 @@ class RunSpec:
 
     @property
     def key(self) -> str:
-        return (f"{self.case}|{self.algorithm}|{Path(self.library).name}|{self.skill_id}|{self.shape}|"
+        return f"{self.case}|{self.learning_key}"
+
+    @property
+    def learning_key(self) -> str:
+        """Everything that decides the learning (all but the case's name): two cases with the same
+        learning key (Figure 10/11's "generalise triangle" of the first seed and Table 3's
+        "generalise triangle from initial rect") are one run."""
+        return (f"{self.algorithm}|{Path(self.library).name}|{self.skill_id}|{self.shape}|"
                 f"{self.direction_deg:g}|{self.seed}|{self.partner_id}|{self.init}")
 
     @property
     def skill_type(self) -> str:
         return "hole_search" if self.skill_id.startswith("hole_search") else "peg_insertion"
+
+
+def _learning_key_of(key: str) -> str:
+    """The learning key of a run key (:attr:`RunSpec.key` = case | learning key)."""
+    return key.split("|", 1)[1]
 
 
 def _reported_return(outcome, hold_horizon: int | None) -> float:
@@ -252,7 +267,10 @@ class Runner:
     """Runs learning runs and trials over one shared process pool, caching results by key.
 
     Several runs go at once (threads, each mapping its iteration's rollouts into the pool),
-    so both workers stay busy while one run waits for its slowest rollout.
+    so both workers stay busy while one run waits for its slowest rollout. Threads of several
+    experiments may ask for the same run at once: it is run once (the others wait for it), and
+    a run whose learning key another case already ran or is running takes that run's result
+    under its own case name (:attr:`RunSpec.learning_key`).
     """
 
     def __init__(self, settings: Settings, pool: RolloutPool, progress=None, cache_dir: str | Path | None = None):
@@ -262,6 +280,8 @@ class Runner:
         self.cache: dict[str, dict] = {}
         self._libraries: dict = {}
         self._lock = threading.Lock()
+        # learning key -> Event set when that run has finished (or failed) in some thread
+        self._in_flight: dict[str, threading.Event] = {}
         self.progress = progress or (lambda msg: None)
         # Every finished run is written here (atomically) and read back on the next start with
         # the same settings: an interrupted reproduction resumes where it stopped.
@@ -316,14 +336,62 @@ class Runner:
             w = skill.dmp.weights_
             rms = np.sqrt(np.mean(w**2, axis=1, keepdims=True))
             return rng.standard_normal(w.shape) * rms, skill.target.copy(), int(skill.length)
-        base = self.cache.get(spec.init)
+        base = self._wait_for(_learning_key_of(spec.init))  # another thread may be running it
         if base is None:
             raise ValueError(f"run {spec.key} starts from {spec.init}, which has not been run")
         return np.array(base["final_weights"]), np.array(base["final_target"]), int(base["final_length"])
 
+    def _finished(self, learning_key: str) -> dict | None:
+        """A cached run with this learning key (any case), or None. Call with the lock held."""
+        for result in self.cache.values():
+            if result.get("learning_key", _learning_key_of(result["key"])) == learning_key:
+                return result
+        return None
+
+    def _wait_for(self, learning_key: str) -> dict | None:
+        """The result of the run with this learning key, waiting while another thread runs it;
+        None when nobody has run it (or it failed) and nobody is running it."""
+        while True:
+            with self._lock:
+                done = self._finished(learning_key)
+                event = self._in_flight.get(learning_key)
+            if done is not None or event is None:
+                return done
+            event.wait()
+
     def run(self, spec: RunSpec) -> dict:
-        if spec.key in self.cache:
-            return self.cache[spec.key]
+        """The result of ``spec``: from the cache, from the same learning under another case
+        name, from the thread already running it, or run here."""
+        while True:
+            with self._lock:
+                if spec.key in self.cache:
+                    return self.cache[spec.key]
+                done = self._finished(spec.learning_key)
+                if done is not None:
+                    result = dict(done, key=spec.key, case=spec.case, learning_key=spec.learning_key,
+                                  same_run_as=done["case"])
+                    self.cache[spec.key] = result
+                    self._store(result)
+                    break
+                running = self._in_flight.get(spec.learning_key)
+                if running is None:
+                    event = self._in_flight[spec.learning_key] = threading.Event()
+                    break
+            # Another thread runs it: wait, then look again (a failed run is tried again here,
+            # and fails here the same way).
+            running.wait()
+        if done is not None:
+            self.progress(f"{spec.case:40s} {spec.skill_id:20s} {spec.shape:8s} seed {spec.seed}: the run of "
+                          f"'{done['case']}'")
+            return result
+        try:
+            return self._execute(spec)
+        finally:
+            with self._lock:
+                del self._in_flight[spec.learning_key]
+            event.set()
+
+    def _execute(self, spec: RunSpec) -> dict:
         started = time.perf_counter()
         weights, target, length = self._initial(spec)
         # Evaluations always verify a search by the insertion; the learning rollouts as set.
@@ -359,7 +427,8 @@ class Runner:
         final_eval = self.evaluate(spec, context, learner.weights_, learner.target_, learner.length_, stop, hold)
         row_evals = {str(row): self.evaluate(spec, context, w, x, T, stop, hold) for row, (w, x, T) in snapshots.items()}
         result = {
-            "key": spec.key, "case": spec.case, "algorithm": spec.algorithm, "skill_id": spec.skill_id,
+            "key": spec.key, "learning_key": spec.learning_key, "case": spec.case, "algorithm": spec.algorithm,
+            "skill_id": spec.skill_id,
             "skill_type": spec.skill_type, "shape": spec.shape, "direction_deg": spec.direction_deg,
             "seed": spec.seed, "init": spec.init, "partner_id": spec.partner_id,
             "iterations_run": learner.iteration_, "converged": bool(learner.converged_),
@@ -419,7 +488,7 @@ class Runner:
                 # In-process map (1 worker): one Cell in this process, so one run at a time.
                 threads = 1 if self.pool.workers <= 1 else max(1, min(len(group), 3 * self.pool.workers))
                 with ThreadPoolExecutor(threads) as ex:
-                    list(ex.map(self.run, group))
+                    _wait_or_stop(self.pool, [ex.submit(self.run, spec) for spec in group])
         return [self.cache[s.key] for s in specs]
 
     def trials(self, library: str, skill_id: str, shape: str, direction: float, seeds: list[int],
@@ -434,6 +503,23 @@ class Runner:
                                    seed=int(s), stop_at_target=False, stop_tolerance=1e-3, iteration=0, index=0)
                     for s in seeds]
         return [dict(o.info, reached_target=bool(o.reached_target)) for o in self.pool.map(fn, requests)]
+
+
+def _wait_or_stop(pool: RolloutPool, futures: list) -> list:
+    """The futures' results in order. On any failure, Ctrl-C included, the pool is stopped
+    first, so the other threads' maps end (:class:`~peghole_learner.rollouts.PoolStopped`) and
+    their executor can shut down; the finished runs are in the cache for the next start."""
+    try:
+        done, _ = wait(futures, return_when=FIRST_EXCEPTION)
+        for f in done:
+            if f.exception() is not None:
+                raise f.exception()
+        return [f.result() for f in futures]
+    except BaseException:
+        for f in futures:
+            f.cancel()
+        pool.stop()
+        raise
 
 
 # ============================================================================ summaries
@@ -1180,35 +1266,56 @@ def reproduce(experiment: str, settings: Settings) -> dict:
     with RolloutPool(settings.workers) as pool:
         runner = Runner(settings, pool, progress, cache_dir=out / "cache")
         exps = {name: EXPERIMENT_CLASSES[name](runner, out / name if experiment == "all" else out) for name in names}
+        overlapped = {}
         if experiment == "all":
-            # The learning runs of table2, fig8, fig9 and table3 go into the pool together (the
-            # workers never wait for the slowest run of one experiment), and table3's shape
-            # libraries are built meanwhile in a thread of this process.
+            # Everything goes into the pool at once, so the workers never wait for the slowest
+            # run of one phase: the learning runs of table2, fig8 and fig9; table3's, as soon as
+            # its shape libraries (built meanwhile in a thread of this process) are there; and
+            # fig10_11 whole (trials, its gPoWER runs, trials), in a thread of its own. Results do
+            # not depend on the order (every rollout is seeded by its request).
             t0 = time.perf_counter()
-            progress("--- shared learning runs of table2, fig8, fig9, table3")
-            with ThreadPoolExecutor(1) as ex:
-                libraries = ex.submit(exps["table3"].shape_libraries)
-                runner.run_many(exps["table2"].specs() + exps["fig8"].specs() + exps["fig9"].specs())
-                libraries.result()
-            runner.run_many(exps["table3"].specs())
-            progress(f"shared runs done in {time.perf_counter() - t0:.0f} s")
+            progress("--- shared learning runs of table2, fig8, fig9, table3, with fig10_11 alongside")
+
+            def table3_runs():
+                runner.run_many(exps["table3"].specs())
+
+            def fig10_11():
+                started = time.perf_counter()
+                result = exps["fig10_11"].run()
+                result["wall_time_s"] = round(time.perf_counter() - started, 1)
+                return result
+
+            with ThreadPoolExecutor(3) as ex:
+                jobs = [ex.submit(table3_runs), ex.submit(fig10_11),
+                        ex.submit(runner.run_many, exps["table2"].specs() + exps["fig8"].specs() + exps["fig9"].specs())]
+                _wait_or_stop(pool, jobs)
+            overlapped["fig10_11"] = jobs[1].result()
+            progress(f"learning runs and fig10_11 done in {time.perf_counter() - t0:.0f} s")
         for name in names:
+            if name in overlapped:
+                results[name] = overlapped[name]
+                continue
             t0 = time.perf_counter()
             progress(f"--- {name}")
             results[name] = exps[name].run()
             results[name]["wall_time_s"] = round(time.perf_counter() - t0, 1)
+        busy = {"rollouts": pool.items_done, "worker_busy_s": round(pool.busy_s, 1),
+                "utilisation": round(pool.utilisation(), 3)}
     wall = round(time.perf_counter() - started, 1)
     if experiment == "all":
         lines = ["# Reproduction of the paper's Section 3.3 (all experiments)", "",
-                 f"Wall time {wall} s on {settings.workers} workers; seeds {settings.seeds}.", ""]
+                 f"Wall time {wall} s on {settings.workers} workers; seeds {settings.seeds}; {busy['rollouts']} "
+                 f"rollouts, the workers busy {100 * busy['utilisation']:.0f} % of the time.", ""]
         for name in names:
-            lines.append(f"- [{name}]({name}/report.md): {results[name]['wall_time_s']} s after the shared runs")
+            when = "from the start, alongside the learning runs" if name in overlapped else "after the learning runs"
+            lines.append(f"- [{name}]({name}/report.md): {results[name]['wall_time_s']} s {when}")
         (out / "report.md").write_text("\n".join(lines) + "\n")
-        result = {"experiment": "all", "run_dir": str(out), **results, "wall_time_s": wall}
+        result = {"experiment": "all", "run_dir": str(out), **results, "wall_time_s": wall, "pool": busy}
         (out / "result.json").write_text(json.dumps(result, indent=1, default=str))
         return result
     result = results[experiment]
     result["wall_time_s"] = wall
+    result["pool"] = busy
     return result
 
 

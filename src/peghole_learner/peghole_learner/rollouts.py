@@ -68,6 +68,9 @@ from __future__ import annotations
 import math
 import multiprocessing
 import os
+import signal
+import threading
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -467,12 +470,22 @@ _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "N
 
 
 def _call(args):
+    """In a worker: ``fn(item)`` and the seconds it took (the pool's busy time)."""
     fn, item = args
-    return fn(item)
+    started = time.perf_counter()
+    result = fn(item)
+    return result, time.perf_counter() - started
 
 
 def _worker_init():
     os.environ.setdefault("MUJOCO_GL", "egl")
+    # Ctrl-C is the parent's to handle (it stops the pool): a worker killed by it mid-task would
+    # leave the parent waiting for a result that never comes.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+class PoolStopped(RuntimeError):
+    """A map was waiting on (or asked of) a pool that :meth:`RolloutPool.stop` has stopped."""
 
 
 class RolloutPool:
@@ -486,6 +499,12 @@ class RolloutPool:
     def __init__(self, workers: int = 1, start_method: str = "spawn"):
         self.workers = max(1, int(workers))
         self._pool = None
+        #: Items mapped so far and the seconds the workers spent on them (``utilisation``).
+        self.items_done = 0
+        self.busy_s = 0.0
+        self._started = time.perf_counter()
+        self._stopped = threading.Event()
+        self._count_lock = threading.Lock()
         if self.workers > 1:
             saved = {k: os.environ.get(k) for k in _THREAD_VARS}
             os.environ.update({k: "1" for k in _THREAD_VARS})
@@ -501,10 +520,35 @@ class RolloutPool:
 
     def map(self, fn: Callable, items: Sequence) -> list:
         items = list(items)
-        if self._pool is None:
-            return [fn(item) for item in items]
-        # chunksize 1: episodes differ in cost (failures stop early), so hand them out one by one.
-        return self._pool.map(_call, [(fn, item) for item in items], chunksize=1)
+        pool = self._pool
+        if self._stopped.is_set() or (pool is None and self.workers > 1):
+            raise PoolStopped("the rollout pool has been stopped or closed")
+        if pool is None:
+            timed = [_call((fn, item)) for item in items]
+        else:
+            # chunksize 1: episodes differ in cost (failures stop early), so hand them out one by one.
+            try:
+                pending = pool.map_async(_call, [(fn, item) for item in items], chunksize=1)
+            except ValueError as error:  # "Pool not running": stopped from another thread just now
+                raise PoolStopped(f"the rollout pool has been stopped ({error})") from None
+            while True:
+                try:
+                    timed = pending.get(timeout=0.5)
+                    break
+                except multiprocessing.TimeoutError:
+                    # A stopped pool never answers: the threads waiting on it (reproduce's runs)
+                    # must not wait forever.
+                    if self._stopped.is_set():
+                        raise PoolStopped("the rollout pool was stopped while this map waited") from None
+        with self._count_lock:
+            self.items_done += len(timed)
+            self.busy_s += sum(seconds for _, seconds in timed)
+        return [result for result, _ in timed]
+
+    def utilisation(self) -> float:
+        """The workers' busy fraction since the pool started (0-1)."""
+        wall_s = time.perf_counter() - self._started
+        return self.busy_s / (self.workers * wall_s) if wall_s > 0 else 0.0
 
     __call__ = map
 
@@ -514,11 +558,18 @@ class RolloutPool:
             self._pool.join()
             self._pool = None
 
+    def stop(self) -> None:
+        """Terminate the workers now and make every waiting and later :meth:`map` raise
+        :class:`PoolStopped` (what Ctrl-C does to a run that maps from several threads)."""
+        self._stopped.set()
+        self.terminate()
+
     def terminate(self) -> None:
-        if self._pool is not None:
-            self._pool.terminate()
-            self._pool.join()
-            self._pool = None
+        with self._count_lock:  # stop() may come from several threads at once
+            pool, self._pool = self._pool, None
+        if pool is not None:
+            pool.terminate()
+            pool.join()
 
     def __enter__(self) -> "RolloutPool":
         return self

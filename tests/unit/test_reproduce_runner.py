@@ -1,0 +1,148 @@
+"""How ``peghole reproduce`` schedules its learning runs (peghole_learner.reproduce.Runner) and
+how its process pool stops (peghole_learner.rollouts.RolloutPool): no physics, stub runs.
+
+``reproduce all`` asks for the same run from several threads (Table 3's "improve rect" is Table
+2's iPoWER run; Figure 10/11's first-seed generalisation is Table 3's "from initial rect"), and
+a Ctrl-C must end it without waiting for a pool that will never answer.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import pytest
+
+from peghole_learner.reproduce import Runner, RunSpec, Settings, _wait_or_stop
+from peghole_learner.rollouts import PoolStopped, RolloutPool
+
+
+def _stub_runner(tmp_path, pool, seconds=0.3):
+    """A Runner whose runs take ``seconds`` and return their start (init) parameters."""
+    runner = Runner(Settings(library=str(tmp_path)), pool, cache_dir=tmp_path / "cache")
+    runner._libraries[str(tmp_path)] = {"hole_search_d030": None}  # _initial reads the skill first
+    calls = []
+
+    def execute(spec):
+        weights, target, length = runner._initial(spec) if spec.init not in ("skill", "random") else (
+            [[float(spec.seed)]], [0.0], 10)
+        calls.append(spec.learning_key)
+        time.sleep(seconds)
+        result = {"key": spec.key, "learning_key": spec.learning_key, "case": spec.case,
+                  "final_weights": [[w[0] + 1.0 for w in weights]], "final_target": list(target),
+                  "final_length": int(length) - 1, "fingerprint": runner.fingerprint}
+        with runner._lock:
+            runner.cache[spec.key] = result
+            runner._store(result)
+        return result
+
+    runner._execute = execute
+    return runner, calls
+
+
+def _spec(tmp_path, case="ipower", shape="rect", init="skill", seed=0):
+    return RunSpec(case, "ipower", str(tmp_path), "hole_search_d030", shape, 30.0, seed, init=init)
+
+
+def test_a_run_asked_for_by_several_threads_runs_once(tmp_path):
+    with RolloutPool(2) as pool:
+        runner, calls = _stub_runner(tmp_path, pool)
+        base = _spec(tmp_path)
+        alias = _spec(tmp_path, case="improve rect")  # the same learning under another name
+        later = _spec(tmp_path, case="from improved", init=base.key)
+        other = _spec(tmp_path, seed=1)
+        with ThreadPoolExecutor(3) as ex:
+            jobs = [ex.submit(runner.run_many, [base, other]), ex.submit(runner.run_many, [alias, later]),
+                    ex.submit(runner.run, base)]
+            results = [job.result() for job in jobs]
+    assert sorted(calls) == sorted([base.learning_key, other.learning_key, later.learning_key])
+    assert results[1][0]["case"] == "improve rect" and results[1][0]["same_run_as"] == "ipower"
+    assert results[1][0]["final_weights"] == results[0][0]["final_weights"]
+    # The dependent run started from the base run's final parameters, not the skill's.
+    assert results[1][1]["final_weights"] == [[2.0]] and results[1][1]["final_length"] == 8
+    assert results[2] is runner.cache[base.key]
+    # Every case is in the cache on disk, so a resumed reproduction finds all of them.
+    with RolloutPool(1) as pool:
+        resumed = Runner(Settings(library=str(tmp_path)), pool, cache_dir=tmp_path / "cache")
+    assert {base.key, alias.key, later.key, other.key} <= set(resumed.cache)
+
+
+def test_a_failed_run_is_not_taken_for_a_result(tmp_path):
+    with RolloutPool(1) as pool:
+        runner, calls = _stub_runner(tmp_path, pool)
+
+        def fail(spec):
+            calls.append(spec.learning_key)
+            raise RuntimeError("physics")
+
+        runner._execute = fail
+        spec = _spec(tmp_path)
+        with ThreadPoolExecutor(2) as ex:
+            jobs = [ex.submit(runner.run, spec), ex.submit(runner.run, _spec(tmp_path, case="alias"))]
+            for job in jobs:
+                with pytest.raises(RuntimeError, match="physics"):
+                    job.result()
+        assert not runner.cache and not runner._in_flight
+        with pytest.raises(ValueError, match="has not been run"):
+            runner._initial(_spec(tmp_path, case="later", init=spec.key))
+
+
+def test_stop_ends_the_maps_other_threads_wait_on(tmp_path):
+    pool = RolloutPool(2)
+    try:
+        with ThreadPoolExecutor(1) as ex:
+            waiting = ex.submit(pool.map, time.sleep, [30.0, 30.0, 30.0])
+            time.sleep(0.5)
+            started = time.perf_counter()
+            pool.stop()
+            with pytest.raises(PoolStopped):
+                waiting.result(timeout=10)
+            assert time.perf_counter() - started < 10
+        with pytest.raises(PoolStopped):
+            pool.map(time.sleep, [0.0])
+    finally:
+        pool.terminate()
+
+
+def test_workers_ignore_ctrl_c_and_the_pool_counts_their_busy_time():
+    # A terminal's Ctrl-C reaches the whole process group; the workers leave it to the parent.
+    with RolloutPool(2) as pool:
+        assert pool.map(abs, [-1, -2]) == [1, 2]
+        for worker in pool._pool._pool:
+            os.kill(worker.pid, signal.SIGINT)
+        time.sleep(0.2)
+        assert pool.map(time.sleep, [0.2] * 4) == [None] * 4
+        assert pool.items_done == 6
+        assert pool.busy_s >= 0.8
+        assert 0.0 < pool.utilisation() <= 1.0
+
+
+def test_a_failure_in_one_thread_stops_the_pool_for_the_others():
+    pool = RolloutPool(2)
+    try:
+        with ThreadPoolExecutor(2) as ex:
+            slow = ex.submit(pool.map, time.sleep, [30.0, 30.0])
+
+            def fail():
+                time.sleep(0.3)
+                raise KeyError("bad run")
+
+            started = time.perf_counter()
+            with pytest.raises(KeyError, match="bad run"):
+                _wait_or_stop(pool, [slow, ex.submit(fail)])
+            with pytest.raises(PoolStopped):
+                slow.result(timeout=10)
+            assert time.perf_counter() - started < 10
+    finally:
+        pool.terminate()
+
+
+def test_the_stop_reaches_a_serial_pool_between_items():
+    pool = RolloutPool(1)
+    done = threading.Event()
+    pool.stop()
+    with pytest.raises(PoolStopped):
+        pool.map(done.set, [None])
+    assert not done.is_set()
