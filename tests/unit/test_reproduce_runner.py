@@ -20,7 +20,7 @@ from peghole_learner.rollouts import PoolStopped, RolloutPool
 
 
 def _stub_runner(tmp_path, pool, seconds=0.3):
-    """A Runner whose runs take ``seconds`` and return their start (init) parameters."""
+    """A Runner whose runs take ``seconds`` and return their start (init) parameters + 1."""
     runner = Runner(Settings(library=str(tmp_path)), pool, cache_dir=tmp_path / "cache")
     runner._libraries[str(tmp_path)] = {"hole_search_d030": None}  # _initial reads the skill first
     calls = []
@@ -54,8 +54,10 @@ def test_a_run_asked_for_by_several_threads_runs_once(tmp_path):
         later = _spec(tmp_path, case="from improved", init=base.key)
         other = _spec(tmp_path, seed=1)
         with ThreadPoolExecutor(3) as ex:
-            jobs = [ex.submit(runner.run_many, [base, other]), ex.submit(runner.run_many, [alias, later]),
-                    ex.submit(runner.run, base)]
+            jobs = [ex.submit(runner.run_many, [base, other])]
+            while base.learning_key not in runner._in_flight:  # the base run has started
+                time.sleep(0.01)
+            jobs += [ex.submit(runner.run_many, [alias, later]), ex.submit(runner.run, base)]
             results = [job.result() for job in jobs]
     assert sorted(calls) == sorted([base.learning_key, other.learning_key, later.learning_key])
     assert results[1][0]["case"] == "improve rect" and results[1][0]["same_run_as"] == "ipower"
@@ -77,16 +79,32 @@ def test_a_failed_run_is_not_taken_for_a_result(tmp_path):
             calls.append(spec.learning_key)
             raise RuntimeError("physics")
 
-        runner._execute = fail
+        def slow_fail(spec):
+            time.sleep(0.3)
+            fail(spec)
+
+        runner._execute = slow_fail
         spec = _spec(tmp_path)
         with ThreadPoolExecutor(2) as ex:
             jobs = [ex.submit(runner.run, spec), ex.submit(runner.run, _spec(tmp_path, case="alias"))]
+            errors = []
             for job in jobs:
-                with pytest.raises(RuntimeError, match="physics"):
+                with pytest.raises(RuntimeError) as info:
                     job.result()
+                errors.append(info.value)
+        # Run once: the other case, waiting on it, is told it failed instead of running it again.
+        assert calls == [spec.learning_key]
+        assert sorted(type(e).__name__ for e in errors) == ["RunFailedElsewhere", "RuntimeError"]
         assert not runner.cache and not runner._in_flight
-        with pytest.raises(ValueError, match="has not been run"):
+        with pytest.raises(RuntimeError, match="failed in another thread"):
+            runner.run(spec)
+        with pytest.raises(RuntimeError, match="failed in another thread"):
             runner._initial(_spec(tmp_path, case="later", init=spec.key))
+        runner._specs.clear()
+        with pytest.raises(ValueError, match="which failed"):
+            runner._initial(_spec(tmp_path, case="later", init=spec.key))
+        with pytest.raises(ValueError, match="has not been run"):
+            runner._initial(_spec(tmp_path, case="later", init=_spec(tmp_path, seed=9).key))
 
 
 def test_stop_ends_the_maps_other_threads_wait_on(tmp_path):
@@ -141,8 +159,14 @@ def test_a_failure_in_one_thread_stops_the_pool_for_the_others():
 
 def test_the_stop_reaches_a_serial_pool_between_items():
     pool = RolloutPool(1)
+    with ThreadPoolExecutor(1) as ex:
+        mapping = ex.submit(pool.map, time.sleep, [0.2] * 20)
+        time.sleep(0.3)
+        pool.stop()
+        with pytest.raises(PoolStopped):
+            mapping.result(timeout=10)
+    assert pool.items_done == 0 and pool.busy_s == 0.0  # nothing counted for an unfinished map
     done = threading.Event()
-    pool.stop()
     with pytest.raises(PoolStopped):
         pool.map(done.set, [None])
     assert not done.is_set()

@@ -51,7 +51,7 @@ from pathlib import Path
 import numpy as np
 
 from peghole_learner.power import reward_to_go
-from peghole_learner.rollouts import VERIFICATIONS, CellRollout, RolloutContext, RolloutPool
+from peghole_learner.rollouts import VERIFICATIONS, CellRollout, PoolStopped, RolloutContext, RolloutPool
 from peghole_learner.self_learning import GPoWER, IPoWER, LearnerConfig, RolloutRequest
 
 DIRECTIONS = (30.0, 120.0, 210.0, 300.0)
@@ -172,6 +172,10 @@ def _direction(i: int) -> float:
 
 
 # ============================================================================ learning runs
+class RunFailedElsewhere(RuntimeError):
+    """A run that another thread was running (the same learning key) failed there."""
+
+
 class FixedLengthPoWER(IPoWER):
     """The original PoWER for Figure 8: the same update and pool, but every rollout runs the
     full length T_0 (no stop signal) and T is never changed."""
@@ -282,6 +286,8 @@ class Runner:
         self._lock = threading.Lock()
         # learning key -> Event set when that run has finished (or failed) in some thread
         self._in_flight: dict[str, threading.Event] = {}
+        self._failed: set[str] = set()  # learning keys whose run raised
+        self._specs: dict[str, RunSpec] = {}  # every spec asked for, by key (a dependency is run from it)
         self.progress = progress or (lambda msg: None)
         # Every finished run is written here (atomically) and read back on the next start with
         # the same settings: an interrupted reproduction resumes where it stopped.
@@ -337,8 +343,11 @@ class Runner:
             rms = np.sqrt(np.mean(w**2, axis=1, keepdims=True))
             return rng.standard_normal(w.shape) * rms, skill.target.copy(), int(skill.length)
         base = self._wait_for(_learning_key_of(spec.init))  # another thread may be running it
+        if base is None and spec.init in self._specs:
+            base = self.run(self._specs[spec.init])  # asked for, not started yet: run it here
         if base is None:
-            raise ValueError(f"run {spec.key} starts from {spec.init}, which has not been run")
+            state = "failed" if _learning_key_of(spec.init) in self._failed else "has not been run"
+            raise ValueError(f"run {spec.key} starts from {spec.init}, which {state}")
         return np.array(base["final_weights"]), np.array(base["final_target"]), int(base["final_length"])
 
     def _finished(self, learning_key: str) -> dict | None:
@@ -364,12 +373,15 @@ class Runner:
         name, from the thread already running it, or run here."""
         while True:
             with self._lock:
+                self._specs.setdefault(spec.key, spec)
                 if spec.key in self.cache:
                     return self.cache[spec.key]
+                if spec.learning_key in self._failed:
+                    raise RunFailedElsewhere(f"run {spec.key}: the same learning failed in another thread")
                 done = self._finished(spec.learning_key)
                 if done is not None:
                     result = dict(done, key=spec.key, case=spec.case, learning_key=spec.learning_key,
-                                  same_run_as=done["case"])
+                                  same_run_as=done.get("same_run_as", done["case"]))
                     self.cache[spec.key] = result
                     self._store(result)
                     break
@@ -377,19 +389,22 @@ class Runner:
                 if running is None:
                     event = self._in_flight[spec.learning_key] = threading.Event()
                     break
-            # Another thread runs it: wait, then look again (a failed run is tried again here,
-            # and fails here the same way).
-            running.wait()
+            running.wait()  # another thread runs it: wait, then look again
         if done is not None:
             self.progress(f"{spec.case:40s} {spec.skill_id:20s} {spec.shape:8s} seed {spec.seed}: the run of "
                           f"'{done['case']}'")
             return result
         try:
-            return self._execute(spec)
+            result = self._execute(spec)
+        except BaseException:
+            with self._lock:
+                self._failed.add(spec.learning_key)
+            raise
         finally:
             with self._lock:
                 del self._in_flight[spec.learning_key]
             event.set()
+        return result
 
     def _execute(self, spec: RunSpec) -> dict:
         started = time.perf_counter()
@@ -479,6 +494,9 @@ class Runner:
 
     def run_many(self, specs: list[RunSpec]) -> list[dict]:
         """Run specs concurrently (dependencies, ``init`` naming another spec, run first)."""
+        with self._lock:
+            for spec in specs:
+                self._specs.setdefault(spec.key, spec)
         pending = [s for s in dict.fromkeys(specs) if s.key not in self.cache]
         keys = {s.key for s in pending}
         first = [s for s in pending if s.init not in keys]
@@ -506,20 +524,27 @@ class Runner:
 
 
 def _wait_or_stop(pool: RolloutPool, futures: list) -> list:
-    """The futures' results in order. On any failure, Ctrl-C included, the pool is stopped
-    first, so the other threads' maps end (:class:`~peghole_learner.rollouts.PoolStopped`) and
-    their executor can shut down; the finished runs are in the cache for the next start."""
+    """The futures' results in order. On any failure the pool is stopped first, so the other
+    threads' maps end (:class:`~peghole_learner.rollouts.PoolStopped`) and their executor can
+    shut down, and the failure raised is the first that is not such a consequence; on Ctrl-C
+    (here, in the main thread) the same. The finished runs are in the cache for the next start."""
     try:
         done, _ = wait(futures, return_when=FIRST_EXCEPTION)
-        for f in done:
-            if f.exception() is not None:
-                raise f.exception()
-        return [f.result() for f in futures]
     except BaseException:
-        for f in futures:
-            f.cancel()
-        pool.stop()
+        _stop_all(pool, futures)
         raise
+    if not any(f.exception() is not None for f in done):
+        return [f.result() for f in futures]
+    _stop_all(pool, futures)
+    wait(futures)
+    errors = [f.exception() for f in futures if not f.cancelled() and f.exception() is not None]
+    raise next((e for e in errors if not isinstance(e, (PoolStopped, RunFailedElsewhere))), errors[0])
+
+
+def _stop_all(pool: RolloutPool, futures: list) -> None:
+    for f in futures:
+        f.cancel()
+    pool.stop()
 
 
 # ============================================================================ summaries
@@ -1247,6 +1272,38 @@ def _default_library(out: Path, seed: int, progress) -> str:
     return str(lib)
 
 
+def _run_all_at_once(runner: Runner, exps: dict) -> dict:
+    """The learning runs of table2, fig8, fig9 and table3 and the whole of fig10_11 (trials, its
+    gPoWER runs, trials), all in the pool at once, so the workers never wait for the slowest run
+    of one phase; table3's runs join as soon as its shape libraries are built (here, in the main
+    thread, where Ctrl-C reaches the build). Returns fig10_11's result. Results do not depend on
+    the order (every rollout is seeded by its request). With one worker everything runs in turn
+    (the rollouts then run in this process, on its one Cell)."""
+    pool = runner.pool
+    shared = exps["table2"].specs() + exps["fig8"].specs() + exps["fig9"].specs()
+
+    def fig10_11():
+        started = time.perf_counter()
+        result = exps["fig10_11"].run()
+        result["wall_time_s"] = round(time.perf_counter() - started, 1)
+        return result
+
+    if pool.workers <= 1:
+        runner.run_many(shared)
+        runner.run_many(exps["table3"].specs())
+        return fig10_11()
+    with ThreadPoolExecutor(3) as ex:
+        jobs = []
+        try:
+            jobs = [ex.submit(fig10_11), ex.submit(runner.run_many, shared)]
+            table3 = exps["table3"].specs()  # builds the shape libraries first
+            jobs.append(ex.submit(runner.run_many, table3))
+        except BaseException:
+            _stop_all(pool, jobs)
+            raise
+        return _wait_or_stop(pool, jobs)[0]
+
+
 def reproduce(experiment: str, settings: Settings) -> dict:
     """Run one experiment (or ``all``) and return its JSON result."""
     if experiment not in EXPERIMENTS + EXTRA_EXPERIMENTS + ("all",):
@@ -1268,28 +1325,9 @@ def reproduce(experiment: str, settings: Settings) -> dict:
         exps = {name: EXPERIMENT_CLASSES[name](runner, out / name if experiment == "all" else out) for name in names}
         overlapped = {}
         if experiment == "all":
-            # Everything goes into the pool at once, so the workers never wait for the slowest
-            # run of one phase: the learning runs of table2, fig8 and fig9; table3's, as soon as
-            # its shape libraries (built meanwhile in a thread of this process) are there; and
-            # fig10_11 whole (trials, its gPoWER runs, trials), in a thread of its own. Results do
-            # not depend on the order (every rollout is seeded by its request).
             t0 = time.perf_counter()
             progress("--- shared learning runs of table2, fig8, fig9, table3, with fig10_11 alongside")
-
-            def table3_runs():
-                runner.run_many(exps["table3"].specs())
-
-            def fig10_11():
-                started = time.perf_counter()
-                result = exps["fig10_11"].run()
-                result["wall_time_s"] = round(time.perf_counter() - started, 1)
-                return result
-
-            with ThreadPoolExecutor(3) as ex:
-                jobs = [ex.submit(table3_runs), ex.submit(fig10_11),
-                        ex.submit(runner.run_many, exps["table2"].specs() + exps["fig8"].specs() + exps["fig9"].specs())]
-                _wait_or_stop(pool, jobs)
-            overlapped["fig10_11"] = jobs[1].result()
+            overlapped["fig10_11"] = _run_all_at_once(runner, exps)
             progress(f"learning runs and fig10_11 done in {time.perf_counter() - t0:.0f} s")
         for name in names:
             if name in overlapped:

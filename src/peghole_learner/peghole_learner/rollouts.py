@@ -524,7 +524,11 @@ class RolloutPool:
         if self._stopped.is_set() or (pool is None and self.workers > 1):
             raise PoolStopped("the rollout pool has been stopped or closed")
         if pool is None:
-            timed = [_call((fn, item)) for item in items]
+            timed = []
+            for item in items:
+                if self._stopped.is_set():  # stopped from another thread: end between items
+                    raise PoolStopped("the rollout pool was stopped during this map")
+                timed.append(_call((fn, item)))
         else:
             # chunksize 1: episodes differ in cost (failures stop early), so hand them out one by one.
             try:
@@ -553,19 +557,23 @@ class RolloutPool:
     __call__ = map
 
     def close(self) -> None:
-        if self._pool is not None:
-            self._pool.close()
-            self._pool.join()
-            self._pool = None
+        """Let the workers finish what they have and end them (later maps raise :class:`PoolStopped`)."""
+        with self._count_lock:
+            pool, self._pool = self._pool, None
+        if pool is not None:
+            pool.close()
+            pool.join()
 
     def stop(self) -> None:
         """Terminate the workers now and make every waiting and later :meth:`map` raise
         :class:`PoolStopped` (what Ctrl-C does to a run that maps from several threads)."""
-        self._stopped.set()
         self.terminate()
 
     def terminate(self) -> None:
-        with self._count_lock:  # stop() may come from several threads at once
+        """End the workers now; a map waiting on them (in another thread) raises :class:`PoolStopped`,
+        since a terminated pool never answers."""
+        self._stopped.set()
+        with self._count_lock:  # from several threads at once, after a failure
             pool, self._pool = self._pool, None
         if pool is not None:
             pool.terminate()
