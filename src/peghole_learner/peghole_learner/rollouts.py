@@ -564,20 +564,18 @@ class RolloutPool:
             pool.close()
             pool.join()
 
-    def stop(self) -> None:
-        """Terminate the workers now and make every waiting and later :meth:`map` raise
-        :class:`PoolStopped` (what Ctrl-C does to a run that maps from several threads)."""
-        self.terminate()
-
     def terminate(self) -> None:
-        """End the workers now; a map waiting on them (in another thread) raises :class:`PoolStopped`,
-        since a terminated pool never answers."""
+        """End the workers now; every waiting (in another thread) and later :meth:`map` raises
+        :class:`PoolStopped`, since a terminated pool never answers (what Ctrl-C does to a run
+        that maps from several threads). Also :meth:`stop`."""
         self._stopped.set()
         with self._count_lock:  # from several threads at once, after a failure
             pool, self._pool = self._pool, None
         if pool is not None:
             pool.terminate()
             pool.join()
+
+    stop = terminate
 
     def __enter__(self) -> "RolloutPool":
         return self
