@@ -143,6 +143,30 @@ def test_corner_verification_judges_the_search_by_its_own_end(library):
     assert np.all(out.rewards <= 1e-3) and np.all(out.rewards > 0.0)
 
 
+def test_staged_verification_skips_the_insertion_only_after_a_search_that_stayed_on_the_plate(library):
+    path, search, _ = library
+    # The library's own search puts a corner into the hole: the insertion verifies it, and the
+    # rollout is the insertion-verified one, sample for sample.
+    request = _request(search, 9, stop=False)
+    by_insertion = run_rollout(RolloutContext(path, search.skill_id), request)
+    staged = run_rollout(RolloutContext(path, search.skill_id, verification="staged"), request)
+    assert staged.info["corner_depth_mm"] > 0.1
+    assert _same(staged, by_insertion)
+    assert staged.info["insertion_steps"] == by_insertion.info["insertion_steps"] > 0
+    assert staged.info["insertion_status"] == by_insertion.info["insertion_status"] != "skipped"
+    # Tilted away from the hole, the whole peg stays on the plate: failed, and no insertion ran.
+    away = RolloutRequest(weights=-search.dmp.weights_, exploration=None, length=search.length,
+                          target=-search.target, seed=5, stop_at_target=False, stop_tolerance=1e-3,
+                          iteration=0, index=0)
+    staged = run_rollout(RolloutContext(path, search.skill_id, verification="staged"), away)
+    by_corner = run_rollout(RolloutContext(path, search.skill_id, verification="corner"), away)
+    assert staged.info["corner_depth_mm"] <= 0.1
+    assert staged.info["insertion_status"] == "skipped" and staged.info["insertion_steps"] == 0
+    assert not staged.reached_target and staged.info["verified"] is False and staged.info["success"] is False
+    assert _same(staged, by_corner)  # the search's rewards, times the verification penalty
+    assert np.all(staged.rewards <= 1e-3) and np.all(staged.rewards > 0.0)
+
+
 @pytest.mark.parametrize("bad", [{"verification": "vision"}, {"verify_corner_depth_mm": 0.0},
                                  {"verify_corner_depth_mm": float("nan")}])
 def test_bad_verification_settings_are_refused(bad):
@@ -218,7 +242,7 @@ def test_graph_result_round_trip_gives_the_in_process_outcome(library, which):
     from peghole_dmp.executor_params import settings_from_parameters
     from peghole_dmp.node import fill_learning_trace
     from peghole_dmp.skill_library import load_skill_library
-    from peghole_dmp.skill_sequence import LearningOverride, SkillSequence, plan_goal
+    from peghole_dmp.skill_sequence import SkillSequence, plan_goal
     from peghole_interfaces.action import ExecuteSkill
     from peghole_learner.graph_rollout import goal_for_request, outcome_from_result, start_for_seed
     from peghole_learner.rollouts import _cell, reward_for, skill_outcome
@@ -391,5 +415,5 @@ def test_reproduce_caches_are_kept_apart_by_verification(tmp_path):
 
     with RolloutPool(1) as pool:
         prints = {v: Runner(Settings(library=str(tmp_path), verification=v), pool).fingerprint
-                  for v in ("insertion", "corner")}
-    assert prints["insertion"] != prints["corner"]
+                  for v in ("insertion", "corner", "staged")}
+    assert len(set(prints.values())) == 3

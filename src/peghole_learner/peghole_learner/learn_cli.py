@@ -196,10 +196,12 @@ def add_parser(sub) -> None:
     p.add_argument("--evaluate-every", type=int, default=0, help="noise-free evaluation period (0: the config's)")
     p.add_argument("--length-update", choices=["iteration", "pool"], default=None)
     p.add_argument("--no-hmm", action="store_true", help="do not retrain the skill's HMM at the end")
-    p.add_argument("--verification", choices=["insertion", "corner"], default="insertion",
+    p.add_argument("--verification", choices=["insertion", "corner", "staged"], default="insertion",
                    help="how a hole-search rollout is verified: the partner insertion 5 mm into the hole, or "
                         "(inprocess only, ~4x cheaper per rollout) the peg's lowest corner inside the hole at the "
-                        "search's end; the commit rule (min_successes_to_commit) then counts corner verdicts")
+                        "search's end (the commit rule, min_successes_to_commit, then counts corner verdicts), or "
+                        "(inprocess only) staged: a search that left the whole peg on the plate fails without "
+                        "the insertion, any other is verified by it")
     p.add_argument("--runner", choices=["inprocess", "graph"], default="inprocess")
     p.add_argument("--workers", type=int, default=1, help="inprocess: worker processes for the rollouts")
     p.add_argument("--goal-timeout", type=float, default=120.0, help="graph: longest wait for one episode (s)")

@@ -64,7 +64,7 @@ class LearningSpec:
         Retrain the skill's HMM from the learned policy's reactions.
     verify_depth_mm : float
         Hole-search verification depth (:class:`~peghole_learner.rollouts.RolloutContext`).
-    verification : {"insertion", "corner"}
+    verification : {"insertion", "corner", "staged"}
         How a hole-search rollout is verified (:attr:`~peghole_learner.rollouts.RolloutContext.verification`).
     """
 

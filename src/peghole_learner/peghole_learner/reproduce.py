@@ -23,10 +23,12 @@ iterations does the averaging) and, every ``--evaluate-every 10`` iterations, on
 rollout of the current policy; T_{k+1} = that iteration's T~ (Algorithm 2 line 16,
 ``length_update: iteration``). The initial policy, the policies at the paper's rows 50, 150 and
 300 (when the run got there) and the final policy are evaluated from ``--eval-starts 4`` starts
-fixed by the seed. Verification of a hole search: the partner insertion 5 mm into the hole; with
-``--verification corner`` the learning rollouts take the search's own end instead (the peg's
-lowest corner inside the hole; ~3x faster search runs, and the stop ratchet then runs on: see
-DEFINITIONS). ``reproduce table2 --seeds 5 --iterations 300`` runs the paper's budget (50
+fixed by the seed. Verification of a learning rollout's hole search (``--verification``, see
+DEFINITIONS): ``staged`` (the default) fails a search that left the whole peg on the plate and
+verifies any other by the partner insertion 5 mm into the hole; ``insertion`` runs the insertion
+after every search; ``corner`` takes the search's own end instead (the peg's lowest corner inside
+the hole; ~3x faster search runs, and the stop ratchet then runs on). Evaluations always verify
+by the insertion. ``reproduce table2 --seeds 5 --iterations 300`` runs the paper's budget (50
 min on 2 cores, measured); returns follow config/learning.yaml's ``q_normalisation`` (``hold``:
 the learner's return over the initial length T_0, see DEFINITIONS); ``reproduce all`` defaults to ``--iterations 60`` so that all five experiments
 fit in about an hour, and then reports Table 2's rows 150 and 300 at the last iteration run; every
@@ -99,8 +101,13 @@ DEFINITIONS = """\
 - **Success** of a rollout: the peg at full depth (hole depth - 0.5 mm) with no safety stop;
   for a hole search, that it found the hole. The policies' evaluations (table rows, "final"
   values) verify it with the library's insertion run after the search, 5 mm into the hole;
-  the learning rollouts (exploration and the per-iteration curves) the same way (the default,
-  `--verification insertion`) or, with `--verification corner`, by the search's own end: the
+  the learning rollouts (exploration and the per-iteration curves) the same way, except that
+  a search that left the peg's lowest corner on the plate (no deeper than the plate's 0.1 mm
+  penetration limit) fails without running the insertion (the default, `--verification
+  staged`: the insertion after such a search, its whole horizon, was the dearest part of the
+  failed rollouts; of 55 such learning rollouts on the triangle and star, 1 was inserted
+  anyway), or after every search (`--verification insertion`), or, with `--verification
+  corner`, by the search's own end: the
   peg's lowest corner 0.3 mm or more below the plate's surface, i.e. inside the hole, ~4x
   cheaper per rollout (on 96 searches of the rectangle skills on the five shapes, with and
   without exploration, the two verdicts agreed on 90: in 5 the corner was in the hole and the
@@ -130,7 +137,7 @@ class Settings:
     patience: int = 10
     q_normalisation: str | None = None
     length_exploration: float | None = None
-    verification: str = "insertion"
+    verification: str = "staged"
     trials: int = 20
     eval_starts: int = 4
     shape_libraries: dict = field(default_factory=dict)
@@ -221,6 +228,14 @@ class RunSpec:
     @property
     def skill_type(self) -> str:
         return "hole_search" if self.skill_id.startswith("hole_search") else "peg_insertion"
+
+    @property
+    def evaluates_rows(self) -> bool:
+        """Whether the policies at the paper's table rows are evaluated: only Table 2 reads them,
+        and its runs are iPoWER from a library skill (decided by the learning, not the case's
+        name, so that any case sharing such a run finds them). Every other run would spend
+        ``eval_starts`` insertion-verified rollouts per row on values no report shows."""
+        return self.algorithm == "ipower" and self.init == "skill"
 
 
 def _learning_key_of(key: str) -> str:
@@ -420,7 +435,7 @@ class Runner:
         # Policies at the paper's table rows (Theta_{row-1}), evaluated from eval_starts starts.
         snapshots = {}
         while not learner.converged_ and learner.iteration_ < self.settings.iterations:
-            if learner.iteration_ + 1 in TABLE2_ROWS[1:]:
+            if spec.evaluates_rows and learner.iteration_ + 1 in TABLE2_ROWS[1:]:
                 snapshots[learner.iteration_ + 1] = (learner.weights_.copy(), learner.target_.copy(), learner.length_)
             count = learner.stable_count_
             metrics = learner.iteration()
@@ -1542,11 +1557,12 @@ def add_parser(sub) -> None:
                     "(<= T_0); default the config's 0: Algorithm 2 as printed")
     rp.add_argument("--q-normalisation", choices=["mean", "hold"], default=None,
                     help="PoWER's return scale (default the config's)")
-    rp.add_argument("--verification", choices=["insertion", "corner"], default="insertion",
-                    help="how the learning rollouts verify a hole search: the partner insertion 5 mm into the hole "
-                         "(default) or the search's own end (the peg's corner inside the hole, ~4x cheaper per "
-                         "rollout; iPoWER's stop ratchet then runs on, see the report's definitions); evaluations "
-                         "always use the insertion")
+    rp.add_argument("--verification", choices=list(VERIFICATIONS), default="staged",
+                    help="how the learning rollouts verify a hole search: staged (default): a search that left the "
+                         "whole peg on the plate fails, any other is verified by the partner insertion 5 mm into the "
+                         "hole; insertion: the insertion after every search; corner: the search's own end (the "
+                         "peg's corner inside the hole, ~4x cheaper per rollout; iPoWER's stop ratchet then runs "
+                         "on, see the report's definitions); evaluations always use the insertion")
     rp.add_argument("--quiet", action="store_true")
     rp.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     rp.set_defaults(func=cmd_reproduce)

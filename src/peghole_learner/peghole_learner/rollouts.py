@@ -28,7 +28,10 @@ One episode (``CellRollout(context)(request)``), all randomness from ``request.s
    step (ii), "verification at the hole"): ``reached_target`` = the insertion took the peg
    ``verify_depth_mm`` (5 mm) into the hole, on its axis; it stops there. With
    ``verification="corner"`` the search's own end verifies it instead (the peg's lowest corner
-   inside the hole, ``info["corner_depth_mm"]``), and no insertion runs.
+   inside the hole, ``info["corner_depth_mm"]``), and no insertion runs. With
+   ``verification="staged"`` both, in turn: a search that left the peg's lowest corner on the
+   plate did not find the hole and fails without an insertion (``insertion_status`` "skipped");
+   any other is verified by the insertion as with "insertion".
    A rollout that fails verification keeps its rewards multiplied by ``verification_penalty``
    (the paper sets them to zero; a tiny positive factor keeps PoWER's importance weights
    defined and gPoWER's argmax meaningful when every rollout of an iteration fails). The
@@ -101,7 +104,7 @@ REFERENCE_WINDOW = 5
 
 
 #: How a hole-search rollout is verified (:attr:`RolloutContext.verification`).
-VERIFICATIONS = ("insertion", "corner")
+VERIFICATIONS = ("insertion", "corner", "staged")
 
 
 @dataclass(frozen=True)
@@ -142,7 +145,7 @@ class RolloutContext:
         hole, on its axis (at most the hole depth - 0.5 mm; 0 = to full depth). 5 mm is 4x what
         a tilted peg's corner dips over the rim, so the hole was found; running on to the
         bottom would cost ~3x the simulated time of the search and says nothing more about it.
-    verification : {"insertion", "corner"}
+    verification : {"insertion", "corner", "staged"}
         How a hole search is verified. "insertion": the partner insertion, to ``verify_depth_mm``
         (above). "corner": the search itself, at its end: the peg's lowest corner at least
         ``verify_corner_depth_mm`` below the plate's surface, i.e. inside the hole (the plate
@@ -151,6 +154,14 @@ class RolloutContext:
         of simulated insertion after it (a search rollout 2.05 -> 0.48 s of wall time, measured
         on the rectangle library's four searches). It credits the search only, not an
         insertion that finds the hole by itself after a search that did not.
+        "staged": the paper's two questions in turn, did the search find the hole, and does the
+        insertion go in from where it left the peg. A search whose lowest corner ended no deeper
+        than the plate lets any point sink (``CellConfig.max_penetration_m``) left the whole peg
+        on the plate: it fails at once, and the insertion that would follow it (the dearest
+        part of a failed rollout: its whole horizon, 15-20 s simulated) is not run. Any other
+        search is verified by the insertion, as with "insertion". The two differ only where an
+        insertion finds the hole by itself after a search that left the peg on the plate (1 of
+        55 such learning rollouts on the triangle and star, measured).
     verify_corner_depth_mm : float
         The corner's depth for ``verification="corner"`` (0.3 mm: 3x the cell's 0.1 mm
         penetration limit, which it must exceed; half the shallowest corner of a found hole
@@ -426,6 +437,11 @@ def run_rollout(context: RolloutContext, request: RolloutRequest, cell=None) -> 
         verified = corner_m >= corner_threshold
         info.update(success=verified, verified=verified)
         return skill_outcome(r1, rows, request, verified, 1.0 if verified else context.verification_penalty, info)
+    if context.verification == "staged" and corner_m <= cell.config.max_penetration_m:
+        # The whole peg on the plate: the search did not find the hole (see RolloutContext).
+        info.update(success=False, verified=False, insertion_steps=0, insertion_status="skipped",
+                    depth_mm=round(cell.insertion_depth_m() * 1e3, 3))
+        return skill_outcome(r1, rows, request, False, context.verification_penalty, info)
     vertical, upright_position = hs.upright_pose
     pi = SkillExecutor("peg_insertion", partner.dmp, tcp, n_steps=partner.length, goal=partner.target,
                        config=config, initial_command=cell.last_command, rotation_reference=vertical,
