@@ -76,7 +76,8 @@ self_learning:                  # iPoWER / gPoWER (peghole_learner.self_learning
   evaluate_every: 1             # the noise-free evaluation rollout every n iterations (and at k = 0)
   length_update: pool           # iPoWER T_{k+1}: "iteration" = this iteration's T~ (Algorithm 2 line 16
                                 # as printed; with K = 1 the rollout's own stop step), "pool" = the
-                                # return-weighted T~ of the best rollouts of all iterations (smoother)
+                                # return-weighted T~ of the best rollouts of all iterations (smoother),
+                                # "guarded" = "iteration", but only the T~ of a rollout among those best
   hmm_rollouts: 0               # rollouts of the learned policy whose reactions retrain the HMM (0: K)
   min_successes_to_commit: 1    # Algorithm 1 adds/changes a skill only if this many rollouts of the run
                                 # reached the target (0: always, as printed)

@@ -555,3 +555,44 @@ def test_ipower_length_exploration_draws_lengths_around_t_within_the_bounds():
 def test_length_exploration_must_be_a_sane_fraction(bad):
     with pytest.raises(ValueError, match="length_exploration"):
         LearnerConfig(length_exploration=bad)
+
+
+def knee_fn(request: RolloutRequest) -> RolloutOutcome:
+    """speed_fn, but a step faster than 1 /s pays for it: a faster (shorter) rollout can earn less."""
+    outcome = speed_fn(request)
+    x = outcome.states[:, 0]
+    speed = np.diff(x, prepend=x[0]) / DT
+    penalty = np.exp(-5.0 * np.maximum(speed - 1.0, 0.0))
+    return RolloutOutcome(rewards=outcome.rewards * penalty, activations=outcome.activations, states=outcome.states,
+                          reached_target=outcome.reached_target)
+
+
+def test_ipower_guarded_length_update_takes_only_the_stop_steps_of_rollouts_the_update_used():
+    def run(update, iterations):
+        config = LearnerConfig(sigma0=0.3, sigma0_scale="absolute", rollouts_per_iteration=1, length_update=update,
+                               patience=1000, power=PoWERConfig(q_normalisation="hold", n_best=3))
+        learner = IPoWER(knee_fn, np.full((1, 6), 0.9), [1.0], 60, seed=0, config=config)
+        return learner, learner.run(iterations)
+
+    printed_learner, printed = run("iteration", 40)
+    guarded_learner, guarded = run("guarded", 40)
+
+    def shorter_stop_steps_refused(history):
+        return sum(1 for m, nxt in zip(history, history[1:])
+                   if m.n_collected and int(m.rollout_steps_mean) < m.length and nxt.length == m.length)
+
+    # As printed, every collected rollout that stopped early shortens T; guarded, some do not
+    # (those that paid less than the n_best rollouts the update used), so T stays longer and
+    # the policy earns more on this toy.
+    assert shorter_stop_steps_refused(printed) == 0
+    assert shorter_stop_steps_refused(guarded) >= 1
+    assert guarded_learner.length_ > printed_learner.length_
+    assert guarded_learner.evaluate().rewards.mean() > printed_learner.evaluate().rewards.mean()
+    lengths = [m.length for m in guarded]
+    assert all(b <= a for a, b in zip(lengths, lengths[1:]))  # it still only shortens
+    # A change of T is still a collected rollout's stop step.
+    for m, nxt in zip(guarded, guarded[1:]):
+        if nxt.length != m.length:
+            assert m.n_collected and nxt.length == max(5, int(m.rollout_steps_mean))
+    with pytest.raises(ValueError, match="length_update"):
+        LearnerConfig(length_update="best")

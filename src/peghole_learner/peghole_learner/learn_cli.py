@@ -194,7 +194,8 @@ def add_parser(sub) -> None:
     p.add_argument("--iterations", type=int, default=0, help="maximum iterations (0: config/learning.yaml's)")
     p.add_argument("--rollouts", type=int, default=0, help="exploration rollouts per iteration (0: the config's)")
     p.add_argument("--evaluate-every", type=int, default=0, help="noise-free evaluation period (0: the config's)")
-    p.add_argument("--length-update", choices=["iteration", "pool"], default=None)
+    p.add_argument("--length-update", choices=["iteration", "pool", "guarded"], default=None,
+                   help="iPoWER's T update (config/learning.yaml's length_update by default)")
     p.add_argument("--no-hmm", action="store_true", help="do not retrain the skill's HMM at the end")
     p.add_argument("--verification", choices=["insertion", "corner", "staged"], default="insertion",
                    help="how a hole-search rollout is verified: the partner insertion 5 mm into the hole, or "

@@ -62,7 +62,7 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "iterations": (0, "maximum iterations (0: config/learning.yaml's max_iterations)"),
     "rollouts_per_iteration": (0, "K exploration rollouts per iteration (0: the config's)"),
     "evaluate_every": (0, "noise-free evaluation every n iterations (0: the config's)"),
-    "length_update": ("", "iPoWER's T update: iteration or pool ('' : the config's)"),
+    "length_update": ("", "iPoWER's T update: iteration, pool or guarded ('' : the config's)"),
     "learning_yaml": ("", "reward and learner settings ('' : config/learning.yaml)"),
     "retrain_hmm": (True, "retrain the skill's HMM from the learned policy's reactions"),
     "verify_depth_mm": (5.0, "hole-search verification: insertion depth below the surface (mm)"),

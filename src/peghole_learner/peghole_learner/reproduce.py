@@ -54,7 +54,7 @@ import numpy as np
 
 from peghole_learner.power import reward_to_go
 from peghole_learner.rollouts import VERIFICATIONS, CellRollout, PoolStopped, RolloutContext, RolloutPool
-from peghole_learner.self_learning import GPoWER, IPoWER, LearnerConfig, RolloutRequest
+from peghole_learner.self_learning import LENGTH_UPDATES, GPoWER, IPoWER, LearnerConfig, RolloutRequest
 
 DIRECTIONS = (30.0, 120.0, 210.0, 300.0)
 SKILL_TYPES = ("hole_search", "peg_insertion")
@@ -1535,8 +1535,9 @@ def add_parser(sub) -> None:
     rp.add_argument("--evaluate-every", type=int, default=10,
                     help="a noise-free rollout of the current policy every N iterations (curves use the exploration "
                     "rollouts)")
-    rp.add_argument("--length-update", choices=["iteration", "pool"], default="iteration",
-                    help="iPoWER's T_{k+1}: this iteration's stop step (Algorithm 2) or the pool's weighted mean")
+    rp.add_argument("--length-update", choices=list(LENGTH_UPDATES), default="iteration",
+                    help="iPoWER's T_{k+1}: this iteration's stop step (Algorithm 2), the pool's weighted mean, or "
+                    "guarded: the stop step only of a rollout among the best the update used")
     rp.add_argument("--workers", type=int, default=2, help="worker processes for the rollouts")
     rp.add_argument("--out", default=None, help="run directory (default runs/<experiment>-<timestamp>); the same "
                     "--out again resumes an interrupted run (finished learning runs are kept in OUT/cache)")

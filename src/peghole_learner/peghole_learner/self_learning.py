@@ -29,7 +29,11 @@ Definitions the paper leaves open, as chosen here (state them with any reported 
   ``length_update="iteration"`` the return-weighted mean T~ of this iteration's collected
   rollouts (with K = 1, the paper's T~ itself; T stays when none was collected); with
   ``"pool"`` the return-weighted mean over the rollouts PoWER uses (the best ``n_best`` of all
-  iterations: a slower, smoothed shortening, anchored by the old long rollouts of the pool).
+  iterations: a slower, smoothed shortening, anchored by the old long rollouts of the pool);
+  with ``"guarded"`` (ours) as "iteration", but a rollout's T~ is taken only if its return is
+  among the ``n_best`` of all iterations that PoWER's update used: a shorter rollout that pays
+  less than those does not shorten T (as printed, T~ is taken whatever the rollout earned, and
+  T runs on past the point where shortening costs return: ``peghole reproduce landscape``).
   Never above T_k (iPoWER only shortens) nor below ``min_length``; with ``length_recovery`` > 0
   an iteration whose rollouts all missed the target lengthens T by that many samples instead
   (up to T_0: ours, against the ratchet described there). With ``length_exploration`` > 0
@@ -95,6 +99,8 @@ CHECKPOINT_VERSION = 1
 
 # Stages of the seed derivation: learning iterations and the final (HMM retraining) rollouts.
 _STAGE_LEARN, _STAGE_FINAL = 0, 1
+#: iPoWER's T updates (:attr:`LearnerConfig.length_update`, module docstring).
+LENGTH_UPDATES = ("iteration", "pool", "guarded")
 # Streams: exploration noise (drawn here) and the runner's own seed.
 _STREAM_NOISE, _STREAM_RUNNER = 0, 1
 
@@ -278,7 +284,7 @@ class LearnerConfig:
         The noise-free evaluation rollout runs at iterations k = 0, n, 2n ... (1: every
         iteration). Skipping it halves the cost of K = 1 iterations; the metrics of the others
         have no expected return.
-    length_update : {"iteration", "pool"}
+    length_update : {"iteration", "pool", "guarded"}
         iPoWER's T_{k+1} (module docstring).
     hmm_rollouts : int
         Exploration rollouts of the learned policy (plus the noise-free one) whose reactions
@@ -354,8 +360,8 @@ class LearnerConfig:
         object.__setattr__(self, "min_successes_to_commit", int(self.min_successes_to_commit))
         if self.sigma0_scale not in ("weights_rms", "absolute"):
             raise ValueError(f"sigma0_scale must be 'weights_rms' or 'absolute', got {self.sigma0_scale!r}")
-        if self.length_update not in ("iteration", "pool"):
-            raise ValueError(f"length_update must be 'iteration' or 'pool', got {self.length_update!r}")
+        if self.length_update not in LENGTH_UPDATES:
+            raise ValueError(f"length_update must be one of {LENGTH_UPDATES}, got {self.length_update!r}")
         if self.target_hold not in ("padded", "measured"):
             raise ValueError(f"target_hold must be 'padded' or 'measured', got {self.target_hold!r}")
         if self.failure_policy not in ("discard", "keep"):
@@ -850,8 +856,13 @@ class IPoWER(SelfLearner):
             # (see LearnerConfig.length_recovery).
             self.length_ = min(int(self.initial_length), self.length_ + self.config.length_recovery)
             return
-        if self.config.length_update == "iteration":
+        if self.config.length_update in ("iteration", "guarded"):
             pairs = chosen.get("collected", [])
+            if self.config.length_update == "guarded":
+                # Only a T~ whose rollout is among those the update used (module docstring).
+                best = self.power_.best()
+                floor = min(e.return_ for e in best) if best else -math.inf
+                pairs = [(r, t) for r, t in pairs if r >= floor]
             returns = np.array([r for r, _ in pairs], dtype=float)
             lengths = np.array([t for _, t in pairs], dtype=float)
         else:
