@@ -380,7 +380,7 @@ def learn_initial_skills(demos: list[Demonstration], out_dir, seed: int = 0, n_w
         runs = []
         rng = np.random.default_rng([seed, 7301, k])
         for r in range(self_reproductions if direction is not None else 0):
-            start = random_start(cell, shape, direction, rng, seed=seed * 1000 + 100 * k + r)
+            random_start(cell, shape, direction, rng, seed=seed * 1000 + 100 * k + r)
             run = run_skill_pair(cell, fitted["hole_search"], fitted["peg_insertion"], config=config)
             runs.append(run)
             if progress:
