@@ -45,7 +45,8 @@ power:                          # Kober and Peters' PoWER (peghole_learner.power
 
 self_learning:                  # iPoWER / gPoWER (peghole_learner.self_learning)
   # The `reproduce table2` figures quoted below verify every hole-search rollout by the partner
-  # insertion (the default, `--verification insertion`). With `--verification corner` (the search's
+  # insertion (`--verification insertion`; the default, `staged`, which skips the insertion after a
+  # search that left the peg on the plate, gave the same Table 2 on 5 seeds). With `--verification corner` (the search's
   # own corner in the hole, ~3x faster search runs) the stop ratchet runs on (2 seeds x 60
   # iterations: T 62 -> 12, 71 -> 10; J 0.609 -> 0.474, 0.434 -> 0.255): the insertion stops it at
   # ~25 by failing some short searches.

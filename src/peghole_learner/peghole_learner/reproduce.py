@@ -105,7 +105,7 @@ DEFINITIONS = """\
   a search that left the peg's lowest corner on the plate (no deeper than the plate's 0.1 mm
   penetration limit) fails without running the insertion (the default, `--verification
   staged`: the insertion after such a search, its whole horizon, was the dearest part of the
-  failed rollouts; of 55 such learning rollouts on the triangle and star, 1 was inserted
+  failed rollouts; of 62 such learning rollouts on the triangle and star, 1 was inserted
   anyway), or after every search (`--verification insertion`), or, with `--verification
   corner`, by the search's own end: the
   peg's lowest corner 0.3 mm or more below the plate's surface, i.e. inside the hole, ~4x

@@ -161,7 +161,7 @@ class RolloutContext:
         part of a failed rollout: its whole horizon, 15-20 s simulated) is not run. Any other
         search is verified by the insertion, as with "insertion". The two differ only where an
         insertion finds the hole by itself after a search that left the peg on the plate (1 of
-        55 such learning rollouts on the triangle and star, measured).
+        62 such learning rollouts on the triangle and star, measured).
     verify_corner_depth_mm : float
         The corner's depth for ``verification="corner"`` (0.3 mm: 3x the cell's 0.1 mm
         penetration limit, which it must exceed; half the shallowest corner of a found hole
