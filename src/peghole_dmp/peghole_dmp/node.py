@@ -121,6 +121,40 @@ class _Run:
         self.blind_seen = 0
 
 
+class _ResultReportingActionServer(ActionServer):
+    """rclpy's ActionServer that counts the results it has sent to clients that asked for them.
+
+    rclpy sends a goal's result from a task that it queues only after the execute callback has
+    returned. A node shutting down right after its last goal ended could stop its executor before
+    that task ran, and the client would never learn how the goal ended (seen under load, in CI).
+    The shutdown waits on :meth:`wait_results_sent` instead. ``_send_result_response`` is rclpy's
+    own (private) hook; it is only extended here.
+    """
+
+    def __init__(self, *args, **kwargs):
+        self._results_sent = 0
+        self._results_cond = threading.Condition()
+        super().__init__(*args, **kwargs)
+
+    @property
+    def results_sent(self) -> int:
+        with self._results_cond:
+            return self._results_sent
+
+    def _send_result_response(self, request_header, future):
+        try:
+            super()._send_result_response(request_header, future)
+        finally:
+            with self._results_cond:
+                self._results_sent += 1
+                self._results_cond.notify_all()
+
+    def wait_results_sent(self, more_than: int, timeout: float) -> bool:
+        """Wait until more than ``more_than`` results were sent; False after ``timeout`` s."""
+        with self._results_cond:
+            return self._results_cond.wait_for(lambda: self._results_sent > more_than, timeout)
+
+
 def _unused(_msg) -> None:  # pragma: no cover - the executor never runs these subscriptions
     pass
 
@@ -280,8 +314,9 @@ class SkillExecutorNode(Node):
                                     wait=self.inputs.wait, on_idle=self.inputs.drain,
                                     stall_s=max(min(limits.wrench_timeout, limits.joint_state_timeout),
                                                 5.0 * self.settings.config.command_period))
-        self.action_server = ActionServer(self, ExecuteSkill, ACTION_NAME, execute_callback=self._execute,
-                                          goal_callback=self._on_goal, cancel_callback=self._on_cancel)
+        self.action_server = _ResultReportingActionServer(
+            self, ExecuteSkill, ACTION_NAME, execute_callback=self._execute,
+            goal_callback=self._on_goal, cancel_callback=self._on_cancel)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.create_timer(1.0 / float(p["feedback_rate_hz"]), self._publish_feedback)
         self.create_timer(1.0 / float(p["diagnostics_rate_hz"]), self._publish_diagnostics)
@@ -482,11 +517,14 @@ class SkillExecutorNode(Node):
     def stop_running_goal(self, reason: str, timeout: float = 3.0) -> bool:
         """Stop a goal in progress through ruckig and wait until the arm is at rest (shutdown).
 
-        Returns True when no goal was running or it ended within ``timeout``.
+        Returns True when no goal was running or it ended within ``timeout``. A client that asked
+        for the goal's result is sent it before this returns (waited for at most 1 s more: a
+        client that did not ask gets nothing, and the node must not hang for it).
         """
         run = self._run
         if run is None:
             return True
+        sent_before = self.action_server.results_sent  # the goal has not ended: its result not sent
         run.sequence.request_stop("shutdown", reason)
         deadline = time.monotonic() + timeout
         while not run.done and time.monotonic() < deadline and self.stream.active:
@@ -494,6 +532,8 @@ class SkillExecutorNode(Node):
         # Let the executor send the goal's result (the action server still spins).
         while self._run is run and time.monotonic() < deadline:
             time.sleep(0.01)
+        if run.done and not self.action_server.wait_results_sent(sent_before, timeout=1.0):
+            self.get_logger().info("no client asked for the stopped goal's result within 1 s")
         return run.done
 
     def _on_run_event(self) -> None:
