@@ -20,8 +20,11 @@ in the run directory's cache, and the same command resumes from them.
 Budget. The paper runs up to 300 iterations. An iteration here is Kober's PoWER iteration: one
 exploration rollout (``--rollouts 1``; the importance sampling pool of the 10 best rollouts of all
 iterations does the averaging) and, every ``--evaluate-every 10`` iterations, one noise-free
-rollout of the current policy; T_{k+1} = that iteration's T~ (Algorithm 2 line 16,
-``length_update: iteration``). The initial policy, the policies at the paper's rows 50, 150 and
+rollout of the current policy; T_{k+1} = that iteration's T~ (Algorithm 2 line 16), taken only
+when that rollout is among the best ones PoWER's update used (``--length-update guarded``, the
+default: as printed, ``iteration``, every search that still verifies stops one sample early and T
+ratchets down past the point where the return falls; on Table 2's five hole-search runs J went
+0.550 -> 0.418 as printed and 0.550 -> 0.559 guarded, steps 62.4 -> 19.8 and -> 37.8). The initial policy, the policies at the paper's rows 50, 150 and
 300 (when the run got there) and the final policy are evaluated from ``--eval-starts 4`` starts
 fixed by the seed. Verification of a learning rollout's hole search (``--verification``, see
 DEFINITIONS): ``staged`` (the default) fails a search that left the whole peg on the plate and
@@ -126,7 +129,7 @@ class Settings:
     iterations: int = 60
     rollouts: int = 1
     evaluate_every: int = 10
-    length_update: str = "iteration"
+    length_update: str = "guarded"
     workers: int = 2
     out: str | None = None
     learning_yaml: str | None = None
@@ -715,7 +718,7 @@ class Experiment:
         return [f"# {title}", "",
                 f"Command: `peghole reproduce {self.name} --seeds {s.seeds} --seed {s.seed} --iterations "
                 f"{s.iterations} --rollouts {s.rollouts} --workers {s.workers} --verification {s.verification} "
-                f"--library {s.library}`", "",
+                f"--length-update {s.length_update} --library {s.library}`", "",
                 f"Seeds {s.seed} .. {s.seed + s.seeds - 1} (run i starts toward "
                 f"{', '.join(f'{d:.0f}' for d in DIRECTIONS)} deg [i % 4]). Library `{s.library}`.", "",
                 "**Budget (scaled down from the paper's up to 300 iterations):** "
@@ -1535,9 +1538,10 @@ def add_parser(sub) -> None:
     rp.add_argument("--evaluate-every", type=int, default=10,
                     help="a noise-free rollout of the current policy every N iterations (curves use the exploration "
                     "rollouts)")
-    rp.add_argument("--length-update", choices=list(LENGTH_UPDATES), default="iteration",
-                    help="iPoWER's T_{k+1}: this iteration's stop step (Algorithm 2), the pool's weighted mean, or "
-                    "guarded: the stop step only of a rollout among the best the update used")
+    rp.add_argument("--length-update", choices=list(LENGTH_UPDATES), default="guarded",
+                    help="iPoWER's T_{k+1}: guarded (default) = this iteration's stop step (Algorithm 2) only if that "
+                    "rollout is among the best the update used; iteration = Algorithm 2 as printed; pool = the "
+                    "pool's return-weighted mean")
     rp.add_argument("--workers", type=int, default=2, help="worker processes for the rollouts")
     rp.add_argument("--out", default=None, help="run directory (default runs/<experiment>-<timestamp>); the same "
                     "--out again resumes an interrupted run (finished learning runs are kept in OUT/cache)")
