@@ -22,7 +22,7 @@ learner:
     iterations: 0               # maximum iterations
     rollouts_per_iteration: 0   # K exploration rollouts per iteration
     evaluate_every: 0           # a noise-free evaluation every n iterations
-    length_update: ""           # iPoWER's T update: iteration or pool
+    length_update: ""           # iPoWER's T update: iteration, pool or guarded
     learning_yaml: ""           # rewards and learner settings ("": config/learning.yaml)
     retrain_hmm: true           # Algorithm 2/3 line 15: the HMM from the learned policy's reactions
     verify_depth_mm: 5.0        # a learned hole search is verified with the peg this deep in the hole

@@ -39,6 +39,10 @@ power:                          # Kober and Peters' PoWER (peghole_learner.power
                                 # hold, seed 0: J 0.29 -> 0.46, T 80 -> 38; mean, seeds 3 and 4:
                                 # J 0.42 -> 0.41 and 0.43 -> 0.42, T 85 -> 46 and 80 -> 33)
   adapt_variance: true          # sigma^2 = sum eps^2 Q / sum Q over the best rollouts ...
+  variance_min_rollouts: 1      # ... adapted only from a pool of at least this many rollouts (1: Kober's
+                                # code). gPoWER's pool stays at 1-6 (Algorithm 3 keeps only rollouts that
+                                # beat the best so far), and sigma then fell to the clamp's floor by
+                                # iteration 10 in every gPoWER run of `reproduce all` (see power.py)
   variance_clamp: [0.1, 10.0]   # ... clamped to [0.1, 10] sigma0^2
   rcond: 1.0e-10                # full update: singular values below rcond * max are cut (no change
                                 # to weights whose bases were never active)

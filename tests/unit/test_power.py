@@ -127,6 +127,25 @@ def test_variance_adaptation_is_clamped(scale, bound):
     np.testing.assert_allclose(power.variance_, bound * 0.25)
 
 
+@pytest.mark.parametrize("minimum, adapts", [(1, True), (3, True), (4, False)])
+def test_variance_adapts_only_from_a_pool_of_variance_min_rollouts(minimum, adapts):
+    # Three rollouts far from the mean: sigma grows to the clamp's ceiling once adaptation runs.
+    power = PoWER(np.zeros((2, L)), 0.5, PoWERConfig(variance_min_rollouts=minimum))
+    rng = np.random.default_rng(4)
+    for _ in range(3):
+        power.add_rollout(rng.normal(size=(2, L)) * 100.0, PHI, rng.uniform(0.1, 1.0, T))
+    power.update()
+    np.testing.assert_allclose(power.variance_, (10.0 if adapts else 1.0) * 0.25)
+
+
+def test_variance_min_rollouts_beyond_the_pool_is_refused():
+    with pytest.raises(ValueError, match=r"variance_min_rollouts must be at most the pool's capacity .* = 10, got 11"):
+        PoWERConfig(variance_min_rollouts=11)
+    with pytest.raises(ValueError, match="variance_min_rollouts must be an integer >= 1"):
+        PoWERConfig(variance_min_rollouts=0)
+    assert PoWERConfig.from_mapping({"variance_min_rollouts": 10}).variance_min_rollouts == 10
+
+
 # ---------------------------------------------------------------------------- known optimum
 def test_converges_near_the_known_optimum():
     config = PoWERConfig(exploration="per_rollout")

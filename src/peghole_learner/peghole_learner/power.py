@@ -83,6 +83,12 @@ class PoWERConfig:
     update : {"full", "diagonal"}
     q_normalisation : {"mean", "hold"}
     adapt_variance : bool
+    variance_min_rollouts : int
+        The variance is adapted only once the pool holds at least this many rollouts (1: from
+        the first update on, as Kober's code). Why: gPoWER keeps only rollouts that beat the best
+        reward so far (Algorithm 3 line 10), so its pool stays at 1-6 rollouts, and the variance
+        measured from so few collapses: in every gPoWER run of ``reproduce all --seeds 5``, sigma
+        was at the clamp's floor (0.32 sigma0) by iteration 10.
     variance_clamp : (float, float)
         Lower and upper bound on sigma^2 as multiples of sigma0^2.
     rcond : float
@@ -95,14 +101,18 @@ class PoWERConfig:
     update: str = "full"
     q_normalisation: str = "mean"
     adapt_variance: bool = True
+    variance_min_rollouts: int = 1
     variance_clamp: tuple = (0.1, 10.0)
     rcond: float = 1e-10
 
     def __post_init__(self):
-        for name in ("n_best", "n_best_variance"):
+        for name in ("n_best", "n_best_variance", "variance_min_rollouts"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+        if self.variance_min_rollouts > max(self.n_best, self.n_best_variance):
+            raise ValueError(f"variance_min_rollouts must be at most the pool's capacity max(n_best, n_best_variance) = "
+                             f"{max(self.n_best, self.n_best_variance)}, got {self.variance_min_rollouts}")
         if self.exploration not in EXPLORATION_MODES:
             raise ValueError(f"exploration must be one of {EXPLORATION_MODES}, got {self.exploration!r}")
         if self.update not in UPDATE_FORMS:
@@ -115,6 +125,7 @@ class PoWERConfig:
         object.__setattr__(self, "variance_clamp", clamp)
         object.__setattr__(self, "n_best", int(self.n_best))
         object.__setattr__(self, "n_best_variance", int(self.n_best_variance))
+        object.__setattr__(self, "variance_min_rollouts", int(self.variance_min_rollouts))
         object.__setattr__(self, "adapt_variance", bool(self.adapt_variance))
         object.__setattr__(self, "rcond", float(self.rcond))
 
@@ -405,7 +416,7 @@ class PoWER:
             else:
                 active = lhs[d] > 0.0
                 delta[d, active] = rhs[d, active] / lhs[d, active]
-        if self.config.adapt_variance:
+        if self.config.adapt_variance and len(self.pool_) >= self.config.variance_min_rollouts:
             self._update_variance()  # measured from the mean before the update (Kober's code)
         self.weights_ = self.weights_ + delta
         self.n_updates_ += 1
