@@ -82,7 +82,8 @@ DEFINITIONS = """\
 - **Iteration** k (k = 0 is the initial skill, the paper's row "1"): K exploration rollouts of
   Theta_k (and every `evaluate_every` iterations one noise-free rollout of it), one PoWER update
   over the 10 best rollouts of all iterations, then T (iPoWER: the stop step T~ of this
-  iteration's rollouts that reached the target, never longer) or T and X^g (gPoWER: the best
+  iteration's rollouts that reached the target, never longer; with `--length-update guarded`, the
+  default, only if such a rollout is among the 10 best the update used) or T and X^g (gPoWER: the best
   rollout's argmax step) are updated. The per-iteration curves are the exploration rollouts'.
 - **Expected return** of a policy (table rows, "final" values): its noise-free rollouts from
   `eval_starts` starts fixed by the seed (the same starts for the initial and the final
