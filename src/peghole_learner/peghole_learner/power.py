@@ -91,7 +91,7 @@ class PoWERConfig:
         was at the clamp's floor (0.32 sigma0) by iteration 10. Keeping sigma0 there (10) did
         not make gPoWER find the triangle's or the star's hole, though: on Table 3's ten
         "from initial rect" runs, 13 of 40 final trials succeeded against 12 of 40, and the
-        five runs in which no rollout reached the target still had none.
+        four runs in which no rollout reached the target still had none.
     variance_clamp : (float, float)
         Lower and upper bound on sigma^2 as multiples of sigma0^2.
     rcond : float
