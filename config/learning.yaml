@@ -41,8 +41,8 @@ power:                          # Kober and Peters' PoWER (peghole_learner.power
   adapt_variance: true          # sigma^2 = sum eps^2 Q / sum Q over the best rollouts ...
   variance_min_rollouts: 1      # ... adapted only from a pool of at least this many rollouts (1: Kober's
                                 # code). gPoWER's pool stays at 1-6 (Algorithm 3 keeps only rollouts that
-                                # beat the best so far), and sigma then fell to the clamp's floor by
-                                # iteration 10 in every gPoWER run of `reproduce all`; 10 (never, for
+                                # beat the best so far), and sigma then fell to 0.32-0.47 sigma0 by
+                                # iteration 10 in the gPoWER runs of `reproduce all`; 10 (never, for
                                 # gPoWER) measured no better there: 13 vs 12 of 40 trials (see power.py)
   variance_clamp: [0.1, 10.0]   # ... clamped to [0.1, 10] sigma0^2
   rcond: 1.0e-10                # full update: singular values below rcond * max are cut (no change

@@ -87,11 +87,11 @@ class PoWERConfig:
         The variance is adapted only once the pool holds at least this many rollouts (1: from
         the first update on, as Kober's code). Why: gPoWER keeps only rollouts that beat the best
         reward so far (Algorithm 3 line 10), so its pool stays at 1-6 rollouts, and the variance
-        measured from so few collapses: in every gPoWER run of ``reproduce all --seeds 5``, sigma
-        was at the clamp's floor (0.32 sigma0) by iteration 10. Keeping sigma0 there (10) did
-        not make gPoWER find the triangle's or the star's hole, though: on Table 3's ten
-        "from initial rect" runs, 13 of 40 final trials succeeded against 12 of 40, and the
-        four runs in which no rollout reached the target still had none.
+        measured from so few collapses: in the gPoWER runs of ``reproduce all --seeds 5``, sigma
+        was down to 0.32-0.47 sigma0 by iteration 10 (the clamp's floor is 0.32). Keeping
+        sigma0 there (10) did not make gPoWER find the triangle's or the star's hole, though: on
+        Table 3's ten "from initial rect" runs, 13 of 40 final trials succeeded against 12 of
+        40, and the four runs in which no rollout reached the target still had none.
     variance_clamp : (float, float)
         Lower and upper bound on sigma^2 as multiples of sigma0^2.
     rcond : float
