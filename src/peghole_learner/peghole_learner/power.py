@@ -113,9 +113,9 @@ class PoWERConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-        if self.variance_min_rollouts > max(self.n_best, self.n_best_variance):
+        if self.variance_min_rollouts > self.pool_capacity:
             raise ValueError(f"variance_min_rollouts must be at most the pool's capacity max(n_best, n_best_variance) = "
-                             f"{max(self.n_best, self.n_best_variance)}, got {self.variance_min_rollouts}")
+                             f"{self.pool_capacity}, got {self.variance_min_rollouts}")
         if self.exploration not in EXPLORATION_MODES:
             raise ValueError(f"exploration must be one of {EXPLORATION_MODES}, got {self.exploration!r}")
         if self.update not in UPDATE_FORMS:

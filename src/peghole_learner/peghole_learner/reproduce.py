@@ -24,8 +24,8 @@ rollout of the current policy; T_{k+1} = that iteration's T~ (Algorithm 2 line 1
 when that rollout is among the best ones PoWER's update used (``--length-update guarded``, the
 default: as printed, ``iteration``, every search that still verifies stops one sample early and T
 ratchets down past the point where the return falls; on Table 2's five hole-search runs J went
-0.550 -> 0.418 as printed and 0.550 -> 0.559 guarded, steps 62.4 -> 19.8 and -> 37.8). The initial policy, the policies at the paper's rows 50, 150 and
-300 (when the run got there) and the final policy are evaluated from ``--eval-starts 4`` starts
+0.550 -> 0.418 as printed and 0.550 -> 0.559 guarded, steps 62.4 -> 19.8 and -> 37.8). The initial
+policy, the policies at the paper's rows 50, 150 and 300 (when the run got there) and the final policy are evaluated from ``--eval-starts 4`` starts
 fixed by the seed. Verification of a learning rollout's hole search (``--verification``, see
 DEFINITIONS): ``staged`` (the default) fails a search that left the whole peg on the plate and
 verifies any other by the partner insertion 5 mm into the hole; ``insertion`` runs the insertion
@@ -83,8 +83,8 @@ DEFINITIONS = """\
   Theta_k (and every `evaluate_every` iterations one noise-free rollout of it), one PoWER update
   over the 10 best rollouts of all iterations, then T (iPoWER: the stop step T~ of this
   iteration's rollouts that reached the target, never longer; with `--length-update guarded`, the
-  default, only if such a rollout is among the 10 best the update used) or T and X^g (gPoWER: the best
-  rollout's argmax step) are updated. The per-iteration curves are the exploration rollouts'.
+  default, only if such a rollout is among the 10 best the update used) or T and X^g (gPoWER: the
+  best rollout's argmax step) are updated. The per-iteration curves are the exploration rollouts'.
 - **Expected return** of a policy (table rows, "final" values): its noise-free rollouts from
   `eval_starts` starts fixed by the seed (the same starts for the initial and the final
   policy and for every case of that seed), mean over the starts of the mean eq. 8 / eq. 9
