@@ -19,18 +19,20 @@ def _library(path):
 
 def test_sim_profile_runs_both_nodes_and_stops_them_cleanly(tmp_path):
     out = io.StringIO()
-    summary = graph_up("sim", str(_library(tmp_path / "lib")), duration=6.0, out=out)
+    summary = graph_up("sim", str(_library(tmp_path / "lib")), duration=6.0, out=out, log_root=tmp_path / "logs")
     text = out.getvalue()
     assert summary["ok"] and summary["nodes"] == ["sim_bridge", "classifier"]
     assert summary["exit_codes"] == {"classifier": 0, "sim_bridge": 0}
     assert "[sim_bridge  ]" in text and "[classifier  ]" in text
     assert "classifying 2 skills" in text
+    assert sorted(p.name for p in (tmp_path / "logs").glob("*/*.log")) == ["classifier.log", "sim_bridge.log"]
 
 
 def test_realtime_priority_reaches_every_node(tmp_path):
     """Each node applies the priority or says why it may not (no CAP_SYS_NICE): never silent."""
     out = io.StringIO()
-    summary = graph_up("sim", str(_library(tmp_path / "lib")), duration=6.0, out=out, realtime_priority=7)
+    summary = graph_up("sim", str(_library(tmp_path / "lib")), duration=6.0, out=out, realtime_priority=7,
+                       log_root=tmp_path / "logs")
     assert summary["ok"] and summary["realtime_priority"] == 7
     lines = out.getvalue().splitlines()
     for name in ("sim_bridge", "classifier"):
@@ -41,7 +43,8 @@ def test_realtime_priority_reaches_every_node(tmp_path):
 def test_impossible_priority_is_refused_before_anything_starts(tmp_path):
     for bad in (-1, 100, 2.5, True):
         try:
-            graph_up("sim", str(_library(tmp_path / "lib")), duration=1.0, out=io.StringIO(), realtime_priority=bad)
+            graph_up("sim", str(_library(tmp_path / "lib")), duration=1.0, out=io.StringIO(), realtime_priority=bad,
+                     log_root=tmp_path / "logs")
         except ValueError as exc:
             assert "realtime_priority" in str(exc)
         else:
@@ -52,7 +55,7 @@ def test_a_dying_node_stops_the_graph_and_is_named(tmp_path):
     lib = _library(tmp_path / "lib")
     (lib / "hmm_library.json").write_text("{ corrupt")
     out = io.StringIO()
-    summary = graph_up("sim", str(lib), duration=30.0, out=out)
+    summary = graph_up("sim", str(lib), duration=30.0, out=out, log_root=tmp_path / "logs")
     assert not summary["ok"] and summary["died"] == "classifier"
     assert summary["exit_codes"]["sim_bridge"] == 0  # stopped cleanly by the supervisor
     assert "corrupt JSON" in out.getvalue() or "classifier:" in out.getvalue()

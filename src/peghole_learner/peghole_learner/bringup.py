@@ -57,8 +57,11 @@ def _follow(name: str, path: Path, stop: threading.Event, out) -> None:
 
 
 def graph_up(profile: str, library: str | None = None, duration: float | None = None, out=sys.stdout,
-             realtime_priority: int = 0) -> dict:
-    """Run the graph of ``profile`` until Ctrl-C, a node dies, or ``duration`` seconds pass."""
+             realtime_priority: int = 0, log_root: str | Path = Path("runs") / "graph") -> dict:
+    """Run the graph of ``profile`` until Ctrl-C, a node dies, or ``duration`` seconds pass.
+
+    Every node's log goes to ``log_root/<YYYYmmdd-HHMMSS>/<node>.log``.
+    """
     from peghole_sim_bridge.ros_processes import clean_fastdds_shm, lease_domain_id, start_node
 
     if profile not in PROFILES:
@@ -76,7 +79,7 @@ def graph_up(profile: str, library: str | None = None, duration: float | None = 
         domain = lease.domain_id
     else:
         domain = int(os.environ.get("ROS_DOMAIN_ID", "0"))
-    log_dir = Path("runs") / "graph" / time.strftime("%Y%m%d-%H%M%S")
+    log_dir = Path(log_root) / time.strftime("%Y%m%d-%H%M%S")
     nodes, followers, stop_logs = [], [], threading.Event()
     stop = threading.Event()
     previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}

@@ -162,6 +162,8 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--realtime-priority", type=int, default=0, metavar="P",
                     help="SCHED_FIFO priority 1-99 for every node's threads, as on a real-time robot PC "
                     "(needs CAP_SYS_NICE; default 0: normal scheduling)")
+    up.add_argument("--log-dir", default="runs/graph", metavar="DIR",
+                    help="the nodes' logs go to DIR/<date-time>/ (default: runs/graph)")
     _add_json(up)
     up.set_defaults(func=commands.graph_up)
 

@@ -167,7 +167,7 @@ def graph_up(args: argparse.Namespace) -> dict:
     if args.duration is not None and not args.duration > 0:
         raise ValueError(f"--duration must be positive, got {args.duration}")
     return run(args.profile, args.library, args.duration, out=sys.stderr if args.json else sys.stdout,
-               realtime_priority=args.realtime_priority)
+               realtime_priority=args.realtime_priority, log_root=args.log_dir)
 
 
 def demo(args: argparse.Namespace) -> dict:
