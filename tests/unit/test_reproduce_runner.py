@@ -2,7 +2,8 @@
 how its process pool stops (peghole_learner.rollouts.RolloutPool): no physics, stub runs.
 
 ``reproduce all`` asks for the same run from several threads (Table 3's "improve rect" is Table
-2's iPoWER run; Figure 10/11's first-seed generalisation is Table 3's "from initial rect"), and
+2's iPoWER run; Figure 10/11's generalisations of the triangle and the star are Table 3's "from
+initial rect"), and
 a Ctrl-C must end it without waiting for a pool that will never answer.
 """
 from __future__ import annotations
@@ -12,11 +13,14 @@ import signal
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
+from types import SimpleNamespace
 
+import numpy as np
 import pytest
 
-from peghole_learner.reproduce import Runner, RunSpec, Settings, _wait_or_stop
-from peghole_learner.rollouts import PoolStopped, RolloutPool
+from peghole_learner.reproduce import DIRECTIONS, Fig10_11, Runner, RunSpec, Settings, Table3, _wait_or_stop
+from peghole_learner.rollouts import PoolStopped, RolloutContext, RolloutPool
 
 
 def _stub_runner(tmp_path, pool, seconds=0.3):
@@ -170,3 +174,67 @@ def test_the_stop_reaches_a_serial_pool_between_items():
     with pytest.raises(PoolStopped):
         pool.map(done.set, [None])
     assert not done.is_set()
+
+
+def test_an_evaluation_of_the_same_policy_from_the_same_starts_runs_once(tmp_path):
+    """iPoWER's and PoWER's runs of one skill and seed evaluate the same initial policy, and a
+    gPoWER run that collected nothing ends where it began: one evaluation each, not two."""
+    with RolloutPool(1) as pool:
+        runner = Runner(Settings(library=str(tmp_path)), pool)
+        calls = []
+
+        def evaluate(context, weights, target, length, stop_at_target, hold_horizon, seeds):
+            calls.append(float(weights.sum()))
+            time.sleep(0.2)
+            return {"return": float(weights.sum()), "per_start": [{"seed": s} for s in seeds]}
+
+        runner._evaluate = evaluate
+        spec = _spec(tmp_path)
+        context = RolloutContext(str(tmp_path), "hole_search_d030", shape="rect")
+        args = (context, np.ones((3, 2)), np.zeros(3), 10, True)
+        with ThreadPoolExecutor(3) as ex:
+            results = [job.result() for job in [ex.submit(runner.evaluate, spec, *args) for _ in range(3)]]
+        assert len(calls) == 1 and results[1] == results[0] == results[2]
+        results[0]["per_start"][0]["seed"] = -1  # a caller's edit stays its own
+        assert runner.evaluate(spec, *args)["per_start"][0]["seed"] != -1 and len(calls) == 1
+        # Another policy, context, seed (starts) or stop rule: each its own evaluation.
+        runner.evaluate(spec, context, np.full((3, 2), 2.0), np.zeros(3), 10, True)
+        runner.evaluate(spec, replace(context, shape="star"), *args[1:])
+        runner.evaluate(_spec(tmp_path, seed=1), *args)
+        runner.evaluate(spec, *args[:4], False)
+        assert len(calls) == 5
+
+        def fail(*_):
+            raise RuntimeError("physics")
+
+        runner._evaluate = fail
+        failing = (context, np.zeros((3, 2)), np.zeros(3), 10, True)
+        with pytest.raises(RuntimeError, match="physics"):
+            runner.evaluate(spec, *failing)
+        runner._evaluate = evaluate  # a failure is not kept as a result: the next asks again
+        assert runner.evaluate(spec, *failing)["return"] == 0.0 and len(calls) == 6
+
+
+def test_evaluate_every_0_evaluates_at_iteration_0_only():
+    settings = Settings(library="lib", iterations=60)
+    assert settings.evaluate_every == 0 and settings.learner_config().evaluate_every == 60
+    assert Settings(library="lib", evaluate_every=7).learner_config().evaluate_every == 7
+    with pytest.raises(ValueError, match="--evaluate-every"):
+        Settings(library="lib", evaluate_every=-1)
+
+
+def test_figure_10_11s_triangle_and_star_generalisations_are_table_3s_runs(tmp_path):
+    """Under ``reproduce all`` they run once (and Figure 10/11 learns each direction with its own seed)."""
+    rect, triangle, star = (str(tmp_path / name) for name in ("rect", "triangle", "star"))
+    skills = SimpleNamespace(skills={f"hole_search_d{d:03d}": None for d in (30, 120, 210, 300)})
+    with RolloutPool(1) as pool:
+        runner = Runner(Settings(library=rect, seeds=5, shape_libraries={"triangle": triangle, "star": star}), pool)
+        runner._libraries.update({rect: skills, triangle: skills, star: skills})
+        table3 = {s.learning_key for s in Table3(runner, tmp_path / "table3").specs()
+                  if s.case.endswith("from initial rect")}
+        fig = Fig10_11(runner, tmp_path / "fig10_11")
+        for shape in ("triangle", "star"):
+            for j in range(4):
+                spec = fig.generalisation_spec(shape, j)
+                assert spec.learning_key in table3 and spec.skill_id == f"hole_search_d{DIRECTIONS[j]:03.0f}"
+        assert [fig.generalisation_spec("pentagon", j).seed for j in range(4)] == [0, 1, 2, 3]

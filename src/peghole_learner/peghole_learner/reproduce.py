@@ -11,16 +11,19 @@ Seeds. Run i of N (``--seeds N``) uses learner seed ``seed + i`` and starts towa
 direction ``(30, 120, 210, 300)[i % 4]``; the learner derives every episode's seed from it, so
 all cases of one seed see the same sequence of starts (common random numbers), and the results
 do not depend on ``--workers``. Runs shared between experiments (the iPoWER runs of Table 2 are
-Figure 8's "ipower", Figure 9's "hmm_dmp" and Table 3's "improve rect"; the first seed's
-generalisations of Figures 10/11 are Table 3's "from initial rect") are run once per invocation
+Figure 8's "ipower", Figure 9's "hmm_dmp" and Table 3's "improve rect"; the triangle's and the
+star's generalisations of Figures 10/11 are Table 3's "from initial rect" of the same direction and
+seed) are run once per invocation
 of ``reproduce all``, which puts every experiment's runs and trials into the pool at once (the
 workers' busy fraction is in its result). Ctrl-C stops the pool at once; the finished runs are
 in the run directory's cache, and the same command resumes from them.
 
 Budget. The paper runs up to 300 iterations. An iteration here is Kober's PoWER iteration: one
 exploration rollout (``--rollouts 1``; the importance sampling pool of the 10 best rollouts of all
-iterations does the averaging) and, every ``--evaluate-every 10`` iterations, one noise-free
-rollout of the current policy; T_{k+1} = that iteration's T~ (Algorithm 2 line 16), taken only
+iterations does the averaging) and, at k = 0 only (``--evaluate-every 0``, the default; N: every N
+iterations), one noise-free rollout of the current policy: gPoWER takes r(T_0) from it, and no
+table, figure or goal uses the others (the rows are evaluated from ``--eval-starts`` starts, the
+curves are the exploration rollouts'), which cost 7 % of ``reproduce all``'s rollouts; T_{k+1} = that iteration's T~ (Algorithm 2 line 16), taken only
 when that rollout is among the best ones PoWER's update used (``--length-update guarded``, the
 default: as printed, ``iteration``, every search that still verifies stops one sample early and T
 ratchets down past the point where the return falls; on Table 2's five hole-search runs J went
@@ -41,6 +44,7 @@ report states which (``carried`` = the run had converged, so the value is the co
 from __future__ import annotations
 
 import argparse
+import copy
 import csv
 import hashlib
 import json
@@ -80,7 +84,7 @@ PAPER_TABLE3 = {
 
 DEFINITIONS = """\
 - **Iteration** k (k = 0 is the initial skill, the paper's row "1"): K exploration rollouts of
-  Theta_k (and every `evaluate_every` iterations one noise-free rollout of it), one PoWER update
+  Theta_k (and at k = 0, or every `--evaluate-every N` iterations, one noise-free rollout of it), one PoWER update
   over the 10 best rollouts of all iterations, then T (iPoWER: the stop step T~ of this
   iteration's rollouts that reached the target, never longer; with `--length-update guarded`, the
   default, only if such a rollout is among the 10 best the update used) or T and X^g (gPoWER: the
@@ -129,7 +133,7 @@ class Settings:
     seed: int = 0
     iterations: int = 60
     rollouts: int = 1
-    evaluate_every: int = 10
+    evaluate_every: int = 0
     length_update: str = "guarded"
     workers: int = 2
     out: str | None = None
@@ -148,10 +152,12 @@ class Settings:
     quiet: bool = False
 
     def __post_init__(self):
-        for name in ("seeds", "iterations", "rollouts", "workers", "trials", "patience", "eval_starts",
-                     "evaluate_every"):
+        for name in ("seeds", "iterations", "rollouts", "workers", "trials", "patience", "eval_starts"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"--{name} must be at least 1, got {getattr(self, name)}")
+        if int(self.evaluate_every) < 0:
+            raise ValueError(f"--evaluate-every must be 0 (at iteration 0 only) or a period of at least 1, "
+                             f"got {self.evaluate_every}")
         if self.verification not in VERIFICATIONS:
             raise ValueError(f"--verification must be one of {VERIFICATIONS}, got {self.verification!r}")
 
@@ -161,11 +167,15 @@ class Settings:
         return replace(base, rollouts_per_iteration=int(self.rollouts), max_iterations=int(self.iterations),
                        weight_tolerance=float(self.weight_tolerance), length_tolerance=int(self.length_tolerance),
                        target_tolerance=float(self.target_tolerance), patience=int(self.patience),
-                       evaluate_every=int(self.evaluate_every), length_update=str(self.length_update),
+                       evaluate_every=self.evaluation_period(), length_update=str(self.length_update),
                        length_exploration=float(self.length_exploration if self.length_exploration is not None
                                                 else base.length_exploration),
                        stop_tolerance=float(self.stop_tolerance if self.stop_tolerance is not None
                                             else base.stop_tolerance), power=power)
+
+    def evaluation_period(self) -> int:
+        """LearnerConfig.evaluate_every: 0 (at k = 0 only) is a period no iteration of the budget reaches."""
+        return int(self.evaluate_every) if int(self.evaluate_every) > 0 else int(self.iterations)
 
     def seed_of(self, i: int) -> int:
         return int(self.seed) + i
@@ -224,8 +234,8 @@ class RunSpec:
     @property
     def learning_key(self) -> str:
         """Everything that decides the learning (all but the case's name): two cases with the same
-        learning key (Figure 10/11's "generalise triangle" of the first seed and Table 3's
-        "generalise triangle from initial rect") are one run."""
+        learning key (Figure 10/11's "generalise triangle" toward a direction and Table 3's
+        "generalise triangle from initial rect" toward it) are one run."""
         return (f"{self.algorithm}|{Path(self.library).name}|{self.skill_id}|{self.shape}|"
                 f"{self.direction_deg:g}|{self.seed}|{self.partner_id}|{self.init}")
 
@@ -302,6 +312,10 @@ class Runner:
         self.config = settings.learner_config()
         self.cache: dict[str, dict] = {}
         self._libraries: dict = {}
+        # Noise-free evaluations by what they run: a run's initial policy is often another run's
+        # (iPoWER and PoWER from one skill and seed), and a gPoWER run that collected nothing ends
+        # where it began. Deterministic rollouts, so the same key gives the same figures.
+        self._evaluations: dict[tuple, dict | threading.Event] = {}
         self._lock = threading.Lock()
         # learning key -> Event set when that run has finished (or failed) in some thread
         self._in_flight: dict[str, threading.Event] = {}
@@ -487,9 +501,35 @@ class Runner:
                  stop_at_target: bool, hold_horizon: int | None = None) -> dict:
         """The noise-free policy from ``eval_starts`` starts fixed by the run's seed (the same
         starts for the initial and the final policy and for every case of that seed). "return" is
-        the reported return (:func:`_reported_return`), "return_rows_mean" always the mean per row."""
+        the reported return (:func:`_reported_return`), "return_rows_mean" always the mean per row.
+        An evaluation of the same policy in the same context from the same starts is run once."""
         seeds = [int(np.random.SeedSequence([spec.seed, 0xE7A1, j]).generate_state(1, np.uint32)[0])
                  for j in range(self.settings.eval_starts)]
+        weights, target = np.ascontiguousarray(weights, dtype=float), np.ascontiguousarray(target, dtype=float)
+        key = (context, weights.shape, weights.tobytes(), target.tobytes(), int(length), bool(stop_at_target),
+               hold_horizon, tuple(seeds))
+        while True:
+            with self._lock:
+                known = self._evaluations.get(key)
+                if known is None:
+                    event = self._evaluations[key] = threading.Event()
+                    break
+            if isinstance(known, dict):
+                return copy.deepcopy(known)
+            known.wait()  # another thread runs it: wait, then look again (gone if it failed)
+        try:
+            result = self._evaluate(context, weights, target, length, stop_at_target, hold_horizon, seeds)
+        except BaseException:
+            with self._lock:
+                del self._evaluations[key]
+            event.set()
+            raise
+        with self._lock:
+            self._evaluations[key] = result
+        event.set()
+        return copy.deepcopy(result)
+
+    def _evaluate(self, context, weights, target, length, stop_at_target, hold_horizon, seeds) -> dict:
         requests = [RolloutRequest(weights=np.asarray(weights, dtype=float), exploration=None, length=int(length),
                                    target=np.asarray(target, dtype=float), seed=s, stop_at_target=stop_at_target,
                                    stop_tolerance=self.config.stop_tolerance, iteration=-1, index=j)
@@ -724,7 +764,7 @@ class Experiment:
                 f"{', '.join(f'{d:.0f}' for d in DIRECTIONS)} deg [i % 4]). Library `{s.library}`.", "",
                 "**Budget (scaled down from the paper's up to 300 iterations):** "
                 f"at most {s.iterations} iterations of {s.rollouts} exploration rollout(s) each (+1 noise-free "
-                f"evaluation every {s.evaluate_every}), the initial policy, the policies at rows 50/150/300 reached "
+                f"evaluation {f'every {s.evaluate_every}' if s.evaluate_every else 'at iteration 0'}), the initial policy, the policies at rows 50/150/300 reached "
                 f"and the final policy evaluated from {s.eval_starts} starts; the PoWER pool keeps the 10 best "
                 f"rollouts of all iterations as in the paper; T update: {s.length_update}"
                 f"{f', T explored +- {self.runner.config.length_exploration:g} T_k' if self.runner.config.length_exploration else ''}. "
@@ -1116,6 +1156,14 @@ class Table3(Experiment):
 class Fig10_11(Experiment):
     name = "fig10_11"
 
+    def generalisation_spec(self, shape: str, j: int) -> RunSpec:
+        """gPoWER from the initial rect skill toward DIRECTIONS[j], learner seed seed + j: Table 3's
+        run i = j (direction i % 4, seed + i), so under `reproduce all` the triangle's and the
+        star's are the runs Table 3 made."""
+        d = DIRECTIONS[j]
+        sid = _skill_for(self.runner, self.settings.library, "hole_search", d)
+        return RunSpec(f"generalise {shape}", "gpower", self.settings.library, sid, shape, d, self.settings.seed_of(j))
+
     def run(self) -> dict:
         s = self.settings
         lib = s.library
@@ -1131,13 +1179,12 @@ class Fig10_11(Experiment):
                 sid = _skill_for(self.runner, lib, "hole_search", d)
                 res = self.runner.trials(lib, sid, shape, d, [trial_seeds[i] for i in idx])
                 before[shape][d] = dict(zip(idx, res))
-        # Generalise every (shape, direction) with a failure: gPoWER from the initial rect skill.
+        # Generalise every (shape, direction) with a failure.
         specs = {}
         for shape in FIG10_SHAPES:
-            for d in DIRECTIONS:
+            for j, d in enumerate(DIRECTIONS):
                 if any(not r["reached_target"] for r in before[shape][d].values()):
-                    sid = _skill_for(self.runner, lib, "hole_search", d)
-                    specs[(shape, d)] = RunSpec(f"generalise {shape}", "gpower", lib, sid, shape, d, s.seed)
+                    specs[(shape, d)] = self.generalisation_spec(shape, j)
         results = self.runner.run_many(list(specs.values()))
         for (shape, d), spec in specs.items():
             r = self.runner.cache[spec.key]
@@ -1165,7 +1212,8 @@ class Fig10_11(Experiment):
         report += [f"{n} trials per shape (trial i toward {', '.join(f'{d:.0f}' for d in DIRECTIONS)} deg [i % 4], "
                    "5-10 mm from the hole with the vision error), the rectangle library's hole search of the staged "
                    "direction followed by its insertion. Every (shape, direction) with a failed trial is generalised "
-                   f"with gPoWER from the initial rectangle skill (learner seed {s.seed}); 'after' reruns the same "
+                   f"with gPoWER from the initial rectangle skill (learner seed {s.seed} + j toward direction j, "
+                   "the seeds of Table 3's 'generalise ... from initial rect' runs); 'after' reruns the same "
                    "trials with the new skill for those directions.", "", "## Result", "",
                    "| shape | trials | before successes | after successes | generalised directions | before per direction | after per direction |",
                    "|---|---|---|---|---|---|---|"]
@@ -1536,9 +1584,10 @@ def add_parser(sub) -> None:
     rp.add_argument("--seed", type=int, default=0, help="first seed")
     rp.add_argument("--iterations", type=int, default=60, help="iterations per learning run (the paper: up to 300)")
     rp.add_argument("--rollouts", type=int, default=1, help="exploration rollouts per iteration (Kober's PoWER: 1)")
-    rp.add_argument("--evaluate-every", type=int, default=10,
-                    help="a noise-free rollout of the current policy every N iterations (curves use the exploration "
-                    "rollouts)")
+    rp.add_argument("--evaluate-every", type=int, default=0, metavar="N",
+                    help="a noise-free rollout of the current policy every N iterations (iterations.csv's "
+                    "execution_steps, return_report; curves and table rows do not use them); default 0: at iteration "
+                    "0 only, where gPoWER takes r(T_0) from it")
     rp.add_argument("--length-update", choices=list(LENGTH_UPDATES), default="guarded",
                     help="iPoWER's T_{k+1}: guarded (default) = this iteration's stop step (Algorithm 2) only if that "
                     "rollout is among the best the update used; iteration = Algorithm 2 as printed; pool = the "
