@@ -343,3 +343,25 @@ def test_every_start_is_on_the_elbow_up_wrist_down_branch(cell, shape):
         cell.reset(shape=shape, seed=seed)
         q = cell.joint_positions()
         assert np.sin(q[4]) < -0.5 and q[2] > 0.2, (seed, np.round(q, 2))
+
+
+@pytest.mark.parametrize("shape", SHAPES)
+def test_over_the_hole_every_hull_vertex_is_on_its_outline(cell, shape):
+    # Staged on the hole's axis, the peg's corners lie on the hole's outline, off by the 2-3
+    # degree yaw error of the vision only (a mirrored outline would put the triangle's 10 mm off).
+    cell.reset_offset_from_hole(shape, 3, 0.0, 0.0)
+    assert abs(cell.hull_vertex_over_hole_m()) < 1.2e-3
+    cell.reset_offset_from_hole(shape, 3, 0.5, 0.06)  # 60 mm off: the whole peg over the plate
+    assert cell.hull_vertex_over_hole_m() < -0.02
+    cell.reset(seed=0)
+
+
+def test_a_triangle_7_mm_off_toward_30_degrees_has_no_corner_over_the_hole(cell):
+    # The triangle's edge faces 30 degrees: shifted that way, every corner is over the plate, so
+    # no tilt can dip one into the hole; the rectangle shifted the same way keeps two corners over it.
+    reach = {}
+    for shape in ("triangle", "rect"):
+        cell.reset_offset_from_hole(shape, 3, np.radians(30.0), 0.0075)
+        reach[shape] = cell.hull_vertex_over_hole_m()
+    assert reach["triangle"] < -1e-3 and reach["rect"] > 2e-3
+    cell.reset(seed=0)

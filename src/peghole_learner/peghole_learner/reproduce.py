@@ -60,7 +60,8 @@ from pathlib import Path
 import numpy as np
 
 from peghole_learner.power import reward_to_go
-from peghole_learner.rollouts import VERIFICATIONS, CellRollout, PoolStopped, RolloutContext, RolloutPool
+from peghole_learner.rollouts import (VERIFICATIONS, CellRollout, PoolStopped, RolloutContext, RolloutPool,
+                                      tilt_reach_mm)
 from peghole_learner.self_learning import LENGTH_UPDATES, GPoWER, IPoWER, LearnerConfig, RolloutRequest
 
 DIRECTIONS = (30.0, 120.0, 210.0, 300.0)
@@ -1169,16 +1170,24 @@ class Fig10_11(Experiment):
         lib = s.library
         n = s.trials
         trial_seeds = [s.seed * 100000 + 7000 + i for i in range(n)]
-        before, after, learned = {}, {}, {}
+        before, after, learned, reach = {}, {}, {}, {}
         report = self.header("Figures 10 and 11: rectangle skills on other shapes, before and after gPoWER")
-        # Before: the rectangle library's skills of the staged direction.
+        # Before: the rectangle library's skills of the staged direction. With each trial, how far
+        # its start has the peg over the hole (the most a search that only tilts can find; a cell
+        # of its own: the pool's in-process cell may be running another experiment's rollout).
+        from peghole_sim_bridge.cell import Cell
+
+        reach_cell = Cell()
         for shape in FIG10_SHAPES:
-            before[shape] = {}
+            before[shape], reach[shape] = {}, {}
             for j, d in enumerate(DIRECTIONS):
                 idx = [i for i in range(n) if i % 4 == j]
                 sid = _skill_for(self.runner, lib, "hole_search", d)
                 res = self.runner.trials(lib, sid, shape, d, [trial_seeds[i] for i in idx])
                 before[shape][d] = dict(zip(idx, res))
+                context = RolloutContext(lib, sid, shape=shape, direction_deg=d, learning_yaml=s.learning_yaml)
+                reach[shape][d] = dict(zip(idx, tilt_reach_mm(context, d, [trial_seeds[i] for i in idx], reach_cell)))
+        reach_cell.close()
         # Generalise every (shape, direction) with a failure.
         specs = {}
         for shape in FIG10_SHAPES:
@@ -1204,7 +1213,11 @@ class Fig10_11(Experiment):
                     after[shape][d] = before[shape][d]
             b = sum(r["reached_target"] for v in before[shape].values() for r in v.values())
             a = sum(r["reached_target"] for v in after[shape].values() for r in v.values())
+            tilt = {dd: sum(m > 0.0 for m in reach[shape][dd].values()) for dd in DIRECTIONS}
             per_shape[shape] = {"trials": n, "before_successes": int(b), "after_successes": int(a),
+                                "tilt_reachable_trials": int(sum(tilt.values())),
+                                "per_direction_tilt_reachable": {f"{dd:.0f}": f"{tilt[dd]}/{len(reach[shape][dd])}"
+                                                                 for dd in DIRECTIONS},
                                 "generalised_directions": [d for d in DIRECTIONS if (shape, d) in learned],
                                 "per_direction_before": {f"{d:.0f}": f"{sum(r['reached_target'] for r in before[shape][d].values())}/{len(before[shape][d])}" for d in DIRECTIONS},
                                 "per_direction_after": {f"{d:.0f}": f"{sum(r['reached_target'] for r in after[shape][d].values())}/{len(after[shape][d])}" for d in DIRECTIONS}}
@@ -1214,19 +1227,27 @@ class Fig10_11(Experiment):
                    "direction followed by its insertion. Every (shape, direction) with a failed trial is generalised "
                    f"with gPoWER from the initial rectangle skill (learner seed {s.seed} + j toward direction j, "
                    "the seeds of Table 3's 'generalise ... from initial rect' runs); 'after' reruns the same "
-                   "trials with the new skill for those directions.", "", "## Result", "",
-                   "| shape | trials | before successes | after successes | generalised directions | before per direction | after per direction |",
-                   "|---|---|---|---|---|---|---|"]
+                   "trials with the new skill for those directions. 'Tilt-reachable': trials whose start has a "
+                   "corner of the peg's bottom (a vertex of its convex hull) over the hole opening; from any other "
+                   "start no tilt puts a corner into the hole, so the hole search (rotation only, position held: "
+                   "the paper's Table 1) cannot find it, learned or not, and only the insertion after it, sliding "
+                   "the peg, can.", "", "## Result", "",
+                   "| shape | trials | tilt-reachable | before successes | after successes | generalised directions | "
+                   "tilt-reachable per direction | before per direction | after per direction |",
+                   "|---|---|---|---|---|---|---|---|---|"]
         for shape, v in per_shape.items():
-            report.append(f"| {shape} | {v['trials']} | {v['before_successes']} | {v['after_successes']} | "
+            report.append(f"| {shape} | {v['trials']} | {v['tilt_reachable_trials']} | {v['before_successes']} | "
+                          f"{v['after_successes']} | "
                           f"{', '.join(f'{d:.0f}' for d in v['generalised_directions']) or '-'} | "
+                          f"{v['per_direction_tilt_reachable']} | "
                           f"{v['per_direction_before']} | {v['per_direction_after']} |")
         goal = all(v["after_successes"] >= math.ceil(0.95 * n) for v in per_shape.values())
         report += ["", f"Goal (every shape >= 19 of 20 after gPoWER): {goal}.", "",
                    "Paper: Figure 10, the rectangle skills work on pentagon and hexagon (and some triangle/star "
                    "cases); Figure 11a, failures on triangle and star when finding the hole's direction; Figure 11b, "
                    "solved after gPoWER.", "", "![Figures 10 and 11](fig10_11.png)"]
-        trial_rows = [{"phase": phase, "shape": shape, "direction_deg": d, "trial": i, **{k: v for k, v in r.items()}}
+        trial_rows = [{"phase": phase, "shape": shape, "direction_deg": d, "trial": i,
+                       "tilt_reach_mm": reach[shape][d][i], **{k: v for k, v in r.items()}}
                       for phase, table in (("before", before), ("after", after)) for shape in table
                       for d in table[shape] for i, r in table[shape][d].items()]
         _write_csv(self.out / "trials.csv", trial_rows)

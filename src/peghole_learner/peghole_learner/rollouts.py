@@ -327,7 +327,7 @@ def skill_outcome(result, rewards_rows: np.ndarray, request: RolloutRequest, rea
 def run_rollout(context: RolloutContext, request: RolloutRequest, cell=None) -> RolloutOutcome:
     """One episode of ``context`` for ``request`` (see the module docstring)."""
     from peghole_dmp.execution import SkillExecutor, run_skill_in_process
-    from peghole_learner.skills import execution_config, random_start
+    from peghole_learner.skills import execution_config
 
     cell = cell if cell is not None else _cell()
     library = _library(context.library)
@@ -355,8 +355,7 @@ def run_rollout(context: RolloutContext, request: RolloutRequest, cell=None) -> 
     def new_start(attempt: int) -> None:
         seed = int(request.seed) if attempt == 0 else int(
             np.random.SeedSequence([int(request.seed), attempt]).generate_state(1, np.uint32)[0])
-        rng = np.random.default_rng(seed)
-        start = random_start(cell, context.shape, direction, rng, offset_mm=tuple(context.offset_mm), seed=seed)
+        start = episode_start(cell, context, direction, seed)
         info.update({"start_seed": seed, "azimuth_deg": round(start["azimuth_deg"], 3),
                      "offset_mm": round(start["offset_mm"], 3), "attempt": attempt})
 
@@ -454,6 +453,27 @@ def run_rollout(context: RolloutContext, request: RolloutRequest, cell=None) -> 
     info.update(success=verified, verified=verified, insertion_steps=int(r2.n_steps),
                 insertion_status=r2.status, depth_mm=round(cell.insertion_depth_m() * 1e3, 3))
     return skill_outcome(r1, rows, request, verified, 1.0 if verified else context.verification_penalty, info)
+
+
+def episode_start(cell, context: RolloutContext, direction_deg: float, seed: int) -> dict:
+    """Reset ``cell`` to the start an episode of ``context`` with this (start) seed begins from."""
+    from peghole_learner.skills import random_start
+
+    return random_start(cell, context.shape, direction_deg, np.random.default_rng(seed),
+                        offset_mm=tuple(context.offset_mm), seed=seed)
+
+
+def tilt_reach_mm(context: RolloutContext, direction_deg: float, seeds, cell=None) -> list[float]:
+    """For the starts of ``seeds`` (as :func:`run_rollout` stages them), how far the peg's bottom
+    reaches over the hole (:meth:`~peghole_sim_bridge.cell.Cell.hull_vertex_over_hole_m`, mm):
+    where it is <= 0 no tilt puts a corner into the hole, so a hole search (position held)
+    cannot find it; only an insertion that slides the peg after it can. No physics is stepped."""
+    cell = cell if cell is not None else _cell()
+    out = []
+    for seed in seeds:
+        episode_start(cell, context, direction_deg, int(seed))
+        out.append(round(cell.hull_vertex_over_hole_m() * 1e3, 3))
+    return out
 
 
 def skill_time_limit(n_steps: int, config, floor_s: float, dt: float = 0.02) -> float:

@@ -12,6 +12,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 import yaml
+from scipy.spatial import ConvexHull
 
 from peghole_dmp.kinematics import (
     JOINT_LOWER,
@@ -24,7 +25,8 @@ from peghole_sim_bridge.physics_kernels import NONFINITE_VELOCITY, physics_healt
 from peghole_sim_bridge.sensor_kernels import (COMMAND_LIMITS, COMMAND_NONFINITE, COMMAND_OK,
                                                 payload_compensated_wrench, servo_setpoint)
 from peghole_sim_bridge.model import SERVO_KP, ContactSettings, build_mjcf, tcp_offset
-from peghole_sim_bridge.shapes import DEFAULT_SHAPES_YAML, ShapeCatalogue, ShapeSpec, lowest_vertex_depth
+from peghole_sim_bridge.shapes import (DEFAULT_SHAPES_YAML, ShapeCatalogue, ShapeSpec, lowest_vertex_depth,
+                                       signed_distance)
 from peghole_sim_bridge.transforms import Pose, quat_from_rot, rotz
 from peghole_sim_bridge.vision import VisionError, estimate_hole_pose
 
@@ -115,6 +117,7 @@ class Cell:
         self._models: dict[str, mujoco.MjModel] = {}
         self._servo_kv_over_kp: dict[str, np.ndarray] = {}  # per model: the episode's must not follow the last compiled
         self._renderer = None
+        self._hull_vertices: dict[str, np.ndarray] = {}  # per shape: the peg outline's convex hull
         self.reset(shape=shape, seed=seed)
 
     # ----------------------------------------------------------------- model and reset
@@ -455,6 +458,26 @@ class Cell:
         d = self.data
         return lowest_vertex_depth(outline3, d.site_xmat[self._sid_tcp].reshape(3, 3), d.site_xpos[self._sid_tcp],
                                    float(self.hole_pose.pos[2]))
+
+    def hull_vertex_over_hole_m(self) -> float:
+        """How far the peg's bottom reaches over the hole opening, in the plate's plane (m, < 0: not at all).
+
+        The largest distance by which a vertex of the convex hull of the peg's bottom outline
+        lies inside the hole's outline, both projected on the plate (the true hole pose; the hole
+        is the peg's outline in its inserted pose, :meth:`peg_down_pose` at the hole's yaw). A
+        flat peg face tilted on the plate goes lowest at a hull vertex, so a search that only
+        tilts the peg (the hole search: position held) can dip a corner into the hole only from
+        a horizontal pose where this is positive.
+        """
+        outline = self.spec.peg_outline
+        hull = self._hull_vertices.get(self.spec.name)
+        if hull is None:
+            hull = self._hull_vertices[self.spec.name] = ConvexHull(outline).vertices
+        outline3 = np.column_stack([outline, np.zeros(len(outline))])
+        hole = (outline3 @ self.peg_down_pose(np.zeros(3), self.hole_yaw)[:3, :3].T)[:, :2] + self.hole_pose.pos[:2]
+        d = self.data
+        peg = (outline3[hull] @ d.site_xmat[self._sid_tcp].reshape(3, 3).T + d.site_xpos[self._sid_tcp])[:, :2]
+        return float(signed_distance(hole, peg).max())
 
     def peg_in_hole(self, tolerance_m: float = 1e-3) -> bool:
         """Success criterion: the tip is within ``tolerance_m`` of the hole bottom, on the axis."""
