@@ -23,13 +23,14 @@ exploration rollout (``--rollouts 1``; the importance sampling pool of the 10 be
 iterations does the averaging) and, at k = 0 only (``--evaluate-every 0``, the default; N: every N
 iterations), one noise-free rollout of the current policy: gPoWER takes r(T_0) from it, and no
 table, figure or goal uses the others (the rows are evaluated from ``--eval-starts`` starts, the
-curves are the exploration rollouts'), which cost 7 % of ``reproduce all``'s rollouts; T_{k+1} = that iteration's T~ (Algorithm 2 line 16), taken only
-when that rollout is among the best ones PoWER's update used (``--length-update guarded``, the
-default: as printed, ``iteration``, every search that still verifies stops one sample early and T
-ratchets down past the point where the return falls; on Table 2's five hole-search runs J went
-0.550 -> 0.418 as printed and 0.550 -> 0.559 guarded, steps 62.4 -> 19.8 and -> 37.8). The initial
-policy, the policies at the paper's rows 50, 150 and 300 (when the run got there) and the final policy are evaluated from ``--eval-starts 4`` starts
-fixed by the seed. Verification of a learning rollout's hole search (``--verification``, see
+curves are the exploration rollouts'), which cost 7 % of ``reproduce all``'s rollouts; T_{k+1} =
+that iteration's T~ (Algorithm 2 line 16), taken only when that rollout is among the best ones
+PoWER's update used (``--length-update guarded``, the default: as printed, ``iteration``, every
+search that still verifies stops one sample early and T ratchets down past the point where the
+return falls; on Table 2's five hole-search runs J went 0.550 -> 0.418 as printed and 0.550 -> 0.559
+guarded, steps 62.4 -> 19.8 and -> 37.8). The initial policy, the policies at the paper's rows 50,
+150 and 300 (when the run got there) and the final policy are evaluated from ``--eval-starts 4``
+starts fixed by the seed. Verification of a learning rollout's hole search (``--verification``, see
 DEFINITIONS): ``staged`` (the default) fails a search that left the whole peg on the plate and
 verifies any other by the partner insertion 5 mm into the hole; ``insertion`` runs the insertion
 after every search; ``corner`` takes the search's own end instead (the peg's lowest corner inside
@@ -531,8 +532,8 @@ class Runner:
         return copy.deepcopy(result)
 
     def _evaluate(self, context, weights, target, length, stop_at_target, hold_horizon, seeds) -> dict:
-        requests = [RolloutRequest(weights=np.asarray(weights, dtype=float), exploration=None, length=int(length),
-                                   target=np.asarray(target, dtype=float), seed=s, stop_at_target=stop_at_target,
+        requests = [RolloutRequest(weights=weights, exploration=None, length=int(length),
+                                   target=target, seed=s, stop_at_target=stop_at_target,
                                    stop_tolerance=self.config.stop_tolerance, iteration=-1, index=j)
                     for j, s in enumerate(seeds)]
         outcomes = self.pool.map(CellRollout(context), requests)
@@ -765,7 +766,8 @@ class Experiment:
                 f"{', '.join(f'{d:.0f}' for d in DIRECTIONS)} deg [i % 4]). Library `{s.library}`.", "",
                 "**Budget (scaled down from the paper's up to 300 iterations):** "
                 f"at most {s.iterations} iterations of {s.rollouts} exploration rollout(s) each (+1 noise-free "
-                f"evaluation {f'every {s.evaluate_every}' if s.evaluate_every else 'at iteration 0'}), the initial policy, the policies at rows 50/150/300 reached "
+                f"evaluation {f'every {s.evaluate_every}' if s.evaluate_every else 'at iteration 0'}), the initial "
+                "policy, the policies at rows 50/150/300 reached "
                 f"and the final policy evaluated from {s.eval_starts} starts; the PoWER pool keeps the 10 best "
                 f"rollouts of all iterations as in the paper; T update: {s.length_update}"
                 f"{f', T explored +- {self.runner.config.length_exploration:g} T_k' if self.runner.config.length_exploration else ''}. "
