@@ -26,3 +26,5 @@ contact:                            # peg/plate contact: holds a 0.2 mm clearanc
   solref: [0.004, 1.0]
   solimp: [0.95, 0.99, 0.0005, 0.5, 2.0]
   condim: 4
+  multiccd: false                   # MuJoCo multi-CCD: on, a corner on a seam of the hole's pieces makes
+                                    # false 0.2-1 mm contacts (ContactSettings.multiccd)

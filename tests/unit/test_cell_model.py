@@ -2,6 +2,8 @@
 build, step with noise, fail on any warning) plus kinematics, sensor and geometry checks."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import mujoco
 import numpy as np
 import pytest
@@ -9,7 +11,7 @@ import pytest
 from peghole_dmp.kinematics import JOINT_TORQUE_MAX, LINK_MASSES, forward_kinematics
 from peghole_sim_bridge.cell import Cell, CellConfig, CommandRejected, PhysicsError
 from peghole_sim_bridge.freedrive import contact_wrench_at_tcp
-from peghole_sim_bridge.model import build_mjcf
+from peghole_sim_bridge.model import ContactSettings, build_mjcf
 from peghole_sim_bridge.shapes import ShapeCatalogue, ShapeSpec, hole_pieces, peg_pieces, signed_distance
 
 CATALOGUE = ShapeCatalogue.from_yaml()
@@ -365,3 +367,38 @@ def test_a_triangle_7_mm_off_toward_30_degrees_has_no_corner_over_the_hole(cell)
         reach[shape] = cell.hull_vertex_over_hole_m()
     assert reach["triangle"] < -1e-3 and reach["rect"] > 2e-3
     cell.reset(seed=0)
+
+
+#: A pentagon peg, tilted, a corner resting on the seam between two hole pieces while the
+#: insertion slides it (the full MuJoCo integration state 5 ms before a false contact; captured
+#: from fig10_11's pentagon d300 trial 11 with the library of `reproduce all`, MuJoCo 4.0.1).
+SEAM_STATE = Path(__file__).resolve().parents[1] / "data" / "pentagon_seam_state.npz"
+
+
+def _step_from_seam_state(multiccd: bool) -> float:
+    """Steps 60 ms from the seam state holding its last command; the deepest contact (m)."""
+    with np.load(SEAM_STATE, allow_pickle=False) as z:
+        state, spec = z["state"], int(z["spec"])
+    c = Cell(CellConfig(contact=ContactSettings(multiccd=multiccd)), shape="pentagon")
+    try:
+        assert mujoco.mj_stateSize(c.model, spec) == state.size, "the pentagon model changed: recapture the seam state"
+        mujoco.mj_setState(c.model, c.data, state, spec)
+        mujoco.mj_forward(c.model, c.data)
+        c.max_penetration_m = 0.0
+        c.step(60)
+        return c.max_penetration_m
+    finally:
+        c.close()
+
+
+def test_a_corner_on_a_seam_of_the_hole_pieces_makes_no_false_contact():
+    """The cell's contact settings: the peg stays on the plate surface, to a micrometre."""
+    assert CellConfig.from_yaml().contact.multiccd is False
+    assert _step_from_seam_state(multiccd=False) < 5e-6
+
+
+def test_the_seam_state_still_witnesses_multiccds_false_contact():
+    """Why multi-CCD is off: from the same state it makes a contact over 0.1 mm deep out of
+    nothing. If a MuJoCo upgrade mends that, this fails, and multi-CCD can be reconsidered."""
+    with pytest.raises(PhysicsError, match="penetrates the plate"):
+        _step_from_seam_state(multiccd=True)

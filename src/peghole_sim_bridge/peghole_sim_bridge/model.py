@@ -6,7 +6,7 @@ bodies whose frames are the DH frames i-1, each with a hinge about its local z a
 offsets A_i(theta=0). Forward kinematics of the model then equals the DH forward kinematics.
 Only the peg and the plate collide (contact groups); the solver settings are the ones that hold
 a 0.2 mm clearance (see shared/design/simulation.md): 1 ms, implicitfast, elliptic cones,
-solref 0.004, a tight solimp, zero margin, multi-CCD.
+solref 0.004, a tight solimp, zero margin (multi-CCD off: see ContactSettings.multiccd).
 """
 from __future__ import annotations
 
@@ -38,6 +38,12 @@ class ContactSettings:
     solref: tuple[float, float] = (0.004, 1.0)
     solimp: tuple[float, float, float, float, float] = (0.95, 0.99, 0.0005, 0.5, 2.0)
     condim: int = 4
+    #: MuJoCo's multi-point convex collision for the meshes (the non-rectangular pegs and holes).
+    #: Off: with it, a peg corner resting on the seam between two hole pieces made a contact
+    #: 0.2-1.0 mm deep out of nothing (a 140 N spike, the peg 3 N on the plate the step before),
+    #: which failed 5 of 40 pentagon and hexagon insertions; without it none, and each mesh pair
+    #: still gives its own point (the hole is several pieces, the star peg several fans).
+    multiccd: bool = False
 
 
 def tcp_offset(spec: ShapeSpec) -> float:
@@ -177,7 +183,7 @@ def build_mjcf(spec: ShapeSpec, contact: ContactSettings = ContactSettings(), ca
     return f"""<mujoco model="peghole_cell_{spec.name}">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="0.001" integrator="implicitfast" cone="elliptic" impratio="1" noslip_iterations="0">
-    <flag multiccd="enable"/>
+    <flag multiccd="{'enable' if cs.multiccd else 'disable'}"/>
   </option>
   <visual><global offwidth="{w}" offheight="{h}"/><quality shadowsize="1024"/></visual>
   <default>
