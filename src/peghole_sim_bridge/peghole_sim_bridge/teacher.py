@@ -187,6 +187,11 @@ _K_ROT_ALIGN = _gains(12.0, 12.0, 0.0)
 _D_ROT_ALIGN = _gains(0.6, 0.6, 0.08)
 _K_ROT_UPRIGHT = _gains(8.0, 8.0, 0.02)
 _K_ROT_PUSH = _gains(1.5, 1.5, 0.02)
+#: The push's tilt stiffness for a hand that feels the wrench late (over topics, 5-10 ms): with
+#: the soft one a pentagon wedged at its entry tilt (5 deg) chattered and worked down 0.35 mm/s,
+#: and 9 of 10 timed out with the wrench 10 ms late; with this one 10 of 10, every shape. In
+#: process (no delay) the soft one inserts every shape 20 of 20 and is kept.
+K_ROT_PUSH_LATE_SENSOR = _gains(4.0, 4.0, 0.02)
 _K_ROT_WIGGLE = _gains(4.0, 4.0, 6.0)
 _D_ROT_FREE_YAW = _gains(0.6, 0.6, 0.3)
 _PEG_DOWN = np.diag([1.0, -1.0, -1.0])  # the peg's z axis pointing down, at zero yaw
@@ -229,11 +234,15 @@ class ScriptedTeacher:
         Height of the plate's top surface (the table is known).
     rng : numpy.random.Generator
         For the hand tremor.
+    late_sensor : bool
+        The hand feels the wrench late (over topics): it pushes with a firmer tilt
+        (:data:`K_ROT_PUSH_LATE_SENSOR`).
     """
 
     def __init__(self, spec: ShapeSpec, plan: TeachingPlan, tcp: np.ndarray, plate_top_z: float,
-                 rng: np.random.Generator):
+                 rng: np.random.Generator, late_sensor: bool = False):
         self.spec, self.plan = spec, plan
+        self._k_rot_push = K_ROT_PUSH_LATE_SENSOR if late_sensor else _K_ROT_PUSH
         self.tcp = np.ascontiguousarray(tcp, dtype=float)
         if self.tcp.shape != (4, 4) or not np.all(np.isfinite(self.tcp)):
             raise ValueError(f"tcp must be a finite (4, 4) transform, got shape {self.tcp.shape}")
@@ -526,7 +535,7 @@ class ScriptedTeacher:
                 self._push_anchor = (adm.pos[:2].copy(), rotz(yaw_now) @ _PEG_DOWN)
             hand_pos[:2] = self._push_anchor[0]
             k_lin = _K_LIN_PUSH
-            k_rot = _K_ROT_PUSH  # soft tilt: the hole's axis aligns the peg
+            k_rot = self._k_rot_push  # soft tilt: the hole's axis aligns the peg
             d_rot = _D_ROT_FREE_YAW
             hand_rot = self._push_anchor[1]
             # Yaw wiggle when stuck: a person rocks the peg about its axis until it drops.

@@ -197,7 +197,8 @@ class TeacherClient(Node):
         # to trust when the requested direction could not be staged.
         offset = (flange_transform(q) @ tcp)[:2, 3] - np.array([hole.x, hole.y])
         start_azimuth = float(np.degrees(np.arctan2(offset[1], offset[0]) - _yaw(res.hole_pose.orientation)) % 360.0)
-        teacher = ScriptedTeacher(spec, plan, tcp, plate_top_z=hole.z, rng=np.random.default_rng([seed, 0x7EAD]))
+        teacher = ScriptedTeacher(spec, plan, tcp, plate_top_z=hole.z, rng=np.random.default_rng([seed, 0x7EAD]),
+                                  late_sensor=True)  # over topics it feels the wrench 5-10 ms late
         trace = {"t": [], "phase": [], "fz": [], "tip_z": []}
         max_force = 0.0
         image = None

@@ -54,7 +54,8 @@ def run_teaching_episode(cell: Cell, shape: str, seed: int, record: bool = False
         Keep a 500 Hz trace (time, phase, q, wrench, tcp position) for recording.
     sensor_delay_ticks : int
         The hand sees the joint positions and the wrench this many control ticks (2 ms) late,
-        as it does over topics (the graph's teacher client): a robustness check in process.
+        as it does over topics (the graph's teacher client): a robustness check in process. A
+        hand that feels late pushes with the graph's firmer tilt (``late_sensor``).
     """
     if not (isinstance(sensor_delay_ticks, int) and sensor_delay_ticks >= 0):
         raise ValueError(f"sensor_delay_ticks must be a non-negative int, got {sensor_delay_ticks!r}")
@@ -68,7 +69,8 @@ def run_teaching_episode(cell: Cell, shape: str, seed: int, record: bool = False
     plan = TeachingPlan.sample(rng, hole_xy=cell.hole_pose.pos[:2], yaw=cell.hole_yaw_estimate)
     if direction_deg is not None:
         plan = replace(plan, keep_offset=True)  # demonstrate the slide from the staged offset
-    teacher = ScriptedTeacher(cell.spec, plan, cell.tcp_transform, plate_top_z=cell.hole_pose.pos[2], rng=rng)
+    teacher = ScriptedTeacher(cell.spec, plan, cell.tcp_transform, plate_top_z=cell.hole_pose.pos[2], rng=rng,
+                              late_sensor=sensor_delay_ticks > 0)
     steps_per_tick = int(round(CONTROL_DT / cell.dt))
     trace = {"t": [], "phase": [], "q": [], "wrench": [], "tcp": []} if record else None
     max_force = 0.0
