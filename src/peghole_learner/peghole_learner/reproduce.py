@@ -1180,16 +1180,18 @@ class Fig10_11(Experiment):
         from peghole_sim_bridge.cell import Cell
 
         reach_cell = Cell()
-        for shape in FIG10_SHAPES:
-            before[shape], reach[shape] = {}, {}
-            for j, d in enumerate(DIRECTIONS):
-                idx = [i for i in range(n) if i % 4 == j]
-                sid = _skill_for(self.runner, lib, "hole_search", d)
-                res = self.runner.trials(lib, sid, shape, d, [trial_seeds[i] for i in idx])
-                before[shape][d] = dict(zip(idx, res))
-                context = RolloutContext(lib, sid, shape=shape, direction_deg=d, learning_yaml=s.learning_yaml)
-                reach[shape][d] = dict(zip(idx, tilt_reach_mm(context, d, [trial_seeds[i] for i in idx], reach_cell)))
-        reach_cell.close()
+        try:
+            for shape in FIG10_SHAPES:
+                before[shape], reach[shape] = {}, {}
+                for j, d in enumerate(DIRECTIONS):
+                    idx = [i for i in range(n) if i % 4 == j]
+                    seeds = [trial_seeds[i] for i in idx]
+                    sid = _skill_for(self.runner, lib, "hole_search", d)
+                    before[shape][d] = dict(zip(idx, self.runner.trials(lib, sid, shape, d, seeds)))
+                    context = RolloutContext(lib, sid, shape=shape, direction_deg=d, learning_yaml=s.learning_yaml)
+                    reach[shape][d] = dict(zip(idx, tilt_reach_mm(context, d, seeds, reach_cell)))
+        finally:  # also on Ctrl-C or a failed trial: the cell's renderer and model go with it
+            reach_cell.close()
         # Generalise every (shape, direction) with a failure.
         specs = {}
         for shape in FIG10_SHAPES:

@@ -535,7 +535,7 @@ class ScriptedTeacher:
                 self._push_anchor = (adm.pos[:2].copy(), rotz(yaw_now) @ _PEG_DOWN)
             hand_pos[:2] = self._push_anchor[0]
             k_lin = _K_LIN_PUSH
-            k_rot = self._k_rot_push  # soft tilt: the hole's axis aligns the peg
+            k_rot = self._k_rot_push  # soft tilt (firmer for a late sensor): the hole's axis aligns the peg
             d_rot = _D_ROT_FREE_YAW
             hand_rot = self._push_anchor[1]
             # Yaw wiggle when stuck: a person rocks the peg about its axis until it drops.
