@@ -95,6 +95,7 @@ skill_executor:
       contact_probe_ramp: 0.2             # ramped in and out over this long (s)
       rim_yaw_stiffness: 2.0              # insertion: yaw held while sliding over the rim (N m/rad)
       rim_rock_deg: 3.5                   # insertion: rock the stuck upright peg +- this about its axis (deg)
+      rim_min_press: 4.0                  # insertion: until the peg is in the hole, press at least this (N)
       deep_upright_first_deg: 2.0         # in the hole: push lightly while more than this off vertical (deg)
       upright_hold_speed: 0.0002          # insertion: the DMP's upright waits while the peg slides on this fast (m/s)
 

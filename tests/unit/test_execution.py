@@ -330,7 +330,7 @@ def test_insertion_force_state_is_in_the_estimated_hole_frame():
 
 @pytest.mark.parametrize("field", ["friction_compensation", "deep_push_force", "deep_max_speed",
                                    "insertion_lateral_damping", "insertion_max_speed", "rim_yaw_stiffness",
-                                   "rim_stall_speed", "rim_rock_deg", "deep_upright_first_deg",
+                                   "rim_stall_speed", "rim_rock_deg", "rim_min_press", "deep_upright_first_deg",
                                    "deep_upright_press"])
 def test_insertion_settings_reject_impossible_values(field):
     from peghole_dmp.execution import ExecutionConfig
@@ -380,6 +380,28 @@ def test_rim_rock_drops_an_upright_peg_the_yaw_error_holds_on_the_rim(cell, seed
             assert result.status == "completed" and result.n_steps == 100
     assert depth[0.0] < 0.0005
     assert depth[3.5] > 0.015
+
+
+def test_rim_min_press_keeps_the_peg_pressed_on_the_plate_when_the_dmp_push_fades(cell):
+    """Off the hole, an insertion DMP whose push fades to nothing (as the demonstrations' does
+    once their peg is in): without rim_min_press the plate carries nothing at the end, with it
+    the floor's force; the DMP's sideways push is left as it was."""
+    from dataclasses import replace
+
+    flat = DMP(3, 10).fit(np.zeros((20, 3)))
+    push = np.zeros((100, 6))
+    push[:, 2] = np.minimum(0.0, np.linspace(-6.0, 1.5, 100))
+    push_dmp = DMP(6, 10).fit(push)
+    pressed = {}
+    for press in (0.0, 3.0):
+        cell.reset_offset_from_hole("rect", 4, 0.0, 0.015, start_height_m=0.003)
+        result = _press_then_push(cell, flat, push_dmp, replace(ExecutionConfig(), rim_min_press=press), 4.0)
+        assert result.status == "completed" and result.n_steps == 100, result.reason
+        # The force the peg exerts on the plate, world z (pressing: < 0), over the last 0.3 s.
+        pressed[press] = -float(np.mean(result.log.dmp_measured[-15:, 2]))
+        assert cell.insertion_depth_m() < 0.0005  # never near the hole
+    assert abs(pressed[0.0]) < 0.5
+    assert pressed[3.0] == pytest.approx(3.0, abs=0.6)
 
 
 def _tilt_deg(log_quaternion) -> float:

@@ -314,6 +314,15 @@ class ExecutionConfig:
         holding x and y, as the hand does, 49/60 against 56/60). Rocking earns the overrun
         (``insertion_overrun_steps``) as being in the hole does. 0 = off.
     rim_rock_stiffness : ndarray, shape (3,)
+    rim_min_press : float
+        Peg insertion with ``surface_height`` given, before the peg is in the hole: push down
+        with at least this force (N), as a person keeps a peg pressed on the plate until it
+        drops in. Why: the DMP's time course is the demonstrations' average, and their peg
+        had dropped in when its push faded (the hand eases off as the peg goes in), so on a
+        trial whose peg is not in yet the faded push lifts it off the plate (measured, the
+        rectangle's 30-degree insertion on a pentagon: set-point -1 to +0.1 N for 1.5 s, the
+        upright peg 0.03-0.17 mm from the axis and within 0.1 degree of the hole's yaw
+        hovering 0.25 mm over the plate, then pushed 12 mm away). 0 = off.
     deep_upright_first_deg : float
         In the hole, while the peg is more than this many degrees off vertical, push with only
         ``deep_upright_press`` (N): a peg that dropped in early, still at the slide's 7-8 degree
@@ -382,6 +391,7 @@ class ExecutionConfig:
     rim_stall_speed: float = 0.002
     rim_rock_deg: float = 0.0
     rim_rock_stiffness: np.ndarray = field(default_factory=lambda: np.array([4.0, 4.0, 6.0]))
+    rim_min_press: float = 0.0
     deep_upright_first_deg: float = 0.0
     deep_upright_press: float = 2.0
     upright_hold_speed: float = 0.0
@@ -428,6 +438,7 @@ class ExecutionConfig:
                                   ("contact_probe_period", False), ("contact_probe_ramp", True),
                                   ("rim_yaw_stiffness", True),
                                   ("rim_stall_speed", False), ("rim_rock_deg", True),
+                                  ("rim_min_press", True),
                                   ("deep_upright_first_deg", True), ("deep_upright_press", True),
                                   ("upright_hold_speed", True), ("upright_hold_max_s", True)):
             value = float(getattr(self, name))
@@ -1360,6 +1371,9 @@ class SkillExecutor:
                 elif cfg.friction_compensation > 0.0 and lateral > 1e-3:
                     exerted = exerted.copy()
                     exerted[:2] *= 1.0 + cfg.friction_compensation * max(contact_force[2], 0.0) / lateral
+                if cfg.rim_min_press > 0.0 and not self._deep and self._surface_height is not None and \
+                        exerted[2] > -cfg.rim_min_press:
+                    exerted = np.array([exerted[0], exerted[1], -cfg.rim_min_press])  # see rim_min_press
                 if cfg.rim_rock_deg > 0.0 and not self._deep and self._surface_height is not None:
                     rock = self._rim_rock(t, T_tcp)
                     if rock is not None:

@@ -201,6 +201,13 @@ def execution_config() -> ExecutionConfig:
     the held yaw 33/40, without the rock 32/40, without the upright 36/40, all three 37/40).
     The DMP's upright waits while the tilted peg still slides along its push
     (``upright_hold_speed`` 0.2 mm/s, at most 3 s: 89/100 -> 94/100, see ExecutionConfig).
+    Until the peg is in the hole it is pressed on the plate with at least 4 N
+    (``rim_min_press``, the low end of the demonstrations' 4-8 N while sliding): their push
+    fades where their peg had dropped in, which lifted a peg not yet in off the plate. Measured
+    (12-24, the rectangle library's pairs, noise-free trials of seeds 7000-7019 and 9100-9119
+    on the rect, 7000-7019 on the others): rect 36/40 -> 39/40, pentagon 18/20 -> 19/20, star
+    8/20 -> 12/20, hexagon and triangle unchanged (15/20, 11/20); 2 N on the others: pentagon 19,
+    star 9, hexagon 15, triangle 11.
     """
     cfg = ExecutionConfig()
     gains = replace(cfg.gains, rotational_damping=np.array([1.5, 1.5, 0.3]))
@@ -209,7 +216,7 @@ def execution_config() -> ExecutionConfig:
                    deep_rotational_stiffness=np.array([6.0, 6.0, 0.05]), deep_push_force=8.0,
                    insertion_overrun_steps=750, insertion_overrun_stall_steps=250,
                    contact_settle=0.4, contact_probe_deg=1.5, contact_probe_period=1.0, contact_probe_ramp=0.2,
-                   rim_yaw_stiffness=2.0, rim_rock_deg=3.5,
+                   rim_yaw_stiffness=2.0, rim_rock_deg=3.5, rim_min_press=4.0,
                    deep_upright_first_deg=2.0, upright_hold_speed=0.0002,
                    safety=replace(cfg.safety, max_moment=6.0))
 
