@@ -385,7 +385,7 @@ def test_rim_rock_drops_an_upright_peg_the_yaw_error_holds_on_the_rim(cell, seed
 def test_rim_min_press_keeps_the_peg_pressed_on_the_plate_when_the_dmp_push_fades(cell):
     """Off the hole, an insertion DMP whose push fades to nothing (as the demonstrations' does
     once their peg is in): without rim_min_press the plate carries nothing at the end, with it
-    the floor's force; the DMP's sideways push is left as it was."""
+    the floor's force."""
     from dataclasses import replace
 
     flat = DMP(3, 10).fit(np.zeros((20, 3)))

@@ -1371,10 +1371,10 @@ class SkillExecutor:
                 elif cfg.friction_compensation > 0.0 and lateral > 1e-3:
                     exerted = exerted.copy()
                     exerted[:2] *= 1.0 + cfg.friction_compensation * max(contact_force[2], 0.0) / lateral
-                if cfg.rim_min_press > 0.0 and not self._deep and self._surface_height is not None and \
-                        exerted[2] > -cfg.rim_min_press:
+                on_rim = not self._deep and self._surface_height is not None
+                if on_rim and cfg.rim_min_press > 0.0 and exerted[2] > -cfg.rim_min_press:
                     exerted = np.array([exerted[0], exerted[1], -cfg.rim_min_press])  # see rim_min_press
-                if cfg.rim_rock_deg > 0.0 and not self._deep and self._surface_height is not None:
+                if on_rim and cfg.rim_rock_deg > 0.0:
                     rock = self._rim_rock(t, T_tcp)
                     if rock is not None:
                         reference_rotation, rocking = rock, True

@@ -202,7 +202,7 @@ def execution_config() -> ExecutionConfig:
     The DMP's upright waits while the tilted peg still slides along its push
     (``upright_hold_speed`` 0.2 mm/s, at most 3 s: 89/100 -> 94/100, see ExecutionConfig).
     Until the peg is in the hole it is pressed on the plate with at least 4 N
-    (``rim_min_press``, the low end of the demonstrations' 4-8 N while sliding): their push
+    (``rim_min_press``, the low end of the insertion DMPs' 4-8 N while sliding): their push
     fades where their peg had dropped in, which lifted a peg not yet in off the plate. Measured
     (12-24, the rectangle library's pairs, noise-free trials of seeds 7000-7019 and 9100-9119
     on the rect, 7000-7019 on the others): rect 36/40 -> 39/40, pentagon 18/20 -> 19/20, star
