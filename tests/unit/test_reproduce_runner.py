@@ -19,7 +19,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from peghole_learner.reproduce import DIRECTIONS, Fig10_11, Runner, RunSpec, Settings, Table3, _wait_or_stop
+from peghole_learner.reproduce import (DIRECTIONS, Fig10_11, Runner, RunSpec, Settings, Table3, _wait_or_stop,
+                                      adopted, failed_skill)
 from peghole_learner.rollouts import PoolStopped, RolloutContext, RolloutPool
 
 
@@ -238,3 +239,34 @@ def test_figure_10_11s_triangle_and_star_generalisations_are_table_3s_runs(tmp_p
                 spec = fig.generalisation_spec(shape, j)
                 assert spec.learning_key in table3 and spec.skill_id == f"hole_search_d{DIRECTIONS[j]:03.0f}"
         assert [fig.generalisation_spec("pentagon", j).seed for j in range(4)] == [0, 1, 2, 3]
+
+
+def test_a_failed_trial_is_put_down_to_the_search_only_when_it_left_the_peg_on_the_plate():
+    plate = 0.1  # mm, the cell's allowed penetration
+    assert failed_skill({"reached_target": True, "corner_depth_mm": 0.0}, plate) is None
+    assert failed_skill({"reached_target": False, "corner_depth_mm": 0.003}, plate) == "hole_search"
+    assert failed_skill({"reached_target": False, "corner_depth_mm": 0.1}, plate) == "hole_search"
+    assert failed_skill({"reached_target": False, "corner_depth_mm": 0.25}, plate) == "peg_insertion"
+
+
+def test_a_generalised_skill_is_adopted_only_when_its_own_evaluation_succeeds_more_often():
+    def run(before, after):
+        return {"initial_eval": {"success_rate": before}, "final_eval": {"success_rate": after}}
+
+    assert adopted(run(0.5, 0.75))
+    assert not adopted(run(0.75, 0.75)) and not adopted(run(1.0, 0.0)) and not adopted(run(0.0, 0.0))
+
+
+def test_figure_10_11_generalises_the_insertion_with_its_own_run(tmp_path):
+    """The insertion's gPoWER is a run of its own (staged by the rect search), seeded as the search's."""
+    rect = str(tmp_path / "rect")
+    skills = SimpleNamespace(skills={f"{t}_d{d:03d}": None for t in ("hole_search", "peg_insertion")
+                                     for d in (30, 120, 210, 300)})
+    with RolloutPool(1) as pool:
+        runner = Runner(Settings(library=rect, seeds=5), pool)
+        runner._libraries.update({rect: skills})
+        fig = Fig10_11(runner, tmp_path / "fig10_11")
+        for j in range(4):
+            search, insertion = fig.generalisation_spec("hexagon", j), fig.insertion_generalisation_spec("hexagon", j)
+            assert insertion.skill_id == f"peg_insertion_d{DIRECTIONS[j]:03.0f}" and insertion.algorithm == "gpower"
+            assert insertion.seed == search.seed and insertion.learning_key != search.learning_key

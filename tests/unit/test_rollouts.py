@@ -293,7 +293,8 @@ def test_graph_result_round_trip_gives_the_in_process_outcome(library, which):
     else:
         rows = reward(rl[:, :3], rl[:, 3:6], rl[:, 6:9])
         factor = 1.0 if outcome_seq.success else context.verification_penalty
-    want = skill_outcome(stage, rows, request, outcome_seq.success, factor, {})
+    want = skill_outcome(stage, rows, request, outcome_seq.success, factor, {},
+                         measured_states=which == "peg_insertion")
     assert got.reached_target == outcome_seq.success
     assert np.allclose(got.rewards, want.rewards, rtol=1e-12, atol=0.0)
     assert np.allclose(got.activations, want.activations, atol=1e-12)  # recomputed from the phase
@@ -417,3 +418,51 @@ def test_reproduce_caches_are_kept_apart_by_verification(tmp_path):
         prints = {v: Runner(Settings(library=str(tmp_path), verification=v), pool).fingerprint
                   for v in ("insertion", "corner", "staged")}
     assert len(set(prints.values())) == 3
+
+
+def test_given_partner_parameters_are_what_the_partner_runs(library):
+    """RolloutRequest.partner replaces the library partner's policy (Figures 10/11 pair a
+    generalised search with a generalised insertion): the library's own parameters give the
+    same episode as none, other ones change it, and parameters of the wrong shape are refused."""
+    from dataclasses import replace
+
+    path, search, insertion = library
+    own_search = (search.dmp.weights_.copy(), search.target.copy(), search.length)
+    own_insertion = (insertion.dmp.weights_.copy(), insertion.target.copy(), insertion.length)
+    staged = RolloutContext(path, insertion.skill_id)
+    verified = RolloutContext(path, search.skill_id)
+    plain = run_rollout(staged, _request(insertion, 11))
+    assert _same(plain, run_rollout(staged, replace(_request(insertion, 11), partner=own_search)))
+    found = run_rollout(verified, _request(search, 11, stop=False))
+    assert _same(found, run_rollout(verified, replace(_request(search, 11, stop=False), partner=own_insertion)))
+    # A staging search 10 samples longer runs 10 more rows before the same insertion.
+    longer = run_rollout(staged, replace(_request(insertion, 11), partner=own_search[:2] + (search.length + 10,)))
+    assert longer.info["search_steps"] == plain.info["search_steps"] + 10
+    assert "given parameters" in longer.info["partner"]
+    for bad, match in (((own_search[0][:, :-1], own_search[1], search.length), "weights of shape"),
+                       ((own_search[0], own_search[1][:-1], search.length), "target of shape"),
+                       ((own_search[0] * np.nan, own_search[1], search.length), "not finite"),
+                       ((own_search[0], own_search[1], 1), "at least 2"),
+                       (own_search[:2], r"\(weights, target, length\)")):
+        with pytest.raises(ValueError, match=match):
+            run_rollout(staged, replace(_request(insertion, 11), partner=bad))
+
+
+def test_an_insertions_states_are_what_was_measured_at_each_samples_last_row():
+    """gPoWER's new target comes from ``states``: the insertion's are measured (the executor
+    overrides its force set-point on the rim and in the hole), the search's are set-points."""
+    from types import SimpleNamespace
+
+    from peghole_learner.rollouts import skill_outcome
+
+    positions = np.arange(6.0).reshape(3, 2)  # 3 DMP samples, 2 dimensions
+    measured = 100.0 + np.arange(10.0).reshape(5, 2)  # rows 0, 1, 1, 2, 2: held and overrun rows
+    result = SimpleNamespace(
+        rollout=SimpleNamespace(n_steps=3, positions=positions, activations=np.full((3, 4), 0.25)),
+        log=SimpleNamespace(dmp_index=np.array([0, 1, 1, 2, 2]), wrench=np.zeros((5, 6)), dmp_measured=measured))
+    request = RolloutRequest(weights=np.zeros((2, 4)), exploration=None, length=3, target=np.zeros(2), seed=0,
+                             stop_at_target=False, stop_tolerance=1e-3, iteration=0, index=0)
+    rows = np.full(5, 0.5)
+    assert np.array_equal(skill_outcome(result, rows, request, True, 1.0, {}).states, positions)
+    got = skill_outcome(result, rows, request, True, 1.0, {}, measured_states=True).states
+    assert np.array_equal(got, measured[[0, 2, 4]])

@@ -675,8 +675,8 @@ def learning_override(goal, library) -> LearningOverride | None:
 
 
 def fill_learning_trace(result, plan, outcome, library) -> None:
-    """Copy the learned stage's trace (DMP set-points, phase, Table 1 state per row, wrench) into
-    an ExecuteSkill result; heights always (NaN when unknown)."""
+    """Copy the learned stage's trace (DMP set-points, phase, Table 1 state, wrench and measured
+    DMP state per row) into an ExecuteSkill result; heights always (NaN when unknown)."""
     nan = float("nan")
     result.surface_height = nan if outcome.surface_height is None else float(outcome.surface_height)
     result.final_tcp_z = nan if outcome.final_tcp_z is None else float(outcome.final_tcp_z)
@@ -699,6 +699,7 @@ def fill_learning_trace(result, plan, outcome, library) -> None:
         result.learned_rl_state = rl.ravel().tolist()
         result.learned_dmp_index = np.asarray(log.dmp_index, dtype=np.int32).ravel().tolist()
         result.learned_wrench = np.asarray(log.wrench, dtype=float).ravel().tolist()
+        result.learned_measured = np.asarray(log.dmp_measured, dtype=float).ravel().tolist()
 
 
 def main(args: list[str] | None = None) -> int:

@@ -110,14 +110,21 @@ def _trace(result, dmp):
     rl = rl.reshape(-1, rl_dims)
     index = np.asarray(result.learned_dmp_index, dtype=int)
     wrench = np.asarray(result.learned_wrench, dtype=float).reshape(-1, 6)
+    measured = np.asarray(result.learned_measured, dtype=float)
+    if measured.size != rl.shape[0] * n_dims:
+        raise ValueError(f"execute_skill result: learned_measured has {measured.size} values for {rl.shape[0]} rows "
+                         f"of {n_dims} DMP dimensions")
+    measured = measured.reshape(-1, n_dims)
     if not (index.shape[0] == wrench.shape[0] == rl.shape[0]):
         raise ValueError(f"execute_skill result: {rl.shape[0]} state rows, {index.shape[0]} DMP indices and "
                          f"{wrench.shape[0]} wrench rows")
-    if not (np.all(np.isfinite(positions)) and np.all(np.isfinite(rl)) and np.all(np.isfinite(wrench))):
+    if not (np.all(np.isfinite(positions)) and np.all(np.isfinite(rl)) and np.all(np.isfinite(wrench))
+            and np.all(np.isfinite(measured))):
         raise ValueError("execute_skill result: non-finite values in the learned stage's trace")
     rollout = SimpleNamespace(n_steps=positions.shape[0], positions=positions,
                               activations=dmp.basis_activations(phase))
-    return SimpleNamespace(rollout=rollout, log=SimpleNamespace(dmp_index=index, wrench=wrench, rl_state=rl))
+    return SimpleNamespace(rollout=rollout, log=SimpleNamespace(dmp_index=index, wrench=wrench, rl_state=rl,
+                                                                dmp_measured=measured))
 
 
 def outcome_from_result(context: RolloutContext, skill, request: RolloutRequest, result, hole_depth_m: float,
@@ -141,7 +148,7 @@ def outcome_from_result(context: RolloutContext, skill, request: RolloutRequest,
     if skill.skill_type == "peg_insertion":
         reward = replace(reward, z_target=surface - hole_depth_m)
         rows = reward(rl[:, :3], rl[:, 3:6], rl[:, 6])
-        return skill_outcome(trace, rows, request, reached, 1.0, info)
+        return skill_outcome(trace, rows, request, reached, 1.0, info, measured_states=True)
     rows = reward(rl[:, :3], rl[:, 3:6], rl[:, 6:9])
     info["verified"] = reached
     return skill_outcome(trace, rows, request, reached, 1.0 if reached else context.verification_penalty, info)

@@ -571,15 +571,20 @@ class Runner:
         return [self.cache[s.key] for s in specs]
 
     def trials(self, library: str, skill_id: str, shape: str, direction: float, seeds: list[int],
-               parameters: tuple | None = None, partner_id: str | None = None) -> list[dict]:
+               parameters: tuple | None = None, partner_id: str | None = None,
+               partner_parameters: tuple | None = None) -> list[dict]:
         """Noise-free pair executions (hole search ``skill_id`` or given parameters, then the
-        library's insertion) from the starts of ``seeds``: success per trial."""
+        library's insertion or given ``partner_parameters``, (weights, target, length)) from the
+        starts of ``seeds``: success per trial."""
         skill = self.library(library)[skill_id]
         w, x, T = parameters if parameters is not None else (skill.dmp.weights_, skill.target, skill.length)
         fn = CellRollout(RolloutContext(library, skill_id, shape=shape, direction_deg=direction,
                                         partner_id=partner_id, learning_yaml=self.settings.learning_yaml))
+        partner = None if partner_parameters is None else tuple(
+            np.asarray(v) if i < 2 else int(v) for i, v in enumerate(partner_parameters))
         requests = [RolloutRequest(weights=np.asarray(w), exploration=None, length=int(T), target=np.asarray(x),
-                                   seed=int(s), stop_at_target=False, stop_tolerance=1e-3, iteration=0, index=0)
+                                   seed=int(s), stop_at_target=False, stop_tolerance=1e-3, iteration=0, index=0,
+                                   partner=partner)
                     for s in seeds]
         return [dict(o.info, reached_target=bool(o.reached_target)) for o in self.pool.map(fn, requests)]
 
@@ -1156,23 +1161,52 @@ class Table3(Experiment):
         plt.close(fig)
 
 
+def failed_skill(trial: dict, plate_penetration_mm: float) -> str | None:
+    """Which skill of a failed search + insertion trial failed, by where the search left the peg:
+    ``"hole_search"`` when its lowest corner is no deeper than the plate lets a corner sink
+    (``plate_penetration_mm``, the cell's allowed penetration: the whole peg on the plate, the
+    hole not found), else ``"peg_insertion"`` (a corner in the hole, and the insertion did not
+    take the peg in). None for a success."""
+    if trial["reached_target"]:
+        return None
+    return "hole_search" if float(trial["corner_depth_mm"]) <= plate_penetration_mm else "peg_insertion"
+
+
+def adopted(result: dict) -> bool:
+    """Whether a generalisation run's new skill is used: its noise-free evaluation from the run's
+    own starts (``eval_starts``, fixed by the learner seed, not the figure's trials) succeeds
+    more often than the skill it was generalised from. gPoWER keeps the rollouts whose best
+    reward beats the best so far, and an insertion's reward is as high on a peg that rests
+    quietly on the plate as on one that went in (eq. 9 weighs the push-back forces), so a run
+    can end worse than it began: the robot checks a new skill before it trusts it."""
+    return float(result["final_eval"]["success_rate"]) > float(result["initial_eval"]["success_rate"])
+
+
 class Fig10_11(Experiment):
     name = "fig10_11"
 
     def generalisation_spec(self, shape: str, j: int) -> RunSpec:
-        """gPoWER from the initial rect skill toward DIRECTIONS[j], learner seed seed + j: Table 3's
-        run i = j (direction i % 4, seed + i), so under `reproduce all` the triangle's and the
+        """gPoWER of the initial rect hole search toward DIRECTIONS[j], learner seed seed + j: Table
+        3's run i = j (direction i % 4, seed + i), so under `reproduce all` the triangle's and the
         star's are the runs Table 3 made."""
         d = DIRECTIONS[j]
         sid = _skill_for(self.runner, self.settings.library, "hole_search", d)
         return RunSpec(f"generalise {shape}", "gpower", self.settings.library, sid, shape, d, self.settings.seed_of(j))
+
+    def insertion_generalisation_spec(self, shape: str, j: int) -> RunSpec:
+        """gPoWER of the initial rect insertion toward DIRECTIONS[j] on ``shape`` (learner seed
+        seed + j), each rollout staged by the rect library's hole search of that direction."""
+        d = DIRECTIONS[j]
+        sid = _skill_for(self.runner, self.settings.library, "peg_insertion", d)
+        return RunSpec(f"generalise {shape} insertion", "gpower", self.settings.library, sid, shape, d,
+                       self.settings.seed_of(j))
 
     def run(self) -> dict:
         s = self.settings
         lib = s.library
         n = s.trials
         trial_seeds = [s.seed * 100000 + 7000 + i for i in range(n)]
-        before, after, learned, reach = {}, {}, {}, {}
+        before, after, reach = {}, {}, {}
         report = self.header("Figures 10 and 11: rectangle skills on other shapes, before and after gPoWER")
         # Before: the rectangle library's skills of the staged direction. With each trial, how far
         # its start has the peg over the hole (the most a search that only tilts can find; a cell
@@ -1181,6 +1215,7 @@ class Fig10_11(Experiment):
 
         reach_cell = Cell()
         try:
+            plate_mm = reach_cell.config.max_penetration_m * 1e3
             for shape in FIG10_SHAPES:
                 before[shape], reach[shape] = {}, {}
                 for j, d in enumerate(DIRECTIONS):
@@ -1192,57 +1227,89 @@ class Fig10_11(Experiment):
                     reach[shape][d] = dict(zip(idx, tilt_reach_mm(context, d, seeds, reach_cell)))
         finally:  # also on Ctrl-C or a failed trial: the cell's renderer and model go with it
             reach_cell.close()
-        # Generalise every (shape, direction) with a failure.
+        # Generalise the skill that failed: the search of every (shape, direction) with a trial
+        # whose search did not find the hole, the insertion of every one with a trial whose
+        # insertion missed a hole the search had found (Algorithm 1 generalises the skill whose
+        # reaction is unfamiliar; the staged direction stands in for the classifier here).
         specs = {}
         for shape in FIG10_SHAPES:
             for j, d in enumerate(DIRECTIONS):
-                if any(not r["reached_target"] for r in before[shape][d].values()):
-                    specs[(shape, d)] = self.generalisation_spec(shape, j)
+                failed = {failed_skill(r, plate_mm) for r in before[shape][d].values()}
+                if "hole_search" in failed:
+                    specs[(shape, d, "hole_search")] = self.generalisation_spec(shape, j)
+                if "peg_insertion" in failed:
+                    specs[(shape, d, "peg_insertion")] = self.insertion_generalisation_spec(shape, j)
         results = self.runner.run_many(list(specs.values()))
-        for (shape, d), spec in specs.items():
-            r = self.runner.cache[spec.key]
-            learned[(shape, d)] = r
-        # After: the new skill where one was learned, else the rectangle skill (same outcome as before).
+        runs = {k: self.runner.cache[spec.key] for k, spec in specs.items()}
+        learned = {k: r for k, r in runs.items() if adopted(r)}
+
+        def params(r):
+            return None if r is None else (np.array(r["final_weights"]), np.array(r["final_target"]),
+                                           int(r["final_length"]))
+
+        # After: the adopted new skills (the search's, the insertion's or both),
+        # else the rectangle skills (the same outcome as before).
         summary, per_shape = [], {}
         for shape in FIG10_SHAPES:
             after[shape] = {}
             for d in DIRECTIONS:
-                if (shape, d) in learned:
-                    r = learned[(shape, d)]
-                    idx = sorted(before[shape][d])
-                    params = (np.array(r["final_weights"]), np.array(r["final_target"]), r["final_length"])
-                    res = self.runner.trials(lib, r["skill_id"], shape, d, [trial_seeds[i] for i in idx], params)
-                    after[shape][d] = dict(zip(idx, res))
-                else:
+                search, insertion = learned.get((shape, d, "hole_search")), learned.get((shape, d, "peg_insertion"))
+                if search is None and insertion is None:
                     after[shape][d] = before[shape][d]
+                    continue
+                idx = sorted(before[shape][d])
+                sid = _skill_for(self.runner, lib, "hole_search", d)
+                res = self.runner.trials(lib, sid, shape, d, [trial_seeds[i] for i in idx], params(search),
+                                         partner_parameters=params(insertion))
+                after[shape][d] = dict(zip(idx, res))
             b = sum(r["reached_target"] for v in before[shape].values() for r in v.values())
             a = sum(r["reached_target"] for v in after[shape].values() for r in v.values())
             tilt = {dd: sum(m > 0.0 for m in reach[shape][dd].values()) for dd in DIRECTIONS}
+
+            def count(table, dd):
+                return f"{sum(r['reached_target'] for r in table[shape][dd].values())}/{len(table[shape][dd])}"
+
             per_shape[shape] = {"trials": n, "before_successes": int(b), "after_successes": int(a),
                                 "tilt_reachable_trials": int(sum(tilt.values())),
                                 "per_direction_tilt_reachable": {f"{dd:.0f}": f"{tilt[dd]}/{len(reach[shape][dd])}"
                                                                  for dd in DIRECTIONS},
-                                "generalised_directions": [d for d in DIRECTIONS if (shape, d) in learned],
-                                "per_direction_before": {f"{d:.0f}": f"{sum(r['reached_target'] for r in before[shape][d].values())}/{len(before[shape][d])}" for d in DIRECTIONS},
-                                "per_direction_after": {f"{d:.0f}": f"{sum(r['reached_target'] for r in after[shape][d].values())}/{len(after[shape][d])}" for d in DIRECTIONS}}
+                                "before_failures": {k: sum(failed_skill(r, plate_mm) == k for v in
+                                                           before[shape].values() for r in v.values())
+                                                    for k in SKILL_TYPES},
+                                "generalised_searches": [d for d in DIRECTIONS if (shape, d, "hole_search") in runs],
+                                "generalised_insertions": [d for d in DIRECTIONS if (shape, d, "peg_insertion") in runs],
+                                "adopted_searches": [d for d in DIRECTIONS if (shape, d, "hole_search") in learned],
+                                "adopted_insertions": [d for d in DIRECTIONS if (shape, d, "peg_insertion") in learned],
+                                "per_direction_before": {f"{d:.0f}": count(before, d) for d in DIRECTIONS},
+                                "per_direction_after": {f"{d:.0f}": count(after, d) for d in DIRECTIONS}}
             summary.append({"shape": shape, **per_shape[shape]})
         report += [f"{n} trials per shape (trial i toward {', '.join(f'{d:.0f}' for d in DIRECTIONS)} deg [i % 4], "
                    "5-10 mm from the hole with the vision error), the rectangle library's hole search of the staged "
-                   "direction followed by its insertion. Every (shape, direction) with a failed trial is generalised "
-                   f"with gPoWER from the initial rectangle skill (learner seed {s.seed} + j toward direction j, "
-                   "the seeds of Table 3's 'generalise ... from initial rect' runs); 'after' reruns the same "
-                   "trials with the new skill for those directions. 'Tilt-reachable': trials whose start has a "
-                   "corner of the peg's bottom (a vertex of its convex hull) over the hole opening; from any other "
-                   "start no tilt puts a corner into the hole, so the hole search (rotation only, position held: "
-                   "the paper's Table 1) cannot find it, learned or not, and only the insertion after it, sliding "
-                   "the peg, can.", "", "## Result", "",
-                   "| shape | trials | tilt-reachable | before successes | after successes | generalised directions | "
+                   "direction followed by its insertion. A failed trial is put down to the search when it left the "
+                   f"whole peg on the plate (its lowest corner <= {plate_mm:g} mm deep, the plate's allowed "
+                   "penetration), else to the insertion (a corner was in the hole). The skill that failed is "
+                   "generalised with gPoWER from the initial rectangle skill, per (shape, direction) with such a "
+                   f"failure (learner seed {s.seed} + j toward direction j; the searches' runs are Table 3's "
+                   "'generalise ... from initial rect'; an insertion's rollouts are staged by the rectangle "
+                   "search). A new skill is adopted when its noise-free evaluation from the run's own "
+                   f"{s.eval_starts} starts (not these trials) succeeds more often than its parent's; 'after' reruns "
+                   "the same trials with the adopted skills of those directions. "
+                   "'Tilt-reachable': trials whose start has a corner of the peg's bottom (a vertex of its convex "
+                   "hull) over the hole opening; from any other start no tilt puts a corner into the hole, so the "
+                   "hole search (rotation only, position held: the paper's Table 1) cannot find it, learned or "
+                   "not, and only the insertion after it, sliding the peg, can.", "", "## Result", "",
+                   "| shape | trials | tilt-reachable | before successes | failed searches / insertions before | "
+                   "after successes | generalised searches (adopted) | generalised insertions (adopted) | "
                    "tilt-reachable per direction | before per direction | after per direction |",
-                   "|---|---|---|---|---|---|---|---|---|"]
+                   "|---|---|---|---|---|---|---|---|---|---|---|"]
         for shape, v in per_shape.items():
+            def dirs(key):
+                ran = ", ".join(f"{d:.0f}" for d in v[f"generalised_{key}"]) or "-"
+                return f"{ran} ({', '.join(f'{d:.0f}' for d in v[f'adopted_{key}']) or '-'})"
+
             report.append(f"| {shape} | {v['trials']} | {v['tilt_reachable_trials']} | {v['before_successes']} | "
-                          f"{v['after_successes']} | "
-                          f"{', '.join(f'{d:.0f}' for d in v['generalised_directions']) or '-'} | "
+                          f"{v['before_failures']['hole_search']} / {v['before_failures']['peg_insertion']} | "
+                          f"{v['after_successes']} | {dirs('searches')} | {dirs('insertions')} | "
                           f"{v['per_direction_tilt_reachable']} | "
                           f"{v['per_direction_before']} | {v['per_direction_after']} |")
         goal = all(v["after_successes"] >= math.ceil(0.95 * n) for v in per_shape.values())
@@ -1251,7 +1318,8 @@ class Fig10_11(Experiment):
                    "cases); Figure 11a, failures on triangle and star when finding the hole's direction; Figure 11b, "
                    "solved after gPoWER.", "", "![Figures 10 and 11](fig10_11.png)"]
         trial_rows = [{"phase": phase, "shape": shape, "direction_deg": d, "trial": i,
-                       "tilt_reach_mm": reach[shape][d][i], **{k: v for k, v in r.items()}}
+                       "tilt_reach_mm": reach[shape][d][i],
+                       "failed_skill": failed_skill(r, plate_mm) or "", **{k: v for k, v in r.items()}}
                       for phase, table in (("before", before), ("after", after)) for shape in table
                       for d in table[shape] for i, r in table[shape][d].items()]
         _write_csv(self.out / "trials.csv", trial_rows)

@@ -51,8 +51,9 @@ Rewards per 50 Hz log row from the log's ``rl_state`` (Table 1) with the eq. 8 /
 Rows map to DMP samples through ``log.dmp_index``; the reward of sample k is the mean over the
 rows that executed it (the insertion's overrun rows all belong to the last sample, so the
 outcome never has more than T samples: Algorithm 2 line 7, T~ = T_k when the target is reached
-at or after T_k). ``activations`` and ``states`` are the DMP rollout's (the set-point X(t_k);
-gPoWER's new target is a set-point). ``info`` carries the diagnostics the reports use:
+at or after T_k). ``activations`` are the DMP rollout's; ``states`` (gPoWER's new target is one
+of them) the hole search's set-point X(t_k) and the insertion's measured DMP state (the force
+the peg exerts and its rotation; see :func:`skill_outcome`). ``info`` carries the diagnostics the reports use:
 ``steps`` (50 Hz execution rows of the learned skill, overrun included, the paper's "execution
 time steps"), ``dmp_samples``, ``success`` (the whole pair inserted; a hole search verified by its corner: the
 hole found), ``status``, ``reason``,
@@ -275,6 +276,28 @@ def partner_skill(library, skill):
     raise ValueError(f"no {other} skill to pair with {skill.skill_id} in {library.root}")
 
 
+def _partner_policy(partner, given) -> tuple:
+    """(DMP, target, length) the fixed partner runs: the library skill's, or ``given``
+    (:attr:`RolloutRequest.partner`, (weights, target, length)) on the partner's DMP, validated
+    against it so that a pair from another skill fails here by name, not in the executor."""
+    if given is None:
+        return partner.dmp, partner.target, int(partner.length)
+    if len(given) != 3:
+        raise ValueError(f"RolloutRequest.partner must be (weights, target, length), got {len(given)} items")
+    weights, target, length = np.asarray(given[0], dtype=float), np.asarray(given[1], dtype=float), int(given[2])
+    if weights.shape != partner.dmp.weights_.shape:
+        raise ValueError(f"partner weights of shape {weights.shape} do not fit {partner.skill_id}'s DMP "
+                         f"{partner.dmp.weights_.shape}")
+    if target.shape != np.shape(partner.target):
+        raise ValueError(f"partner target of shape {target.shape} does not fit {partner.skill_id}'s "
+                         f"{np.shape(partner.target)}")
+    if not (np.all(np.isfinite(weights)) and np.all(np.isfinite(target))):
+        raise ValueError(f"partner parameters for {partner.skill_id} are not finite")
+    if length < 2:
+        raise ValueError(f"partner length must be at least 2 samples, got {length}")
+    return partner.dmp.with_weights(weights), target, length
+
+
 def _per_sample(values: np.ndarray, index: np.ndarray, n_samples: int) -> np.ndarray:
     """Mean of per-row values over the rows of each DMP sample 0 .. n_samples-1 (a sample
     without rows, which the executor never produces, takes the previous sample's value)."""
@@ -301,11 +324,20 @@ def empty_outcome(dmp, request: RolloutRequest, floor: float, info: dict) -> Rol
 
 
 def skill_outcome(result, rewards_rows: np.ndarray, request: RolloutRequest, reached: bool,
-                  factor: float, info: dict) -> RolloutOutcome:
+                  factor: float, info: dict, measured_states: bool = False) -> RolloutOutcome:
     """The outcome of one executed skill: ``result`` has ``rollout`` (``n_steps``, ``activations``
     (n, n_weights), ``positions`` (n, n_dims)) and ``log`` (``dmp_index`` (rows,), ``wrench``
-    (rows, 6)), as an :class:`~peghole_dmp.execution.ExecutionResult` or the graph runner's trace;
-    ``rewards_rows`` (rows,) the eq. 8/9 reward per 50 Hz row; ``factor`` multiplies them."""
+    (rows, 6), ``dmp_measured`` (rows, n_dims)), as an
+    :class:`~peghole_dmp.execution.ExecutionResult` or the graph runner's trace; ``rewards_rows``
+    (rows,) the eq. 8/9 reward per 50 Hz row; ``factor`` multiplies them.
+
+    ``states`` (gPoWER's new target X(T~)) are the DMP's set-points, or with ``measured_states``
+    the measured DMP state at each sample's last row: the insertion's, whose set-point the
+    executor overrides on the rim (the press floor) and in the hole (there the DMP's force
+    set-point is not executed at all, so at the best sample, the peg at the bottom, it can be
+    anything: gPoWER runs of Figures 10/11 took a new target of +36 N, a pull, from it). The
+    paper sets the new target to "the robot configuration" at T~. The hole search keeps its
+    set-point, which the arm executes in position control (the measured tilt only trails it)."""
     rollout = result.rollout
     n = min(rollout.n_steps, request.length)
     rewards = _per_sample(rewards_rows, result.log.dmp_index, n) * factor
@@ -319,9 +351,9 @@ def skill_outcome(result, rewards_rows: np.ndarray, request: RolloutRequest, rea
     last_row = np.zeros(n, dtype=int)
     last_row[index] = np.arange(len(index))
     reactions = np.asarray(result.log.wrench)[last_row]
+    states = np.asarray(result.log.dmp_measured)[last_row] if measured_states else np.asarray(rollout.positions[:n])
     return RolloutOutcome(rewards=rewards, activations=np.asarray(rollout.activations[:n]),
-                          states=np.asarray(rollout.positions[:n]), reached_target=bool(reached),
-                          reactions=reactions, info=info)
+                          states=states, reached_target=bool(reached), reactions=reactions, info=info)
 
 
 def run_rollout(context: RolloutContext, request: RolloutRequest, cell=None) -> RolloutOutcome:
@@ -346,6 +378,9 @@ def run_rollout(context: RolloutContext, request: RolloutRequest, cell=None) -> 
     tol = float(request.stop_tolerance)
     info = {"seed": int(request.seed), "skill": skill.skill_id, "partner": partner.skill_id,
             "shape": context.shape, "direction_deg": float(direction)}
+    partner_dmp, partner_target, partner_length = _partner_policy(partner, request.partner)
+    if request.partner is not None:
+        info["partner"] += " (given parameters)"
 
     def depth_goal_reached(c, executor, early: bool) -> bool:
         if c.insertion_depth_m() < c.spec.depth - 0.0005:
@@ -360,12 +395,11 @@ def run_rollout(context: RolloutContext, request: RolloutRequest, cell=None) -> 
                      "offset_mm": round(start["offset_mm"], 3), "attempt": attempt})
 
     if skill.skill_type == "peg_insertion":
-        search = partner
         for attempt in range(int(context.stage_attempts)):
             new_start(attempt)
-            hs = SkillExecutor("hole_search", search.dmp, tcp, n_steps=search.length, goal=search.target,
+            hs = SkillExecutor("hole_search", partner_dmp, tcp, n_steps=partner_length, goal=partner_target,
                                config=config)
-            r1 = run_skill_in_process(cell, hs, skill_time_limit(search.length, config, context.max_time))
+            r1 = run_skill_in_process(cell, hs, skill_time_limit(partner_length, config, context.max_time))
             if r1.success:
                 break
         if not r1.success:
@@ -389,7 +423,7 @@ def run_rollout(context: RolloutContext, request: RolloutRequest, cell=None) -> 
         rl = r2.log.rl_state
         reward = replace(reward, z_target=surface - cell.spec.depth)
         rows = reward(rl[:, :3], rl[:, 3:6], rl[:, 6])
-        return skill_outcome(r2, rows, request, reached, 1.0, info)
+        return skill_outcome(r2, rows, request, reached, 1.0, info, measured_states=True)
 
     # hole search + verification by the partner insertion (or by its own corner)
     corner_threshold = float(context.verify_corner_depth_mm) * 1e-3
@@ -442,12 +476,12 @@ def run_rollout(context: RolloutContext, request: RolloutRequest, cell=None) -> 
                     depth_mm=round(cell.insertion_depth_m() * 1e3, 3))
         return skill_outcome(r1, rows, request, False, context.verification_penalty, info)
     vertical, upright_position = hs.upright_pose
-    pi = SkillExecutor("peg_insertion", partner.dmp, tcp, n_steps=partner.length, goal=partner.target,
+    pi = SkillExecutor("peg_insertion", partner_dmp, tcp, n_steps=partner_length, goal=partner_target,
                        config=config, initial_command=cell.last_command, rotation_reference=vertical,
                        surface_height=float(upright_position[2]))
     full = cell.spec.depth - 0.0005
     verify_depth = min(full, float(context.verify_depth_mm) * 1e-3) if context.verify_depth_mm > 0 else full
-    r2 = run_skill_in_process(cell, pi, skill_time_limit(partner.length, config, context.max_time),
+    r2 = run_skill_in_process(cell, pi, skill_time_limit(partner_length, config, context.max_time),
                               stop_condition=lambda c, _e: c.insertion_depth_m() >= verify_depth)
     verified = bool(r2.success and cell.insertion_depth_m() >= verify_depth)
     info.update(success=verified, verified=verified, insertion_steps=int(r2.n_steps),

@@ -136,6 +136,11 @@ class RolloutRequest:
         With ``stop_at_target``: after an early stop, hold the target until this many samples
         have run and reward the held sample with what is measured meanwhile (0: no hold; see
         :attr:`LearnerConfig.target_hold`).
+    partner : tuple or None
+        ``(weights, target, length)`` of the fixed partner skill (the search that stages an
+        insertion, the insertion that verifies a search) instead of the library's: a pair of
+        policies neither of which is in the library yet, as Figures 10/11 try a generalised
+        search with a generalised insertion. None (the learner's requests): the library's.
     """
 
     weights: np.ndarray
@@ -148,6 +153,7 @@ class RolloutRequest:
     iteration: int
     index: int
     hold_until: int = 0
+    partner: tuple | None = None
 
 
 @dataclass(frozen=True)
