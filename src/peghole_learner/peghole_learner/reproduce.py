@@ -1175,11 +1175,15 @@ def failed_skill(trial: dict, plate_penetration_mm: float) -> str | None:
 def adopted(result: dict) -> bool:
     """Whether a generalisation run's new skill is used: its noise-free evaluation from the run's
     own starts (``eval_starts``, fixed by the learner seed, not the figure's trials) succeeds
-    more often than the skill it was generalised from. gPoWER keeps the rollouts whose best
-    reward beats the best so far, and an insertion's reward is as high on a peg that rests
-    quietly on the plate as on one that went in (eq. 9 weighs the push-back forces), so a run
-    can end worse than it began: the robot checks a new skill before it trusts it."""
-    return float(result["final_eval"]["success_rate"]) > float(result["initial_eval"]["success_rate"])
+    more often than the skill it was generalised from, or as often with a higher return. gPoWER
+    keeps the rollouts whose best reward beats the best so far, and an insertion's return can
+    rise while it succeeds less (measured: hexagon d030, 4/4 -> 2/4 successes at J 0.489 ->
+    0.493; eq. 9 weighs the push-back forces, which a peg resting on the plate does not feel), so
+    a run can end worse than it began: the robot checks a new skill before it trusts it."""
+    before, after = result["initial_eval"], result["final_eval"]
+    if float(after["success_rate"]) != float(before["success_rate"]):
+        return float(after["success_rate"]) > float(before["success_rate"])
+    return float(after["return"]) > float(before["return"])
 
 
 class Fig10_11(Experiment):
@@ -1292,7 +1296,8 @@ class Fig10_11(Experiment):
                    f"failure (learner seed {s.seed} + j toward direction j; the searches' runs are Table 3's "
                    "'generalise ... from initial rect'; an insertion's rollouts are staged by the rectangle "
                    "search). A new skill is adopted when its noise-free evaluation from the run's own "
-                   f"{s.eval_starts} starts (not these trials) succeeds more often than its parent's; 'after' reruns "
+                   f"{s.eval_starts} starts (not these trials) succeeds more often than its parent's, or as often "
+                   "with a higher return; 'after' reruns "
                    "the same trials with the adopted skills of those directions. "
                    "'Tilt-reachable': trials whose start has a corner of the peg's bottom (a vertex of its convex "
                    "hull) over the hole opening; from any other start no tilt puts a corner into the hole, so the "
