@@ -168,7 +168,9 @@ class RolloutOutcome:
     activations : ndarray, shape (n, n_weights)
         Normalised DMP basis activations phi_k at each sample (``Rollout.activations``).
     states : ndarray, shape (n, n_dims)
-        DMP state X(t_k) visited (gPoWER takes its new target from here).
+        DMP state X(t_k) visited (gPoWER takes its new target from here: the paper's "robot
+        configuration" at T~). The cell's runners give the hole search's set-point and the
+        insertion's measured state (:func:`peghole_learner.rollouts.skill_outcome`).
     reached_target : bool
         The stop signal fired (target reached) or, for runners with a task check, success.
     reactions : ndarray, shape (n, 6) or None
