@@ -580,8 +580,8 @@ class Runner:
         w, x, T = parameters if parameters is not None else (skill.dmp.weights_, skill.target, skill.length)
         fn = CellRollout(RolloutContext(library, skill_id, shape=shape, direction_deg=direction,
                                         partner_id=partner_id, learning_yaml=self.settings.learning_yaml))
-        partner = None if partner_parameters is None else tuple(
-            np.asarray(v) if i < 2 else int(v) for i, v in enumerate(partner_parameters))
+        # partner_parameters are converted and checked against the partner's DMP in the rollout.
+        partner = None if partner_parameters is None else tuple(partner_parameters)
         requests = [RolloutRequest(weights=np.asarray(w), exploration=None, length=int(T), target=np.asarray(x),
                                    seed=int(s), stop_at_target=False, stop_tolerance=1e-3, iteration=0, index=0,
                                    partner=partner)
