@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -229,6 +230,26 @@ def test_ipower_discards_rollouts_that_miss_the_target():
     kept = IPoWER(speed_fn, np.full((1, 6), 0.1), [1.0], 20, seed=0,
                   config=LearnerConfig(sigma0=0.01, sigma0_scale="absolute", failure_policy="keep"))
     assert kept.iteration().n_collected == 10
+
+
+def test_iterations_that_collect_nothing_count_toward_convergence_only_after_a_first_collection():
+    """Theta_{k+1} = Theta_k when no rollout is collected (the update reuses the pool), which is how
+    a gPoWER run converges; a run that has collected nothing yet has not left its start."""
+    def first_iteration_only(request):
+        outcome = speed_fn(request)
+        return replace(outcome, reached_target=outcome.reached_target and request.iteration == 0)
+
+    config = LearnerConfig(sigma0=0.05, sigma0_scale="absolute", rollouts_per_iteration=4, patience=3,
+                           power=PoWERConfig(adapt_variance=False))
+    learner = IPoWER(first_iteration_only, np.full((1, 6), 0.9), [1.0], 60, seed=0, config=config)
+    history = learner.run(20)
+    assert history[0].n_collected > 0 and all(m.n_collected == 0 for m in history[1:])
+    assert learner.converged_ and learner.iteration_ == 1 + 3  # iterations 1-3 stable, then it stops
+    # Never collected (far too slow to reach the target): no iteration is stable, whatever Theta does.
+    stuck = IPoWER(speed_fn, np.full((1, 6), 0.1), [1.0], 20, seed=0, config=config)
+    history = stuck.run(8)
+    assert all(m.n_collected == 0 and not m.stable for m in history)
+    assert not stuck.converged_ and stuck.stable_count_ == 0 and stuck.iteration_ == 8
 
 
 class Recorder:

@@ -104,8 +104,12 @@ DEFINITIONS = """\
 - **Converged**: for `patience` consecutive iterations ||Omega_{k+1} - Omega_k||_F /
   ||Omega_k||_F <= `weight_tolerance`, |T_{k+1} - T_k| <= `length_tolerance` samples and
   ||X^g_{k+1} - X^g_k||_inf <= `target_tolerance`; a converged run stops, and later rows carry
-  its final values forward. An iteration that collected no rollout (all failed) is no
-  evidence either way: it neither counts as stable nor resets the count. *Iterations to converge* = iterations run when the test first held; a
+  its final values forward. An iteration that collected no rollout (iPoWER: all missed the
+  target; gPoWER: none beat r_max) counts like any other, its update reusing the same pool,
+  once the run has collected one; before that the run has not left its start, and nothing
+  counts as stable (the paper's Theta_{k+1} = Theta_k: a gPoWER run collects ever more
+  rarely, and without those iterations it could hardly converge).
+  *Iterations to converge* = iterations run when the test first held; a
   run that did not converge within the budget is censored at the budget (shown as ">N" and
   counted as N in means, a lower bound).
 - **Success** of a rollout: the peg at full depth (hole depth - 0.5 mm) with no safety stop;
@@ -336,7 +340,7 @@ class Runner:
             del learner["length_exploration"]  # off, as before the setting existed: earlier caches stay valid
         self.fingerprint = hashlib.sha256(json.dumps(
             {"learner": learner, "iterations": settings.iterations, "eval_starts": settings.eval_starts,
-             "learning_yaml": settings.learning_yaml, "execution": execution_config_dict(), "format": 6,
+             "learning_yaml": settings.learning_yaml, "execution": execution_config_dict(), "format": 7,
              # only when it differs from the original verification: caches of insertion-verified runs stay valid
              **({"verification": settings.verification} if settings.verification != "insertion" else {})},
             sort_keys=True, default=str).encode()).hexdigest()[:16]
@@ -457,11 +461,7 @@ class Runner:
         while not learner.converged_ and learner.iteration_ < self.settings.iterations:
             if spec.evaluates_rows and learner.iteration_ + 1 in TABLE2_ROWS[1:]:
                 snapshots[learner.iteration_ + 1] = (learner.weights_.copy(), learner.target_.copy(), learner.length_)
-            count = learner.stable_count_
-            metrics = learner.iteration()
-            if metrics.n_collected == 0:
-                # Nothing collected, so nothing could change: no evidence either way.
-                learner.stable_count_, learner.converged_ = count, False
+            learner.iteration()  # converged_: the learner's test (self_learning, "Converged")
         history = []
         for m in learner.history_:
             row = m.to_dict()

@@ -18,7 +18,11 @@ Definitions the paper leaves open, as chosen here (state them with any reported 
 - **Converged** ("Theta_{k+1} ~ Theta_k"): for ``patience`` consecutive iterations the relative
   change of the weights ||Omega_{k+1} - Omega_k||_F / ||Omega_k||_F <= ``weight_tolerance``,
   |T_{k+1} - T_k| <= ``length_tolerance`` and (gPoWER) ||X^g_{k+1} - X^g_k||_inf <=
-  ``target_tolerance``. The HMM lambda is not part of the test: it is retrained once after
+  ``target_tolerance``. An iteration that collected no rollout counts like any other (its
+  update reuses the same pool, so Theta hardly moves: for gPoWER, whose r_max ratchet collects
+  ever more rarely, "no rollout beat r_max for ``patience`` iterations" is how Theta_{k+1} =
+  Theta_k comes about), but only once the run has collected a rollout at all: a run that never
+  collected one has not left its start, which is not convergence. The HMM lambda is not part of the test: it is retrained once after
   convergence (:meth:`SelfLearner.finish`) from the reactions of rollouts of the final policy
   (Algorithm 2 line 15 re-estimates it from motions of Omega_{k+1} + eps), through a callback.
   Otherwise the run stops after ``max_iterations`` (the paper: 300) unconverged.
@@ -679,7 +683,9 @@ class SelfLearner:
         weight_change = float(np.linalg.norm(self.weights_ - old_weights)) / (scale if scale > 0.0 else 1.0)
         length_change = self.length_ - old_length
         target_change = float(np.max(np.abs(self.target_ - old_target)))
-        stable = (weight_change <= self.config.weight_tolerance
+        # Not before the first collected rollout (module docstring: "Converged").
+        learned = n_collected > 0 or any(m.n_collected > 0 for m in self.history_)
+        stable = (learned and weight_change <= self.config.weight_tolerance
                   and abs(length_change) <= self.config.length_tolerance
                   and target_change <= self.config.target_tolerance)
         self.stable_count_ = self.stable_count_ + 1 if stable else 0
