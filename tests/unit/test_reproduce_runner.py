@@ -273,3 +273,20 @@ def test_figure_10_11_generalises_the_insertion_with_its_own_run(tmp_path):
             search, insertion = fig.generalisation_spec("hexagon", j), fig.insertion_generalisation_spec("hexagon", j)
             assert insertion.skill_id == f"peg_insertion_d{DIRECTIONS[j]:03.0f}" and insertion.algorithm == "gpower"
             assert insertion.seed == search.seed and insertion.learning_key != search.learning_key
+
+
+def test_settled_iterations_counts_up_to_the_last_change_plus_the_patience_that_shows_it():
+    from peghole_learner.reproduce import settled_iterations
+
+    # Changed at iterations 0 and 4, then 6 unchanged: settled after 5 + 3 with patience 3.
+    flags = [False, True, True, True, False, True, True, True, True, True, True]
+    assert settled_iterations(flags, 3) == 8
+    assert settled_iterations(flags, 6) == 11  # exactly the run's length: still shown
+    assert settled_iterations(flags, 7) is None  # not shown within the run: censored
+    # A late change moves it: what the stopping test saw early (iterations 1-3) does not count.
+    assert settled_iterations(flags[:5] + [True] * 2 + [False] + [True] * 3, 3) == 11
+    assert settled_iterations([True] * 4, 3) == 3  # never changed, but collected (stable flags)
+    assert settled_iterations([False] * 12, 3) is None  # never collected: no stable iteration at all
+    assert settled_iterations([], 3) is None
+    with pytest.raises(ValueError, match="patience"):
+        settled_iterations(flags, 0)

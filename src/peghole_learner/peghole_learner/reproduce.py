@@ -105,13 +105,15 @@ DEFINITIONS = """\
   ||Omega_k||_F <= `weight_tolerance`, |T_{k+1} - T_k| <= `length_tolerance` samples and
   ||X^g_{k+1} - X^g_k||_inf <= `target_tolerance`; a converged run stops, and later rows carry
   its final values forward. An iteration that collected no rollout (iPoWER: all missed the
-  target; gPoWER: none beat r_max) counts like any other, its update reusing the same pool,
-  once the run has collected one; before that the run has not left its start, and nothing
-  counts as stable (the paper's Theta_{k+1} = Theta_k: a gPoWER run collects ever more
-  rarely, and without those iterations it could hardly converge).
-  *Iterations to converge* = iterations run when the test first held; a
-  run that did not converge within the budget is censored at the budget (shown as ">N" and
-  counted as N in means, a lower bound).
+  target; gPoWER: none beat r_max) does not count toward that stop, so a run goes on while no
+  rollout comes in and still makes a late improvement. *Iterations to converge*
+  (`settled_iterations`) = the iterations up to the last one that changed Theta, plus
+  `patience` more that show it, over the whole run: here an iteration that collected nothing
+  counts as unchanged (its update reuses the same pool: the paper's Theta_{k+1} = Theta_k),
+  once the run has collected a rollout at all (one that never did has not left its start). A
+  gPoWER run collects ever more rarely as r_max rises, so by the stopping test alone it would
+  hardly ever converge. A run that changed within its last `patience` iterations is censored at
+  the budget (shown as ">N" and counted as N in means, a lower bound).
 - **Success** of a rollout: the peg at full depth (hole depth - 0.5 mm) with no safety stop;
   for a hole search, that it found the hole. The policies' evaluations (table rows, "final"
   values) verify it with the library's insertion run after the search, 5 mm into the hole;
@@ -461,7 +463,13 @@ class Runner:
         while not learner.converged_ and learner.iteration_ < self.settings.iterations:
             if spec.evaluates_rows and learner.iteration_ + 1 in TABLE2_ROWS[1:]:
                 snapshots[learner.iteration_ + 1] = (learner.weights_.copy(), learner.target_.copy(), learner.length_)
-            learner.iteration()  # converged_: the learner's test (self_learning, "Converged")
+            count = learner.stable_count_
+            metrics = learner.iteration()
+            if metrics.n_collected == 0:
+                # The run goes on while no rollout comes in (it stops only on a streak of
+                # iterations that collected and changed nothing), so that a late improvement
+                # is still made; the reported convergence counts these (settled_iterations).
+                learner.stable_count_, learner.converged_ = count, False
         history = []
         for m in learner.history_:
             row = m.to_dict()
@@ -482,7 +490,8 @@ class Runner:
             "skill_type": spec.skill_type, "shape": spec.shape, "direction_deg": spec.direction_deg,
             "seed": spec.seed, "init": spec.init, "partner_id": spec.partner_id,
             "iterations_run": learner.iteration_, "converged": bool(learner.converged_),
-            "iterations_to_converge": learner.iteration_ if learner.converged_ else None,
+            "iterations_to_converge": settled_iterations([m.stable for m in learner.history_],
+                                                         self.settings.patience),
             "initial_length": int(length), "final_length": int(learner.length_),
             "final_target": learner.target_.tolist(), "final_weights": learner.weights_.tolist(),
             "initial_eval": initial_eval, "final_eval": final_eval, "row_evals": row_evals,
@@ -636,6 +645,22 @@ def _value_at(result: dict, paper_iteration: int, name: str):
         value = h[_HISTORY_NAME[name]]
         return (float(bool(value)) if name == "success_rate" else value), "run"
     return result["final_eval"].get(name), ("carried" if result["converged"] else "last run")
+
+
+def settled_iterations(stable: list[bool], patience: int) -> int | None:
+    """Iterations to converge, judged over the whole run: the iterations up to and including
+    the last one whose update changed Theta beyond the tolerances, plus the ``patience``
+    unchanged ones that show it (the iteration at which a learner with that patience would
+    have stopped; after it Theta did not change again). ``stable`` is each iteration's
+    :attr:`~peghole_learner.self_learning.IterationMetrics.stable`: an iteration that
+    collected nothing counts, its update reusing the same pool, once the run has collected a
+    rollout (the paper's Theta_{k+1} = Theta_k). None (censored) when the run changed
+    within its last ``patience`` iterations, or never collected a rollout."""
+    if patience < 1:
+        raise ValueError(f"patience must be at least 1, got {patience}")
+    unstable = [k for k, flag in enumerate(stable) if not flag]
+    settled = (unstable[-1] + 1 if unstable else 0) + int(patience)
+    return settled if settled <= len(stable) else None
 
 
 def _stats(values) -> dict:
