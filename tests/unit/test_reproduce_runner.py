@@ -249,14 +249,14 @@ def test_a_failed_trial_is_put_down_to_the_search_only_when_it_left_the_peg_on_t
     assert failed_skill({"reached_target": False, "corner_depth_mm": 0.25}, plate) == "peg_insertion"
 
 
-def test_a_generalised_skill_is_adopted_when_its_own_evaluation_succeeds_more_often_or_as_often_and_better():
+def test_a_generalised_skill_is_adopted_only_when_its_own_evaluation_succeeds_more_often():
     def run(before, after, j_before=0.5, j_after=0.5):
         return {"initial_eval": {"success_rate": before, "return": j_before},
                 "final_eval": {"success_rate": after, "return": j_after}}
 
-    assert adopted(run(0.5, 0.75)) and adopted(run(0.5, 0.75, j_after=0.1))
-    assert adopted(run(0.75, 0.75, 0.537, 0.547))
-    assert not adopted(run(0.75, 0.75)) and not adopted(run(0.75, 0.75, 0.465, 0.429))
+    assert adopted(run(0.5, 0.75)) and adopted(run(0.5, 0.75, j_after=0.1)) and adopted(run(0.0, 0.25))
+    # A tie keeps the parent, whatever the return did (the star's d300 insertion: 3/4 -> 3/4, J up).
+    assert not adopted(run(0.75, 0.75, 0.465, 0.487)) and not adopted(run(0.75, 0.75, 0.465, 0.429))
     assert not adopted(run(1.0, 0.5, 0.489, 0.493)) and not adopted(run(0.0, 0.0))
 
 

@@ -109,8 +109,9 @@ DEFINITIONS = """\
   rollout comes in and still makes a late improvement. *Iterations to converge*
   (`settled_iterations`) = the iterations up to the last one that changed Theta, plus
   `patience` more that show it, over the whole run: here an iteration that collected nothing
-  counts as unchanged (its update reuses the same pool: the paper's Theta_{k+1} = Theta_k),
-  once the run has collected a rollout at all (one that never did has not left its start). A
+  is judged by the same test (its update reuses the same pool, so Theta barely moves: the
+  paper's Theta_{k+1} = Theta_k), once the run has collected a rollout at all (one that never
+  did has not left its start). A
   gPoWER run collects ever more rarely as r_max rises, so by the stopping test alone it would
   hardly ever converge. A run that changed within its last `patience` iterations is censored at
   the budget (shown as ">N" and counted as N in means, a lower bound).
@@ -1200,15 +1201,17 @@ def failed_skill(trial: dict, plate_penetration_mm: float) -> str | None:
 def adopted(result: dict) -> bool:
     """Whether a generalisation run's new skill is used: its noise-free evaluation from the run's
     own starts (``eval_starts``, fixed by the learner seed, not the figure's trials) succeeds
-    more often than the skill it was generalised from, or as often with a higher return. gPoWER
-    keeps the rollouts whose best reward beats the best so far, and an insertion's return can
-    rise while it succeeds less (measured: hexagon d030, 4/4 -> 2/4 successes at J 0.489 ->
-    0.493; eq. 9 weighs the push-back forces, which a peg resting on the plate does not feel), so
-    a run can end worse than it began: the robot checks a new skill before it trusts it."""
+    more often than the skill it was generalised from; on a tie the robot keeps the skill it
+    has. gPoWER keeps the rollouts whose best reward beats the best so far, and an insertion's
+    return can rise while it succeeds less (measured: hexagon d030, 4/4 -> 2/4 successes at J
+    0.489 -> 0.493; eq. 9 weighs the push-back forces, which a peg resting on the plate does
+    not feel), so a run can end worse than it began: the robot checks a new skill before it
+    trusts it. A higher return on an equal evaluation is no such check (measured, 12-24: of the
+    five skills `reproduce all --seeds 5` adopted that way the star's d300 insertion, 3/4 -> 3/4
+    at J 0.465 -> 0.487, inserted 2 of the figure's 5 trials where its parent inserted 4; the
+    other four did as well as their parents)."""
     before, after = result["initial_eval"], result["final_eval"]
-    if float(after["success_rate"]) != float(before["success_rate"]):
-        return float(after["success_rate"]) > float(before["success_rate"])
-    return float(after["return"]) > float(before["return"])
+    return float(after["success_rate"]) > float(before["success_rate"])
 
 
 class Fig10_11(Experiment):
@@ -1321,8 +1324,8 @@ class Fig10_11(Experiment):
                    f"failure (learner seed {s.seed} + j toward direction j; the searches' runs are Table 3's "
                    "'generalise ... from initial rect'; an insertion's rollouts are staged by the rectangle "
                    "search). A new skill is adopted when its noise-free evaluation from the run's own "
-                   f"{s.eval_starts} starts (not these trials) succeeds more often than its parent's, or as often "
-                   "with a higher return; 'after' reruns "
+                   f"{s.eval_starts} starts (not these trials) succeeds more often than its parent's (on a tie the "
+                   "rectangle skill stays); 'after' reruns "
                    "the same trials with the adopted skills of those directions. "
                    "'Tilt-reachable': trials whose start has a corner of the peg's bottom (a vertex of its convex "
                    "hull) over the hole opening; from any other start no tilt puts a corner into the hole, so the "
