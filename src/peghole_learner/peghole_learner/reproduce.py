@@ -111,10 +111,10 @@ DEFINITIONS = """\
   `patience` more that show it, over the whole run: here an iteration that collected nothing
   is judged by the same test (its update reuses the same pool, so Theta barely moves: the
   paper's Theta_{k+1} = Theta_k), once the run has collected a rollout at all (one that never
-  did has not left its start). A
-  gPoWER run collects ever more rarely as r_max rises, so by the stopping test alone it would
-  hardly ever converge. A run that changed within its last `patience` iterations is censored at
-  the budget (shown as ">N" and counted as N in means, a lower bound).
+  did has not left its start). A gPoWER run collects ever more rarely as r_max rises, so by the
+  stopping test alone it would hardly ever converge. A run that changed within its last
+  `patience` iterations is censored at the budget (shown as ">N" and counted as N in means, a
+  lower bound).
 - **Success** of a rollout: the peg at full depth (hole depth - 0.5 mm) with no safety stop;
   for a hole search, that it found the hole. The policies' evaluations (table rows, "final"
   values) verify it with the library's insertion run after the search, 5 mm into the hole;

@@ -22,8 +22,9 @@ Definitions the paper leaves open, as chosen here (state them with any reported 
   update reuses the same pool, so Theta hardly moves: for gPoWER, whose r_max ratchet collects
   ever more rarely, "no rollout beat r_max for ``patience`` iterations" is how Theta_{k+1} =
   Theta_k comes about), but only once the run has collected a rollout at all: a run that never
-  collected one has not left its start, which is not convergence. The HMM lambda is not part of the test: it is retrained once after
-  convergence (:meth:`SelfLearner.finish`) from the reactions of rollouts of the final policy
+  collected one has not left its start, which is not convergence. The HMM lambda is not part
+  of the test: it is retrained once after convergence (:meth:`SelfLearner.finish`) from the
+  reactions of rollouts of the final policy
   (Algorithm 2 line 15 re-estimates it from motions of Omega_{k+1} + eps), through a callback.
   Otherwise the run stops after ``max_iterations`` (the paper: 300) unconverged.
 - **iPoWER stop signal**: the runner stops a rollout when it reaches the target within
