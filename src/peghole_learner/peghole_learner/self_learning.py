@@ -685,8 +685,7 @@ class SelfLearner:
         length_change = self.length_ - old_length
         target_change = float(np.max(np.abs(self.target_ - old_target)))
         # Not before the first collected rollout (module docstring: "Converged").
-        learned = n_collected > 0 or any(m.n_collected > 0 for m in self.history_)
-        stable = (learned and weight_change <= self.config.weight_tolerance
+        stable = (self.power_.n_rollouts_ > 0 and weight_change <= self.config.weight_tolerance
                   and abs(length_change) <= self.config.length_tolerance
                   and target_change <= self.config.target_tolerance)
         self.stable_count_ = self.stable_count_ + 1 if stable else 0
