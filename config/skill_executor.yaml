@@ -98,6 +98,7 @@ skill_executor:
       rim_min_press: 4.0                  # insertion: until the peg is in the hole, press at least this (N)
       deep_upright_first_deg: 2.0         # in the hole: push lightly while more than this off vertical (deg)
       upright_hold_speed: 0.0002          # insertion: the DMP's upright waits while the peg slides on this fast (m/s)
+      search_sweep_distance: 0.006        # hole search given the peg's outline: slide this far to each side when the tilt found no hole (m; the node has no outline yet: unused)
 
     # Safety limits (peghole_dmp.safety.SafetyLimits); any violation stops the arm through ruckig,
     # a force or moment violation within one command period of the sample's arrival.

@@ -466,3 +466,20 @@ def test_an_insertions_states_are_what_was_measured_at_each_samples_last_row():
     assert np.array_equal(skill_outcome(result, rows, request, True, 1.0, {}).states, positions)
     got = skill_outcome(result, rows, request, True, 1.0, {}, measured_states=True).states
     assert np.array_equal(got, measured[[0, 2, 4]])
+
+
+def test_only_a_sweep_search_context_slides_and_a_search_that_found_the_hole_runs_as_without_it(library):
+    path, search, _ = library
+    request = _request(search, 9, stop=False)
+    plain = run_rollout(RolloutContext(path, search.skill_id, verification="corner"), request)
+    swept = run_rollout(RolloutContext(path, search.skill_id, verification="corner", sweep_search=True), request)
+    assert "sweep_samples" not in plain.info  # learning rollouts never get the outline
+    assert plain.reached_target and swept.info["sweep_found"] is True and swept.info["sweep_samples"] == 0
+    assert _same(plain, swept)
+    # Tilted away from the hole nothing is found and the peg is slid, both ways, with the tilt held.
+    away = RolloutRequest(weights=-search.dmp.weights_, exploration=None, length=search.length,
+                          target=-search.target, seed=5, stop_at_target=False, stop_tolerance=1e-3,
+                          iteration=0, index=0)
+    out = run_rollout(RolloutContext(path, search.skill_id, verification="corner", sweep_search=True), away)
+    assert out.info["status"] == "completed" and out.info["sweep_samples"] > 0
+    assert out.info["sweep_found"] is (out.info["corner_depth_mm"] >= 0.3)

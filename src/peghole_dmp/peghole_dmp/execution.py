@@ -106,6 +106,12 @@ __all__ = [
 SKILL_TYPES = ("hole_search", "peg_insertion")
 #: DMP dimensions per skill type (Table 1: rotation; force and rotation).
 SKILL_DIMS = {"hole_search": 3, "peg_insertion": 6}
+#: The hole search's sideways slide (ExecutionConfig.search_sweep_distance): how far (m) its
+#: set-point may run ahead of the slide's distance while the plate's friction holds the peg
+#: back (measured, 2000 N/m and a 10 N press: 2-4 mm behind at 4 mm/s), and its time bound in
+#: distances at the slide's speed (3 for the path, 2 for the lag at its start and its turn).
+SWEEP_LEAD_M = 0.005
+SWEEP_TIME_FACTOR = 5.0
 #: Peg insertion: how much deeper (m) the peg must get to count as progress in the overrun
 #: (ExecutionConfig.insertion_overrun_stall_steps): far above the servo's jitter in z.
 OVERRUN_PROGRESS_M = 0.001
@@ -159,6 +165,29 @@ class ExecutionConfig:
         Hole search: stiffness (N/m) holding x and y at the start position.
     search_rotational_stiffness : ndarray, shape (3,)
         Hole search: rotational stiffness (N m/rad, world axes) toward the DMP rotation.
+    search_sweep_distance : float
+        Hole search given a ``peg_outline``: when the DMP has ended and no vertex of the peg's
+        bottom is ``search_found_depth`` below the plate (the tilt found no hole), slide the
+        still tilted peg sideways across the tilt's direction, this far (m) to one side, then
+        to the other, at ``search_sweep_speed``, until a vertex drops in; the DMP's last tilt is
+        held and the position follows the slide with ``search_stiffness_xy``. 0 = off (the
+        paper's tilt search: position held). Why: a tilt can put a corner into the hole only if
+        some corner is over the opening, and from half of a triangle's 5-10 mm starts (a
+        quarter of a star's) none is: the peg is shifted toward one of its vertices, the two
+        others lie beyond the hole's edges, and sliding straight toward the hole keeps them
+        there; sliding sideways by about 0.6 times the offset brings one over the hole (the
+        teaching hand slides when its tilt finds nothing too). Measured on the rectangle
+        skills' 20 staged trials per shape (``reproduce fig10_11``'s, 6 mm, 4 mm/s), successes of
+        search + insertion, tilt only -> with the slide: rect 19 -> 19, pentagon 19 -> 19,
+        hexagon 15 -> 19 (four searches had left a corner only 0.25-0.30 mm in, and the slide
+        took it deeper), triangle 11 -> 12, star 12 -> 17; a straight slide toward the hole
+        (prototype) gave triangle 13, star 11. Each leg runs until the peg itself (not its
+        set-point, which the plate's friction keeps 2-4 mm ahead) is that far to the side.
+    search_sweep_speed : float
+        Speed (m/s) of that slide (the teaching hand's slide: 4 mm/s).
+    search_found_depth : float
+        The depth (m) below the plate at which a vertex of the peg counts as in the hole (the
+        plate holds its surface to its 0.1 mm penetration limit elsewhere).
     insertion_rotational_stiffness : ndarray, shape (3,)
         Peg insertion: rotational stiffness toward the DMP rotation.
     start_on_contact : bool
@@ -361,6 +390,9 @@ class ExecutionConfig:
     force_damping: float = 800.0
     search_stiffness_xy: float = 2000.0
     search_rotational_stiffness: np.ndarray = field(default_factory=lambda: np.array([20.0, 20.0, 2.0]))
+    search_sweep_distance: float = 0.0
+    search_sweep_speed: float = 0.004
+    search_found_depth: float = 0.0003
     insertion_rotational_stiffness: np.ndarray = field(default_factory=lambda: np.array([8.0, 8.0, 2.0]))
     start_on_contact: bool = True
     contact_force: float = 3.0
@@ -413,8 +445,15 @@ class ExecutionConfig:
         if n_steps < 1:
             raise ValueError(f"n_steps must be >= 1, got {n_steps}")
         if skill_type == "hole_search":
-            return self.approach_timeout + self.contact_phase_s + n_steps * dt + stop_s
+            return self.approach_timeout + self.contact_phase_s + n_steps * dt + self.sweep_s + stop_s
         return (n_steps + self.insertion_overrun_steps) * dt + self.upright_hold_max_s + stop_s
+
+    @property
+    def sweep_s(self) -> float:
+        """Seconds the hole search's sideways slide may take at most (``search_sweep_distance``):
+        out to one side and across to the other is 3 distances, and the peg trails its set-point
+        (:data:`SWEEP_TIME_FACTOR`)."""
+        return SWEEP_TIME_FACTOR * self.search_sweep_distance / self.search_sweep_speed
 
     @property
     def contact_phase_s(self) -> float:
@@ -431,6 +470,8 @@ class ExecutionConfig:
                                   ("deep_stiffness_xy", True), ("deep_max_speed", False), ("deep_push_force", True),
                                   ("friction_compensation", True),
                                   ("search_stiffness_xy", True), ("contact_force", False),
+                                  ("search_sweep_distance", True), ("search_sweep_speed", False),
+                                  ("search_found_depth", False),
                                   ("approach_speed", False), ("approach_timeout", False),
                                   ("max_input_age", False), ("approach_slow_distance", True),
                                   ("approach_contact_speed", False),
@@ -692,6 +733,11 @@ class SkillExecutor:
         stiff tilt would wedge it). Above that depth an upright peg that makes no progress is
         stuck on the rim, which ``ExecutionConfig.rim_rock_deg`` acts on; without
         ``surface_height`` neither applies.
+    peg_outline : array-like, shape (N, 2), optional
+        Hole search: the peg's bottom outline (m) in the TCP frame (the peg's CAD), N >= 3. With
+        it the executor can tell whether the tilt has a corner in the hole (the lowest vertex
+        below the plate where the probe met it) and, with
+        ``ExecutionConfig.search_sweep_distance``, slides the peg sideways when it has not.
 
     Attributes
     ----------
@@ -701,6 +747,11 @@ class SkillExecutor:
     ticks : int
     planned_steps : int
         The DMP horizon in samples (``n_steps``, or the DMP's own length).
+    sweep_samples : int
+        Hole search: 50 Hz samples of the sideways slide (0: none; see ``search_sweep_distance``).
+    sweep_found : bool or None
+        Hole search with a ``peg_outline``: whether a corner was in the hole when the search
+        ended (None: not judged, no outline or it did not end on its own).
     """
 
     #: The admittance step, its pose and the IK in one compiled call
@@ -723,6 +774,7 @@ class SkillExecutor:
         config: ExecutionConfig | None = None,
         initial_command=None,
         surface_height=None,
+        peg_outline=None,
     ):
         if skill_type not in SKILL_TYPES:
             raise ValueError(f"skill_type must be one of {SKILL_TYPES}, got {skill_type!r}")
@@ -763,6 +815,19 @@ class SkillExecutor:
         if surface_height is not None and not math.isfinite(float(surface_height)):
             raise ValueError(f"surface_height must be finite, got {surface_height!r}")
         self._surface_height = None if surface_height is None else float(surface_height)
+        self._peg_outline = None
+        if peg_outline is not None:
+            outline = np.asarray(peg_outline, dtype=float)
+            if outline.ndim != 2 or outline.shape[1] != 2 or outline.shape[0] < 3 or not np.all(np.isfinite(outline)):
+                raise ValueError(f"peg_outline must be a finite (N, 2) array with N >= 3, got shape {outline.shape}")
+            self._peg_outline = np.column_stack([outline, np.zeros(len(outline))])
+        self.sweep_samples = 0
+        self.sweep_found: bool | None = None
+        self._sweep_leg: int | None = None  # +1 out to one side, -1 across to the other (None: not started)
+        self._sweep_offset = 0.0  # the set-point's offset (m) from where the slide began, along its axis
+        self._sweep_origin = np.zeros(2)
+        self._sweep_axis = np.zeros(2)
+        self._sweep_max_samples = int(math.ceil(cfg.sweep_s / dmp.dt))
 
         self.safety = SafetyMonitor(cfg.safety)
         self.admittance: CartesianAdmittance | None = None
@@ -1121,6 +1186,8 @@ class SkillExecutor:
             return True
         cfg = self.config
         if runner.done:
+            if self.skill_type == "hole_search":
+                return self._sweep_step(T_tcp)
             if self.skill_type == "peg_insertion" and (self._deep or self._rocked) and \
                     self._overrun_steps < cfg.insertion_overrun_steps:
                 # Past T the transformation system settles on the goal (a constant set-point):
@@ -1152,6 +1219,58 @@ class SkillExecutor:
         c[1] = m0
         c[2] = 3.0 * delta - 2.0 * m0 - m1
         c[3] = -2.0 * delta + m0 + m1
+        return True
+
+    def corner_depth(self, T_tcp: np.ndarray) -> float | None:
+        """How far the peg's lowest bottom vertex is below the plate where the search met it (m,
+        < 0 above), from the TCP pose ``T_tcp`` (4, 4) and the ``peg_outline``; None without an
+        outline or before the contact."""
+        if self._peg_outline is None or self._upright_pose is None:
+            return None
+        heights = self._peg_outline @ T_tcp[2, :3] + T_tcp[2, 3]
+        return float(self._upright_pose[1][2] - heights.min())
+
+    def _sweep_step(self, T_tcp: np.ndarray) -> bool:
+        """Past the hole search's horizon: one sample of the sideways slide (see
+        ``ExecutionConfig.search_sweep_distance``), True while it goes on, False when the search
+        ends (a corner is in the hole, the slide is over, or there is none to make)."""
+        cfg = self.config
+        depth = self.corner_depth(T_tcp)
+        if depth is None:
+            return False
+        if depth >= cfg.search_found_depth:
+            self.sweep_found = True
+            return False
+        distance = cfg.search_sweep_distance
+        if self._sweep_leg is None:
+            # The tilt's direction: the peg's axis leans away from the lowered side, so the
+            # horizontal part of the TCP's z axis points away from the hole.
+            lean = T_tcp[:2, 2]
+            size = math.hypot(lean[0], lean[1])
+            if distance <= 0.0 or size < 1e-4:  # no slide asked for, or an upright peg: no side is lowered
+                self.sweep_found = False
+                return False
+            self._sweep_axis = np.array([-lean[1], lean[0]]) / size  # across the tilt
+            self._sweep_origin = self._hold_position[:2].copy()
+            self._sweep_offset, self._sweep_leg = 0.0, 1
+        # Where the peg is, not where its set-point is: the plate's friction holds it a few
+        # millimetres behind the set-point (the xy stiffness), so each leg runs until the peg
+        # itself is ``distance`` to that side.
+        reached = float((T_tcp[:2, 3] - self._sweep_origin) @ self._sweep_axis) * self._sweep_leg
+        if reached >= distance:
+            if self._sweep_leg < 0:
+                self.sweep_found = False
+                return False
+            self._sweep_leg = -1  # across to the other side
+        if self.sweep_samples >= self._sweep_max_samples:
+            self.sweep_found = False
+            return False
+        step = cfg.search_sweep_speed * self.dmp.dt
+        bound = distance + SWEEP_LEAD_M
+        self._sweep_offset = float(np.clip(self._sweep_offset + self._sweep_leg * step, -bound, bound))
+        self._hold_position[:2] = self._sweep_origin + self._sweep_offset * self._sweep_axis
+        self.sweep_samples += 1
+        self._hold_setpoint()
         return True
 
     def _hold_setpoint(self) -> None:

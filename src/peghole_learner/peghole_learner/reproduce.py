@@ -341,9 +341,14 @@ class Runner:
         learner = self.config.to_dict()
         if not learner.get("length_exploration"):
             del learner["length_exploration"]  # off, as before the setting existed: earlier caches stay valid
+        execution = execution_config_dict()
+        # The sideways slide acts only where a rollout gives the executor the peg's outline
+        # (RolloutContext.sweep_search), which no learning run does: it does not decide a run.
+        for name in ("search_sweep_distance", "search_sweep_speed", "search_found_depth"):
+            execution.pop(name, None)
         self.fingerprint = hashlib.sha256(json.dumps(
             {"learner": learner, "iterations": settings.iterations, "eval_starts": settings.eval_starts,
-             "learning_yaml": settings.learning_yaml, "execution": execution_config_dict(), "format": 7,
+             "learning_yaml": settings.learning_yaml, "execution": execution, "format": 7,
              # only when it differs from the original verification: caches of insertion-verified runs stay valid
              **({"verification": settings.verification} if settings.verification != "insertion" else {})},
             sort_keys=True, default=str).encode()).hexdigest()[:16]
@@ -582,14 +587,16 @@ class Runner:
 
     def trials(self, library: str, skill_id: str, shape: str, direction: float, seeds: list[int],
                parameters: tuple | None = None, partner_id: str | None = None,
-               partner_parameters: tuple | None = None) -> list[dict]:
+               partner_parameters: tuple | None = None, sweep_search: bool = False) -> list[dict]:
         """Noise-free pair executions (hole search ``skill_id`` or given parameters, then the
         library's insertion or given ``partner_parameters``, (weights, target, length)) from the
-        starts of ``seeds``: success per trial."""
+        starts of ``seeds``: success per trial. ``sweep_search``: a search whose tilt found no hole
+        slides the peg sideways (:attr:`RolloutContext.sweep_search`)."""
         skill = self.library(library)[skill_id]
         w, x, T = parameters if parameters is not None else (skill.dmp.weights_, skill.target, skill.length)
         fn = CellRollout(RolloutContext(library, skill_id, shape=shape, direction_deg=direction,
-                                        partner_id=partner_id, learning_yaml=self.settings.learning_yaml))
+                                        partner_id=partner_id, learning_yaml=self.settings.learning_yaml,
+                                        sweep_search=sweep_search))
         # partner_parameters are converted and checked against the partner's DMP in the rollout.
         partner = None if partner_parameters is None else tuple(partner_parameters)
         requests = [RolloutRequest(weights=np.asarray(w), exploration=None, length=int(T), target=np.asarray(x),
@@ -1238,7 +1245,7 @@ class Fig10_11(Experiment):
         lib = s.library
         n = s.trials
         trial_seeds = [s.seed * 100000 + 7000 + i for i in range(n)]
-        before, after, reach = {}, {}, {}
+        before, after, reach, tilt_only = {}, {}, {}, {}
         report = self.header("Figures 10 and 11: rectangle skills on other shapes, before and after gPoWER")
         # Before: the rectangle library's skills of the staged direction. With each trial, how far
         # its start has the peg over the hole (the most a search that only tilts can find; a cell
@@ -1249,12 +1256,15 @@ class Fig10_11(Experiment):
         try:
             plate_mm = reach_cell.config.max_penetration_m * 1e3
             for shape in FIG10_SHAPES:
-                before[shape], reach[shape] = {}, {}
+                before[shape], reach[shape], tilt_only[shape] = {}, {}, {}
                 for j, d in enumerate(DIRECTIONS):
                     idx = [i for i in range(n) if i % 4 == j]
                     seeds = [trial_seeds[i] for i in idx]
                     sid = _skill_for(self.runner, lib, "hole_search", d)
-                    before[shape][d] = dict(zip(idx, self.runner.trials(lib, sid, shape, d, seeds)))
+                    # The robot's executions slide a search whose tilt found nothing (ExecutionConfig.
+                    # search_sweep_distance); the paper's tilt search alone is reported beside them.
+                    before[shape][d] = dict(zip(idx, self.runner.trials(lib, sid, shape, d, seeds, sweep_search=True)))
+                    tilt_only[shape][d] = dict(zip(idx, self.runner.trials(lib, sid, shape, d, seeds)))
                     context = RolloutContext(lib, sid, shape=shape, direction_deg=d, learning_yaml=s.learning_yaml)
                     reach[shape][d] = dict(zip(idx, tilt_reach_mm(context, d, seeds, reach_cell)))
         finally:  # also on Ctrl-C or a failed trial: the cell's renderer and model go with it
@@ -1292,7 +1302,7 @@ class Fig10_11(Experiment):
                 idx = sorted(before[shape][d])
                 sid = _skill_for(self.runner, lib, "hole_search", d)
                 res = self.runner.trials(lib, sid, shape, d, [trial_seeds[i] for i in idx], params(search),
-                                         partner_parameters=params(insertion))
+                                         partner_parameters=params(insertion), sweep_search=True)
                 after[shape][d] = dict(zip(idx, res))
             b = sum(r["reached_target"] for v in before[shape].values() for r in v.values())
             a = sum(r["reached_target"] for v in after[shape].values() for r in v.values())
@@ -1301,7 +1311,10 @@ class Fig10_11(Experiment):
             def count(table, dd):
                 return f"{sum(r['reached_target'] for r in table[shape][dd].values())}/{len(table[shape][dd])}"
 
+            b_tilt = sum(r["reached_target"] for v in tilt_only[shape].values() for r in v.values())
+            slid = sum(bool(r.get("sweep_samples")) for v in before[shape].values() for r in v.values())
             per_shape[shape] = {"trials": n, "before_successes": int(b), "after_successes": int(a),
+                                "before_tilt_only_successes": int(b_tilt), "before_slid_searches": int(slid),
                                 "tilt_reachable_trials": int(sum(tilt.values())),
                                 "per_direction_tilt_reachable": {f"{dd:.0f}": f"{tilt[dd]}/{len(reach[shape][dd])}"
                                                                  for dd in DIRECTIONS},
@@ -1330,17 +1343,23 @@ class Fig10_11(Experiment):
                    "'Tilt-reachable': trials whose start has a corner of the peg's bottom (a vertex of its convex "
                    "hull) over the hole opening; from any other start no tilt puts a corner into the hole, so the "
                    "hole search (rotation only, position held: the paper's Table 1) cannot find it, learned or "
-                   "not, and only the insertion after it, sliding the peg, can.", "", "## Result", "",
-                   "| shape | trials | tilt-reachable | before successes | failed searches / insertions before | "
+                   "not. The robot's executions here therefore slide the still tilted peg sideways when its "
+                   "search ended with no corner in the hole (the executor judges it from its kinematics and the "
+                   "peg's outline: `ExecutionConfig.search_sweep_distance`, up to 6 mm to each side) until a "
+                   "corner drops in; 'slid' counts those searches, and 'tilt only' is the same trials with the "
+                   "paper's search alone. The learning's rollouts never slide.", "", "## Result", "",
+                   "| shape | trials | tilt-reachable | before, tilt only | before successes (slid) | "
+                   "failed searches / insertions before | "
                    "after successes | generalised searches (adopted) | generalised insertions (adopted) | "
                    "tilt-reachable per direction | before per direction | after per direction |",
-                   "|---|---|---|---|---|---|---|---|---|---|---|"]
+                   "|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for shape, v in per_shape.items():
             def dirs(key):
                 ran = ", ".join(f"{d:.0f}" for d in v[f"generalised_{key}"]) or "-"
                 return f"{ran} ({', '.join(f'{d:.0f}' for d in v[f'adopted_{key}']) or '-'})"
 
-            report.append(f"| {shape} | {v['trials']} | {v['tilt_reachable_trials']} | {v['before_successes']} | "
+            report.append(f"| {shape} | {v['trials']} | {v['tilt_reachable_trials']} | "
+                          f"{v['before_tilt_only_successes']} | {v['before_successes']} ({v['before_slid_searches']}) | "
                           f"{v['before_failures']['hole_search']} / {v['before_failures']['peg_insertion']} | "
                           f"{v['after_successes']} | {dirs('searches')} | {dirs('insertions')} | "
                           f"{v['per_direction_tilt_reachable']} | "
@@ -1353,7 +1372,8 @@ class Fig10_11(Experiment):
         trial_rows = [{"phase": phase, "shape": shape, "direction_deg": d, "trial": i,
                        "tilt_reach_mm": reach[shape][d][i],
                        "failed_skill": failed_skill(r, plate_mm) or "", **{k: v for k, v in r.items()}}
-                      for phase, table in (("before", before), ("after", after)) for shape in table
+                      for phase, table in (("before", before), ("after", after), ("before_tilt_only", tilt_only))
+                      for shape in table
                       for d in table[shape] for i, r in table[shape][d].items()]
         _write_csv(self.out / "trials.csv", trial_rows)
         self.plot(per_shape)
@@ -1364,9 +1384,11 @@ class Fig10_11(Experiment):
         fig, ax = plt.subplots(figsize=(7, 3.8))
         shapes = list(per_shape)
         x = np.arange(len(shapes))
-        ax.bar(x - 0.2, [per_shape[s]["before_successes"] for s in shapes], 0.4, color="tab:gray",
+        ax.bar(x - 0.27, [per_shape[s]["before_tilt_only_successes"] for s in shapes], 0.27, color="silver",
+               label="rectangle skills, tilt search only")
+        ax.bar(x, [per_shape[s]["before_successes"] for s in shapes], 0.27, color="tab:gray",
                label="rectangle skills (before)")
-        ax.bar(x + 0.2, [per_shape[s]["after_successes"] for s in shapes], 0.4, color="tab:green",
+        ax.bar(x + 0.27, [per_shape[s]["after_successes"] for s in shapes], 0.27, color="tab:green",
                label="after gPoWER")
         ax.axhline(self.settings.trials, color="k", lw=0.8, ls="--")
         ax.set_xticks(x)
@@ -1649,7 +1671,8 @@ def _summary_text(result: dict) -> str:
                          f"{v['best_fraction']}")
     elif name == "fig10_11":
         for s, v in result["shapes"].items():
-            lines.append(f"  {s:9s} before {v['before_successes']}/{v['trials']} after {v['after_successes']}/{v['trials']}")
+            lines.append(f"  {s:9s} before {v['before_successes']}/{v['trials']} (tilt only "
+                         f"{v['before_tilt_only_successes']}) after {v['after_successes']}/{v['trials']}")
     return "\n".join(lines)
 
 

@@ -167,6 +167,12 @@ class RolloutContext:
         The corner's depth for ``verification="corner"`` (0.3 mm: 3x the cell's 0.1 mm
         penetration limit, which it must exceed; half the shallowest corner of a found hole
         measured on the five shapes, 0.58 mm).
+    sweep_search : bool
+        Hole search: give the executor the peg's outline, so that a search whose tilt found no
+        hole slides the tilted peg sideways until a corner drops in
+        (``ExecutionConfig.search_sweep_distance``). Off for learning: the paper's search
+        learns a tilt with the position held, and its rollouts at the blocked location would
+        all slide. On for the task's executions (``reproduce fig10_11``'s trials).
     """
 
     library: str
@@ -183,6 +189,7 @@ class RolloutContext:
     verify_depth_mm: float = 5.0
     verification: str = "insertion"
     verify_corner_depth_mm: float = 0.3
+    sweep_search: bool = False
 
     def __post_init__(self):
         object.__setattr__(self, "library", str(self.library))
@@ -447,13 +454,16 @@ def run_rollout(context: RolloutContext, request: RolloutRequest, cell=None) -> 
         return True
 
     hs = SkillExecutor("hole_search", dmp, tcp, n_steps=length, goal=target, config=config,
-                       exploration=request.exploration)
+                       exploration=request.exploration,
+                       peg_outline=cell.spec.peg_outline if context.sweep_search else None)
     r1 = run_skill_in_process(cell, hs, skill_time_limit(max(length, hold_until), config, context.max_time),
                               stop_condition=setpoint_at_target)
     corner_m = cell.lowest_corner_depth_m()  # where the search left the peg (judged below with "corner")
     info.update(status=r1.status, reason=r1.reason, steps=int(r1.n_steps) - hs.target_hold_rows,
                 dmp_samples=int(r1.rollout.n_steps) if r1.rollout is not None else 0,
                 held_samples=hs.target_hold_rows, corner_depth_mm=round(corner_m * 1e3, 3))
+    if context.sweep_search:
+        info.update(sweep_samples=int(hs.sweep_samples), sweep_found=hs.sweep_found)
     if r1.log is not None and r1.log.n_samples:
         # How far the measured tilt trailed the commanded one (rad): a fast tilt in contact lags.
         info["max_setpoint_lag"] = round(float(np.max(np.abs(r1.log.dmp_setpoint - r1.log.dmp_measured))), 5)

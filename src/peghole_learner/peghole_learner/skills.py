@@ -207,7 +207,9 @@ def execution_config() -> ExecutionConfig:
     (12-24, the rectangle library's pairs, noise-free trials of seeds 7000-7019 and 9100-9119
     on the rect, 7000-7019 on the others): rect 36/40 -> 39/40, pentagon 18/20 -> 19/20, star
     8/20 -> 12/20, hexagon and triangle unchanged (15/20, 11/20); 2 N on the others: pentagon 19,
-    star 9, hexagon 15, triangle 11.
+    star 9, hexagon 15, triangle 11. A search given the peg's outline whose tilt found no hole
+    slides the tilted peg up to 6 mm to each side (``search_sweep_distance``; only where a
+    caller passes the outline: the task's executions, not the learning rollouts).
     """
     cfg = ExecutionConfig()
     gains = replace(cfg.gains, rotational_damping=np.array([1.5, 1.5, 0.3]))
@@ -217,7 +219,7 @@ def execution_config() -> ExecutionConfig:
                    insertion_overrun_steps=750, insertion_overrun_stall_steps=250,
                    contact_settle=0.4, contact_probe_deg=1.5, contact_probe_period=1.0, contact_probe_ramp=0.2,
                    rim_yaw_stiffness=2.0, rim_rock_deg=3.5, rim_min_press=4.0,
-                   deep_upright_first_deg=2.0, upright_hold_speed=0.0002,
+                   deep_upright_first_deg=2.0, upright_hold_speed=0.0002, search_sweep_distance=0.006,
                    safety=replace(cfg.safety, max_moment=6.0))
 
 
