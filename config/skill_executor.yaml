@@ -35,6 +35,7 @@ skill_executor:
 
     # TCP (peg tip) in the flange frame: the cell's fingers 0.1675 m + peg 0.05 m.
     tcp_xyz_m: [0.0, 0.0, 0.2175]
+    peg_outline_mm: ""              # hole search: the peg's bottom outline 'x,y; x,y; ...' (mm, TCP frame); with it a search whose tilt found no hole slides sideways ('' = tilt only)
 
     # Stale input: stop through ruckig when no message arrived for this long (s).
     wrench_timeout_s: 0.1             # no wrench for this long: stop ("stale_wrench"); as the bridge's command watchdog
@@ -98,7 +99,7 @@ skill_executor:
       rim_min_press: 4.0                  # insertion: until the peg is in the hole, press at least this (N)
       deep_upright_first_deg: 2.0         # in the hole: push lightly while more than this off vertical (deg)
       upright_hold_speed: 0.0002          # insertion: the DMP's upright waits while the peg slides on this fast (m/s)
-      search_sweep_distance: 0.006        # hole search given the peg's outline: slide this far to each side when the tilt found no hole (m; the node has no outline yet: unused)
+      search_sweep_distance: 0.006        # hole search given the peg's outline: slide this far to each side when the tilt found no hole (m; only with peg_outline_mm)
 
     # Safety limits (peghole_dmp.safety.SafetyLimits); any violation stops the arm through ruckig,
     # a force or moment violation within one command period of the sample's arrival.

@@ -453,3 +453,44 @@ def test_stop_depth_sets_the_insertion_goal_below_the_surface(cell, library):
     plain = SkillSequence(plan_goal("pair:d030", library), library, settings)
     plain._surface_height = 0.001
     assert plain._insertion_goal_z() == -0.0195
+
+
+def _hole_search_executor(seq, cell):
+    """Tick ``seq`` until its hole-search stage has an executor; that executor."""
+    for _ in range(20000):
+        if seq.stage == "hole_search" and seq.executor is not None:
+            return seq.executor
+        t = cell.time
+        out = seq.tick(t, cell.joint_positions(), cell.wrench(), t, t, t)
+        assert out is not None, "the goal ended before its hole search"
+        cell.command_joint_positions(*out)
+        cell.step(2)
+    raise AssertionError("no hole search within 20000 ticks")
+
+
+def test_a_peg_outline_reaches_the_search_of_a_goal_that_learns_nothing_only(cell, library):
+    from peghole_dmp.skill_sequence import LearningOverride
+
+    rect = "15,10; -15,10; -15,-10; 15,-10"
+    settings = settings_from_parameters({"tcp_xyz_m": cell.tcp_transform[:3, 3].tolist(), "peg_outline_mm": rect})
+    assert settings.peg_outline.shape == (4, 2) and settings.peg_outline[0].tolist() == [0.015, 0.010]
+    _reset(cell)
+    search = _hole_search_executor(SkillSequence(plan_goal("pair:d030", library), library, settings), cell)
+    assert search._peg_outline is not None
+    # A learning goal's search (rollouts at the blocked location too) never slides, as in process.
+    _reset(cell)
+    learn = LearningOverride("hole_search_d030", weights=library["hole_search_d030"].dmp.weights_)
+    search = _hole_search_executor(SkillSequence(plan_goal("pair:d030", library, learning=learn), library,
+                                                 settings), cell)
+    assert search._peg_outline is None
+    # Without the parameter no search has it (the paper's tilt search).
+    _reset(cell)
+    search = _hole_search_executor(SkillSequence(plan_goal("pair:d030", library), library, _settings(cell)), cell)
+    assert search._peg_outline is None
+
+
+@pytest.mark.parametrize("text", ["1,2; 3,4", "1,2; 3; 5,6", "a,b; 1,2; 3,4", "1,2; 3,4; nan,5"])
+def test_a_bad_peg_outline_parameter_is_named(text):
+    with pytest.raises(ValueError, match="peg_outline_mm"):
+        settings_from_parameters({"peg_outline_mm": text})
+    assert settings_from_parameters({"peg_outline_mm": "  "}).peg_outline is None

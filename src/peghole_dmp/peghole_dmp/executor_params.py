@@ -22,7 +22,7 @@ from peghole_dmp.safety import SafetyLimits
 from peghole_dmp.skill_sequence import SequenceSettings
 
 __all__ = ["EXECUTION_PREFIX", "JOINT_NAMES", "PARAMETERS", "STARTUP_ONLY", "execution_overrides",
-           "settings_from_parameters"]
+           "parse_outline_mm", "settings_from_parameters"]
 
 #: Parameters named ``execution.<field>`` set any other scalar or vector field of
 #: :class:`~peghole_dmp.execution.ExecutionConfig` (the settings the skills evolve with: friction
@@ -48,6 +48,9 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "diagnostics_rate_hz": (1.0, "/diagnostics rate (Hz)"),
     "stop_record_dir": ("", "write the last 2 s of command ticks before each safety stop there (npz; '' = off)"),
     "tcp_xyz_m": ([0.0, 0.0, 0.2175], "TCP (peg tip) in the flange frame (m); the cell's: fingers 0.1675 + peg 0.05"),
+    "peg_outline_mm": ("", "hole search: the peg's bottom outline in the TCP frame, 'x,y; x,y; ...' (mm, >= 3 "
+                           "vertices); with it a pair goal's search whose tilt found no hole slides the peg sideways "
+                           "(execution.search_sweep_distance); '' = none (the paper's tilt search)"),
     "wrench_timeout_s": (0.1, "stop when no wrench arrived for this long (s)"),
     "joint_state_timeout_s": (0.1, "stop when no joint state arrived for this long (s)"),
     "dwell_s": (1.8, "'auto': contact time before a classification counts (s): the settle and the whole probe"),
@@ -135,6 +138,29 @@ def _vec(values, n: int, name: str) -> np.ndarray:
     return array
 
 
+def parse_outline_mm(text: str) -> np.ndarray | None:
+    """The ``peg_outline_mm`` parameter, ``"x,y; x,y; ..."`` in mm, as an (N, 2) array in m (None
+    for an empty string).
+
+    Raises
+    ------
+    ValueError
+        Naming the parameter, when it is not at least 3 finite x,y pairs.
+    """
+    text = str(text).strip()
+    if not text:
+        return None
+    try:
+        pairs = [[float(v) for v in vertex.split(",")] for vertex in text.split(";") if vertex.strip()]
+        outline = np.array(pairs, dtype=float)
+    except ValueError:
+        outline = np.zeros((0,))
+    if outline.ndim != 2 or outline.shape[1] != 2 or outline.shape[0] < 3 or not np.all(np.isfinite(outline)):
+        raise ValueError(f"parameter peg_outline_mm must be at least 3 finite 'x,y' vertices separated by ';' (mm), "
+                         f"got {text!r}")
+    return outline * 1e-3
+
+
 def settings_from_parameters(p: dict) -> SequenceSettings:
     """The :class:`SequenceSettings` of a parameter mapping (missing names take the defaults).
 
@@ -181,4 +207,5 @@ def settings_from_parameters(p: dict) -> SequenceSettings:
     goal_z = float(p["insertion_goal_z_m"]) if bool(p["use_insertion_goal"]) else None
     return SequenceSettings(config=config, tcp=tcp, dwell_s=float(p["dwell_s"]),
                             classification_timeout_s=float(p["classification_timeout_s"]),
-                            max_stage_time_s=float(p["max_stage_time_s"]), insertion_goal_z=goal_z)
+                            max_stage_time_s=float(p["max_stage_time_s"]), insertion_goal_z=goal_z,
+                            peg_outline=parse_outline_mm(p["peg_outline_mm"]))

@@ -253,6 +253,11 @@ class SequenceSettings:
         TCP height (base frame, m) at which the peg counts as fully inserted: the insertion
         stops there (the early stop) and the goal succeeds. None: the insertion runs its DMP
         to the end and success means it completed.
+    peg_outline : ndarray, shape (N, 2), or None
+        The peg's bottom outline (m, TCP frame). Given, the hole search of a goal that learns
+        nothing gets it, so that a search whose tilt found no hole slides the peg sideways
+        (``ExecutionConfig.search_sweep_distance``); a learning goal's search never does, as
+        the in-process rollouts do not.
     """
 
     config: ExecutionConfig = field(default_factory=ExecutionConfig)
@@ -261,8 +266,15 @@ class SequenceSettings:
     classification_timeout_s: float = 3.0
     max_stage_time_s: float = 25.0
     insertion_goal_z: float | None = None
+    peg_outline: np.ndarray | None = None
 
     def __post_init__(self):
+        if self.peg_outline is not None:
+            outline = np.asarray(self.peg_outline, dtype=float)
+            if outline.ndim != 2 or outline.shape[1] != 2 or outline.shape[0] < 3 or not np.all(np.isfinite(outline)):
+                raise ValueError(f"SequenceSettings.peg_outline must be a finite (N, 2) array with N >= 3, "
+                                 f"got shape {outline.shape}")
+            object.__setattr__(self, "peg_outline", outline)
         tcp = np.asarray(self.tcp, dtype=float)
         if tcp.shape != (4, 4) or not np.all(np.isfinite(tcp)):
             raise ValueError(f"tcp must be a finite (4, 4) transform, got shape {tcp.shape}")
@@ -575,6 +587,8 @@ class SkillSequence:
             if stage == STAGE_INSERTION and self._rotation_reference is not None:
                 kwargs["rotation_reference"] = self._rotation_reference
                 kwargs["surface_height"] = self._surface_height
+            if stage == STAGE_HOLE_SEARCH and s.peg_outline is not None and self.plan.learning is None:
+                kwargs["peg_outline"] = s.peg_outline  # may slide (see SequenceSettings.peg_outline)
             if stage == STAGE_HOLE_SEARCH and self.plan.mode == "auto":
                 # The approach has just settled on and probed this contact: the search goes on
                 # from there, as a pair goal's search does after its probe, about the upright
