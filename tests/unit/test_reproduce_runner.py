@@ -273,6 +273,16 @@ def test_figure_10_11_generalises_the_insertion_with_its_own_run(tmp_path):
             search, insertion = fig.generalisation_spec("hexagon", j), fig.insertion_generalisation_spec("hexagon", j)
             assert insertion.skill_id == f"peg_insertion_d{DIRECTIONS[j]:03.0f}" and insertion.algorithm == "gpower"
             assert insertion.seed == search.seed and insertion.learning_key != search.learning_key
+            # Staged as the figure's trials are (a search that found nothing slides); the searches'
+            # runs are Table 3's, which learn the tilt alone.
+            assert insertion.sweep_search and not search.sweep_search
+
+
+def test_only_a_sliding_run_has_a_new_learning_key():
+    spec = RunSpec("c", "gpower", "/x/lib", "peg_insertion_d030", "hexagon", 30.0, 2)
+    # The key every cached run was written under is unchanged.
+    assert spec.learning_key == "gpower|lib|peg_insertion_d030|hexagon|30|2|None|skill"
+    assert replace(spec, sweep_search=True).learning_key == spec.learning_key + "|sweep"
 
 
 def test_settled_iterations_counts_up_to_the_last_change_plus_the_patience_that_shows_it():

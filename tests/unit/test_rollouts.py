@@ -483,3 +483,14 @@ def test_only_a_sweep_search_context_slides_and_a_search_that_found_the_hole_run
     out = run_rollout(RolloutContext(path, search.skill_id, verification="corner", sweep_search=True), away)
     assert out.info["status"] == "completed" and out.info["sweep_samples"] > 0
     assert out.info["sweep_found"] is (out.info["corner_depth_mm"] >= 0.3)
+
+
+def test_a_sweep_search_context_stages_an_insertion_with_the_sliding_search(library):
+    path, search, insertion = library
+    request = _request(insertion, 9, stop=False)
+    plain = run_rollout(RolloutContext(path, insertion.skill_id), request)
+    swept = run_rollout(RolloutContext(path, insertion.skill_id, sweep_search=True), request)
+    assert "search_sweep_samples" not in plain.info
+    # This library's search finds the hole from the seeded start: nothing slides, the same rollout.
+    assert swept.info["search_sweep_found"] is True and swept.info["search_sweep_samples"] == 0
+    assert _same(plain, swept)

@@ -235,6 +235,9 @@ class RunSpec:
     seed: int
     partner_id: str | None = None
     init: str = "skill"
+    #: The rollouts' and evaluations' searches slide when their tilt found no hole
+    #: (RolloutContext.sweep_search): Figures 10/11's insertion runs, staged as its trials are.
+    sweep_search: bool = False
 
     @property
     def key(self) -> str:
@@ -246,7 +249,8 @@ class RunSpec:
         learning key (Figure 10/11's "generalise triangle" toward a direction and Table 3's
         "generalise triangle from initial rect" toward it) are one run."""
         return (f"{self.algorithm}|{Path(self.library).name}|{self.skill_id}|{self.shape}|"
-                f"{self.direction_deg:g}|{self.seed}|{self.partner_id}|{self.init}")
+                f"{self.direction_deg:g}|{self.seed}|{self.partner_id}|{self.init}"
+                + ("|sweep" if self.sweep_search else ""))
 
     @property
     def skill_type(self) -> str:
@@ -458,7 +462,8 @@ class Runner:
         weights, target, length = self._initial(spec)
         # Evaluations always verify a search by the insertion; the learning rollouts as set.
         context = RolloutContext(spec.library, spec.skill_id, shape=spec.shape, direction_deg=spec.direction_deg,
-                                 partner_id=spec.partner_id, learning_yaml=self.settings.learning_yaml)
+                                 partner_id=spec.partner_id, learning_yaml=self.settings.learning_yaml,
+                                 sweep_search=spec.sweep_search)
         learning_context = replace(context, verification=self.settings.verification)
         hold = length if self.config.power.q_normalisation == "hold" else None
         recorder = _EvalRecorder(self.pool.map, hold_horizon=hold)
@@ -494,7 +499,7 @@ class Runner:
             "key": spec.key, "learning_key": spec.learning_key, "case": spec.case, "algorithm": spec.algorithm,
             "skill_id": spec.skill_id,
             "skill_type": spec.skill_type, "shape": spec.shape, "direction_deg": spec.direction_deg,
-            "seed": spec.seed, "init": spec.init, "partner_id": spec.partner_id,
+            "seed": spec.seed, "init": spec.init, "partner_id": spec.partner_id, "sweep_search": spec.sweep_search,
             "iterations_run": learner.iteration_, "converged": bool(learner.converged_),
             "iterations_to_converge": settled_iterations([m.stable for m in learner.history_],
                                                          self.settings.patience),
@@ -1234,11 +1239,12 @@ class Fig10_11(Experiment):
 
     def insertion_generalisation_spec(self, shape: str, j: int) -> RunSpec:
         """gPoWER of the initial rect insertion toward DIRECTIONS[j] on ``shape`` (learner seed
-        seed + j), each rollout staged by the rect library's hole search of that direction."""
+        seed + j), each rollout staged by the rect library's hole search of that direction,
+        sliding as in the figure's trials (a search whose tilt found no hole: RunSpec.sweep_search)."""
         d = DIRECTIONS[j]
         sid = _skill_for(self.runner, self.settings.library, "peg_insertion", d)
         return RunSpec(f"generalise {shape} insertion", "gpower", self.settings.library, sid, shape, d,
-                       self.settings.seed_of(j))
+                       self.settings.seed_of(j), sweep_search=True)
 
     def run(self) -> dict:
         s = self.settings

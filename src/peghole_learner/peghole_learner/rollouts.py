@@ -170,9 +170,11 @@ class RolloutContext:
     sweep_search : bool
         Hole search: give the executor the peg's outline, so that a search whose tilt found no
         hole slides the tilted peg sideways until a corner drops in
-        (``ExecutionConfig.search_sweep_distance``). Off for learning: the paper's search
-        learns a tilt with the position held, and its rollouts at the blocked location would
-        all slide. On for the task's executions (``reproduce fig10_11``'s trials).
+        (``ExecutionConfig.search_sweep_distance``); for an insertion, the fixed search that
+        stages it. Off for learning a search: the paper's search learns a tilt with the
+        position held, and its rollouts at the blocked location would all slide. On for the
+        task's executions (``reproduce fig10_11``'s trials) and for an insertion learned for
+        them (its starts are then those the trials' insertions start from).
     """
 
     library: str
@@ -405,7 +407,7 @@ def run_rollout(context: RolloutContext, request: RolloutRequest, cell=None) -> 
         for attempt in range(int(context.stage_attempts)):
             new_start(attempt)
             hs = SkillExecutor("hole_search", partner_dmp, tcp, n_steps=partner_length, goal=partner_target,
-                               config=config)
+                               config=config, peg_outline=cell.spec.peg_outline if context.sweep_search else None)
             r1 = run_skill_in_process(cell, hs, skill_time_limit(partner_length, config, context.max_time))
             if r1.success:
                 break
@@ -422,6 +424,8 @@ def run_rollout(context: RolloutContext, request: RolloutRequest, cell=None) -> 
         r2 = run_skill_in_process(cell, pi, skill_time_limit(length, config, context.max_time),
                                   stop_condition=lambda c, e: depth_goal_reached(c, e, early))
         reached = bool(r2.success and cell.peg_in_hole())
+        if context.sweep_search:
+            info.update(search_sweep_samples=int(hs.sweep_samples), search_sweep_found=hs.sweep_found)
         info.update(status=r2.status, reason=r2.reason, success=reached, steps=int(r2.n_steps),
                     search_steps=int(r1.n_steps), depth_mm=round(cell.insertion_depth_m() * 1e3, 3),
                     dmp_samples=int(r2.rollout.n_steps) if r2.rollout is not None else 0)
