@@ -1342,7 +1342,7 @@ class Fig10_11(Experiment):
                    "generalised with gPoWER from the initial rectangle skill, per (shape, direction) with such a "
                    f"failure (learner seed {s.seed} + j toward direction j; the searches' runs are Table 3's "
                    "'generalise ... from initial rect'; an insertion's rollouts are staged by the rectangle "
-                   "search). A new skill is adopted when its noise-free evaluation from the run's own "
+                   "search, sliding as in the trials). A new skill is adopted when its noise-free evaluation from the run's own "
                    f"{s.eval_starts} starts (not these trials) succeeds more often than its parent's (on a tie the "
                    "rectangle skill stays); 'after' reruns "
                    "the same trials with the adopted skills of those directions. "
