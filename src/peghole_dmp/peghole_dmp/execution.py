@@ -100,6 +100,7 @@ __all__ = [
     "SkillExecutor",
     "force_frame",
     "measured_dmp_state",
+    "peg_outline_array",
     "run_skill_in_process",
 ]
 
@@ -675,6 +676,14 @@ def measured_dmp_state(skill_type: str, rotation, wrench, sensor_rotation, refer
     return np.concatenate([force, relative])
 
 
+def peg_outline_array(outline, name: str = "peg_outline") -> np.ndarray:
+    """``outline`` as a float (N, 2) array, N >= 3, finite; else ValueError naming ``name``."""
+    array = np.asarray(outline, dtype=float)
+    if array.ndim != 2 or array.shape[1] != 2 or array.shape[0] < 3 or not np.all(np.isfinite(array)):
+        raise ValueError(f"{name} must be a finite (N, 2) array with N >= 3, got shape {array.shape}")
+    return array
+
+
 def _rot_z(angle: float) -> np.ndarray:
     c, s = math.cos(angle), math.sin(angle)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
@@ -817,9 +826,7 @@ class SkillExecutor:
         self._surface_height = None if surface_height is None else float(surface_height)
         self._peg_outline = None
         if peg_outline is not None:
-            outline = np.asarray(peg_outline, dtype=float)
-            if outline.ndim != 2 or outline.shape[1] != 2 or outline.shape[0] < 3 or not np.all(np.isfinite(outline)):
-                raise ValueError(f"peg_outline must be a finite (N, 2) array with N >= 3, got shape {outline.shape}")
+            outline = peg_outline_array(peg_outline)
             self._peg_outline = np.column_stack([outline, np.zeros(len(outline))])
         self.sweep_samples = 0
         self.sweep_found: bool | None = None

@@ -16,7 +16,7 @@ from dataclasses import fields, replace
 import numpy as np
 
 from peghole_dmp.admittance import AdmittanceGains
-from peghole_dmp.execution import ExecutionConfig
+from peghole_dmp.execution import ExecutionConfig, peg_outline_array
 from peghole_dmp.kinematics import IKGuard
 from peghole_dmp.safety import SafetyLimits
 from peghole_dmp.skill_sequence import SequenceSettings
@@ -151,14 +151,11 @@ def parse_outline_mm(text: str) -> np.ndarray | None:
     if not text:
         return None
     try:
-        pairs = [[float(v) for v in vertex.split(",")] for vertex in text.split(";") if vertex.strip()]
-        outline = np.array(pairs, dtype=float)
-    except ValueError:
-        outline = np.zeros((0,))
-    if outline.ndim != 2 or outline.shape[1] != 2 or outline.shape[0] < 3 or not np.all(np.isfinite(outline)):
+        return peg_outline_array([[float(v) for v in vertex.split(",")] for vertex in text.split(";")
+                                  if vertex.strip()]) * 1e-3
+    except ValueError:  # a non-number, a ragged list or too few vertices
         raise ValueError(f"parameter peg_outline_mm must be at least 3 finite 'x,y' vertices separated by ';' (mm), "
-                         f"got {text!r}")
-    return outline * 1e-3
+                         f"got {text!r}") from None
 
 
 def settings_from_parameters(p: dict) -> SequenceSettings:

@@ -59,6 +59,7 @@ from peghole_dmp.execution import (
     ExecutionConfig,
     ExecutionResult,
     SkillExecutor,
+    peg_outline_array,
 )
 from peghole_dmp.kinematics import flange_transform
 from peghole_dmp.skill_library import SkillLibraryView
@@ -270,11 +271,7 @@ class SequenceSettings:
 
     def __post_init__(self):
         if self.peg_outline is not None:
-            outline = np.asarray(self.peg_outline, dtype=float)
-            if outline.ndim != 2 or outline.shape[1] != 2 or outline.shape[0] < 3 or not np.all(np.isfinite(outline)):
-                raise ValueError(f"SequenceSettings.peg_outline must be a finite (N, 2) array with N >= 3, "
-                                 f"got shape {outline.shape}")
-            object.__setattr__(self, "peg_outline", outline)
+            object.__setattr__(self, "peg_outline", peg_outline_array(self.peg_outline, "SequenceSettings.peg_outline"))
         tcp = np.asarray(self.tcp, dtype=float)
         if tcp.shape != (4, 4) or not np.all(np.isfinite(tcp)):
             raise ValueError(f"tcp must be a finite (4, 4) transform, got shape {tcp.shape}")
