@@ -7,7 +7,6 @@ from __future__ import annotations
 import json
 import os
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -54,6 +53,24 @@ def test_auto_trials_start_the_classifier_and_record_its_choice(library):
         assert f["skills"] == "auto" and (f["chosen_skill"] in hole_searches or f["chosen_skill"] == "")
     leftover = subprocess.run(["pgrep", "-f", f"classifier.*{library}"], capture_output=True, text=True)
     assert leftover.stdout.strip() == "", leftover.stdout
+
+
+def test_slide_gives_the_execution_node_the_shapes_outline_and_its_search_slides(library):
+    # The triangle toward 30 degrees points a vertex at the hole: from this start the rectangle's
+    # tilt leaves the whole peg on the plate (in process: the same start slides), so the goal's
+    # feedback names the "slide" phase.
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    proc = subprocess.run([str(ROOT / ".venv" / "bin" / "peghole"), "skills", "run", "--library", str(library),
+                           "--shape", "triangle", "--trials", "1", "--seed", "11", "--runner", "graph", "--slide",
+                           "--json", "--quiet"], capture_output=True, text=True, timeout=600, env=env, cwd=ROOT)
+    assert proc.returncode in (0, 1), proc.stderr[-3000:]
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert result["slide"] is True and result["shape"] == "triangle"
+    (row,) = result["rows"]
+    assert row["search_slid"] is True and result["slid_searches"] == 1, row
+    assert "slide" in row["max_force_by_phase_n"]
+    log = (Path(result["logs"]) / "skill_executor.log").read_text()
+    assert "hole search slides with a 3-vertex peg outline" in log
 
 
 def test_auto_needs_the_graph_runner(library):

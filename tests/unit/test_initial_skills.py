@@ -86,6 +86,21 @@ def test_run_trials_reports_every_trial_and_stays_within_the_gap(learned):
     assert recorded["deep_rotational_stiffness"] == [6.0, 6.0, 0.05]
 
 
+def test_run_trials_slides_the_search_only_when_asked(learned):
+    # The triangle toward 30 degrees points a vertex at the hole: from this start the rectangle's
+    # tilt leaves the whole peg on the plate, so with the outline the search slides sideways.
+    library = SkillLibrary.load(learned[1])
+    tilt = run_trials(library, "triangle", 1, seed=11, quiet=True)
+    assert tilt["slide"] is False and tilt["slid_searches"] == 0
+    (row,) = tilt["rows"]
+    assert not row["success"] and row["search_slid_samples"] == 0 and row["search_slide_found"] is None
+    slid = run_trials(library, "triangle", 1, seed=11, quiet=True, slide=True)
+    assert slid["slide"] is True and slid["slid_searches"] == 1
+    (row,) = slid["rows"]  # the slide found the hole or not; either way it is reported
+    assert row["search_slid_samples"] > 0 and row["search_slide_found"] in (True, False)
+    assert row["search_steps"] > tilt["rows"][0]["search_steps"]  # the slid samples count as the search's
+
+
 def test_pair_for_direction_takes_the_nearest_direction(learned):
     library = SkillLibrary.load(learned[1])
     search, insertion = pair_for_direction(library, 295.0)

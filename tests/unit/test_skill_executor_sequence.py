@@ -494,3 +494,38 @@ def test_a_bad_peg_outline_parameter_is_named(text):
     with pytest.raises(ValueError, match="peg_outline_mm"):
         settings_from_parameters({"peg_outline_mm": text})
     assert settings_from_parameters({"peg_outline_mm": "  "}).peg_outline is None
+
+
+def test_an_outline_written_as_the_parameter_reads_back_the_same():
+    from peghole_dmp.executor_params import format_outline_mm, parse_outline_mm
+    from peghole_sim_bridge.shapes import ShapeCatalogue
+
+    for name in ("rect", "triangle", "star"):
+        outline = ShapeCatalogue.from_yaml()[name].peg_outline
+        np.testing.assert_allclose(parse_outline_mm(format_outline_mm(outline)), outline, rtol=0, atol=1e-9)
+    with pytest.raises(ValueError, match="peg_outline"):
+        format_outline_mm(np.zeros((2, 2)))
+
+
+def test_the_feedback_phase_names_the_slide_of_a_search_that_found_no_hole(cell, library):
+    # 25 mm from the hole no tilt reaches it: the search's DMP ends with the peg on the plate,
+    # then slides ("slide"), after the tilt ("search").
+    rect = "15,10; -15,10; -15,-10; 15,-10"
+    settings = settings_from_parameters({"tcp_xyz_m": cell.tcp_transform[:3, 3].tolist(), "peg_outline_mm": rect,
+                                         "execution.search_sweep_distance": 0.006})  # as config/skill_executor.yaml
+    cell.reset_offset_from_hole("rect", 5, np.radians(30.0), 0.025, start_height_m=0.004)
+    seq = SkillSequence(plan_goal("pair:d030", library), library, settings)
+    phases, search = [], None
+    for _ in range(40000):
+        t = cell.time
+        out = seq.tick(t, cell.joint_positions(), cell.wrench(), t, t, t)
+        if out is None or seq.done or seq.stage not in (None, "hole_search"):
+            break
+        if seq.stage == "hole_search" and seq.executor is not None:
+            search = seq.executor
+        if not phases or phases[-1] != seq.phase:
+            phases.append(seq.phase)
+        cell.command_joint_positions(*out)
+        cell.step(2)
+    assert phases[:3] == ["approach", "search", "slide"], phases
+    assert search.sweep_samples > 0 and search.sweep_found is False

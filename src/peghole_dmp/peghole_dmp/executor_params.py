@@ -138,6 +138,13 @@ def _vec(values, n: int, name: str) -> np.ndarray:
     return array
 
 
+def format_outline_mm(outline) -> str:
+    """An (N, 2) outline in m as the ``peg_outline_mm`` parameter's text (``parse_outline_mm``'s
+    inverse to 1 nm: the vertices are written in mm with 6 decimals)."""
+    outline = peg_outline_array(outline)
+    return "; ".join(f"{x * 1e3:.6f},{y * 1e3:.6f}" for x, y in outline)
+
+
 def parse_outline_mm(text: str) -> np.ndarray | None:
     """The ``peg_outline_mm`` parameter, ``"x,y; x,y; ..."`` in mm, as an (N, 2) array in m (None
     for an empty string).

@@ -324,7 +324,9 @@ class SkillExecutorNode(Node):
         self.get_logger().info(
             f"skill executor ready: {n} skills from {p['library'] or '(none)'}, commands at "
             f"{p['command_rate_hz']:g} Hz on {p['command_topic']}, force limit {limits.max_force:g} N, "
-            f"input timeouts {limits.wrench_timeout * 1e3:.0f}/{limits.joint_state_timeout * 1e3:.0f} ms")
+            f"input timeouts {limits.wrench_timeout * 1e3:.0f}/{limits.joint_state_timeout * 1e3:.0f} ms, "
+            + (f"hole search slides with a {len(self.settings.peg_outline)}-vertex peg outline"
+               if self.settings.peg_outline is not None else "hole search tilts only (no peg_outline_mm)"))
 
     # ------------------------------------------------------------------ parameters at run time
     def _on_set_parameters(self, parameters) -> SetParametersResult:

@@ -84,8 +84,8 @@ GOAL_AUTO = "auto"
 PAIR_PREFIX = "pair:"
 
 #: Phases reported in the action feedback.
-PHASE_APPROACH, PHASE_SEARCH, PHASE_INSERT, PHASE_STOPPING, PHASE_DONE = (
-    "approach", "search", "insert", "stopping", "done")
+PHASE_APPROACH, PHASE_SEARCH, PHASE_SLIDE, PHASE_INSERT, PHASE_STOPPING, PHASE_DONE = (
+    "approach", "search", "slide", "insert", "stopping", "done")
 
 #: Stage kinds.
 STAGE_AUTO_APPROACH, STAGE_HOLE_SEARCH, STAGE_INSERTION = "auto_approach", "hole_search", "peg_insertion"
@@ -453,7 +453,8 @@ class SkillSequence:
     # ------------------------------------------------------------------ state
     @property
     def phase(self) -> str:
-        """Feedback phase: "approach", "search", "insert", "stopping" (or "done")."""
+        """Feedback phase: "approach", "search", "slide" (the search's sideways slide, see
+        ``SequenceSettings.peg_outline``), "insert", "stopping" (or "done")."""
         if self.done:
             return PHASE_DONE
         ex = self.executor
@@ -464,7 +465,9 @@ class SkillSequence:
         if self.stage == STAGE_AUTO_APPROACH:
             return PHASE_APPROACH
         if self.stage == STAGE_HOLE_SEARCH:
-            return PHASE_SEARCH if ex.running else PHASE_APPROACH
+            if not ex.running:
+                return PHASE_APPROACH
+            return PHASE_SLIDE if ex.sweep_samples > 0 else PHASE_SEARCH
         return PHASE_INSERT
 
     @property

@@ -60,19 +60,27 @@ def landing_force(times: np.ndarray, forces: np.ndarray) -> tuple[float | None, 
 
 
 def run_trials_on_graph(library: str | Path, shape: str, trials: int, seed: int, quiet: bool = False,
-                        realtime_priority: int = 10, goal_timeout_s: float = 90.0, auto: bool = False) -> dict:
+                        realtime_priority: int = 10, goal_timeout_s: float = 90.0, auto: bool = False,
+                        slide: bool = False) -> dict:
     """Trial i: reset toward direction i % 4 (+-8 deg, 5-10 mm), then one ExecuteSkill goal: the
     direction's pair, or with ``auto`` the goal "auto" with the classifier node running (it names
     the hole search at first contact; each row records ``chosen_skill`` and whether it is the
-    direction's, ``chosen_correct``)."""
+    direction's, ``chosen_correct``). With ``slide`` the execution node gets the shape's outline
+    (``peg_outline_mm``), so its hole search may slide the tilted peg sideways; each row records
+    whether the goal's feedback named the "slide" phase (``search_slid``)."""
     from peghole_learner.library import SkillLibrary
     from peghole_learner.skills_cli import pair_for_direction
+    from peghole_dmp.executor_params import format_outline_mm
     from peghole_sim_bridge.ros_processes import CONFIG_DIR, clean_fastdds_shm, lease_domain_id, start_node
+    from peghole_sim_bridge.shapes import ShapeCatalogue
 
     if trials < 1:
         raise ValueError(f"--trials must be at least 1, got {trials}")
     library = Path(library).resolve()
     lib = SkillLibrary.load(library)
+    executor_parameters = {"library": str(library), "realtime_priority": realtime_priority}
+    if slide:  # the shape's CAD outline, as a real cell would be given its peg's
+        executor_parameters["peg_outline_mm"] = format_outline_mm(ShapeCatalogue.from_yaml()[shape].peg_outline)
     lease = lease_domain_id()
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     os.environ["ROS_DOMAIN_ID"] = str(lease.domain_id)
@@ -86,7 +94,7 @@ def run_trials_on_graph(library: str | Path, shape: str, trials: int, seed: int,
                                 max_lifetime_s=trials * goal_timeout_s + 300))
         procs.append(start_node("skill_executor", "skill_executor", lease.domain_id, log_dir,
                                 CONFIG_DIR / "skill_executor.yaml",
-                                parameters={"library": str(library), "realtime_priority": realtime_priority},
+                                parameters=executor_parameters,
                                 max_lifetime_s=trials * goal_timeout_s + 300))
         if auto:
             procs.append(start_node("classifier", "classifier", lease.domain_id, log_dir,
@@ -103,7 +111,7 @@ def run_trials_on_graph(library: str | Path, shape: str, trials: int, seed: int,
     landings = [r["landing_force_n"] for r in rows if r["landing_force_n"] is not None]
     return {
         "shape": shape, "trials": trials, "seed": seed, "runner": "graph", "goal": "auto" if auto else "pair",
-        "successes": len(ok),
+        "slide": bool(slide), "successes": len(ok), "slid_searches": sum(r["search_slid"] for r in rows),
         **({"chosen_correct": f"{sum(r['chosen_correct'] for r in rows)}/{len(rows)}"} if auto else {}),
         "per_direction": {f"{int(d)}": f"{sum(r['success'] for r in rows if r['direction_deg'] == d)}/"
                                        f"{sum(r['direction_deg'] == d for r in rows)}" for d in DIRECTIONS_DEG},
@@ -193,7 +201,8 @@ def _client(lib, shape, trials, seed, quiet, goal_timeout_s, pair_for_direction,
                    "max_force_n": round(float(samples[:, 1].max()), 1) if len(samples) else 0.0,
                    "landing_force_n": None if landing is None else round(landing, 1),
                    "landing_peak_after_s": None if landing_at is None else round(landing_at, 3),
-                   "max_force_by_phase_n": {k: round(v, 1) for k, v in dict(by_phase).items()}}
+                   "max_force_by_phase_n": {k: round(v, 1) for k, v in dict(by_phase).items()},
+                   "search_slid": "slide" in by_phase}
             chosen = ""
             if auto:
                 row.update(chosen_skill=outcome.chosen_skill, chosen_correct=outcome.chosen_skill == search.skill_id)

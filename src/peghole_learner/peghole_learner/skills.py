@@ -243,24 +243,31 @@ class SkillRun:
     max_force_n: float
     max_penetration_mm: float
     logs: dict
+    search_slid_samples: int = 0
+    search_slide_found: bool | None = None
 
 
 def run_skill_pair(cell, search: MotorSkill, insertion: MotorSkill, config: ExecutionConfig | None = None,
-                   max_time: float | None = None) -> SkillRun:
+                   max_time: float | None = None, peg_outline=None) -> SkillRun:
     """Execute hole search then peg insertion from the cell's current state (in process).
 
     ``max_time`` (s of simulated time per skill) defaults to what the skill may need
-    (:meth:`~peghole_dmp.execution.ExecutionConfig.time_limit`).
+    (:meth:`~peghole_dmp.execution.ExecutionConfig.time_limit`). ``peg_outline`` (N, 2), the
+    peg's bottom outline in the TCP frame, lets the hole search slide the tilted peg sideways
+    when its tilt found no hole (``ExecutionConfig.search_sweep_distance``); None (default): the
+    paper's tilt search, as the imitation's self-reproduction runs it.
     """
     config = config or execution_config()
     search_time = max_time or config.time_limit("hole_search", search.length, search.dmp.dt)
     insertion_time = max_time or config.time_limit("peg_insertion", insertion.length, insertion.dmp.dt)
     tcp = cell.tcp_transform
-    hs = SkillExecutor("hole_search", search.dmp, tcp, n_steps=search.length, goal=search.target, config=config)
+    hs = SkillExecutor("hole_search", search.dmp, tcp, n_steps=search.length, goal=search.target, config=config,
+                       peg_outline=peg_outline)
     r1 = run_skill_in_process(cell, hs, search_time)
+    slide = {"search_slid_samples": hs.sweep_samples, "search_slide_found": hs.sweep_found}
     if not r1.success:
         return SkillRun(False, f"hole search: {r1.status} {r1.reason}", r1.n_steps, r1.n_steps, 0,
-                        _max_force(r1), cell.max_penetration_m * 1e3, {"hole_search": r1})
+                        _max_force(r1), cell.max_penetration_m * 1e3, {"hole_search": r1}, **slide)
     depth_goal = cell.spec.depth - 0.0005
 
     def reached_bottom(c, _executor) -> bool:
@@ -276,7 +283,7 @@ def run_skill_pair(cell, search: MotorSkill, insertion: MotorSkill, config: Exec
                             f"peg at {cell.insertion_depth_m() * 1e3:.1f} mm of {cell.spec.depth * 1e3:.0f}")
     return SkillRun(ok, reason, r1.n_steps + r2.n_steps, r1.n_steps, r2.n_steps,
                     max(_max_force(r1), _max_force(r2)), cell.max_penetration_m * 1e3,
-                    {"hole_search": r1, "peg_insertion": r2})
+                    {"hole_search": r1, "peg_insertion": r2}, **slide)
 
 
 def _max_force(result) -> float:

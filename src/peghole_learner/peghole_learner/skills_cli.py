@@ -114,8 +114,11 @@ def pair_for_direction(library, direction_deg: float):
     return search, library[f"peg_insertion_{tag}"]
 
 
-def run_trials(library, shape: str, trials: int, seed: int, quiet: bool = False, cell=None) -> dict:
-    """Execute the library's skills ``trials`` times in process (direction i % 4)."""
+def run_trials(library, shape: str, trials: int, seed: int, quiet: bool = False, cell=None,
+               slide: bool = False) -> dict:
+    """Execute the library's skills ``trials`` times in process (direction i % 4). With ``slide``
+    the hole search is given the peg's outline (the cell's, as a real cell's CAD), so a search
+    whose tilt found no hole slides the tilted peg sideways (``search_sweep_distance``)."""
     from peghole_learner.skills import execution_config_dict, random_start, run_skill_pair
     from peghole_sim_bridge.cell import Cell
 
@@ -131,21 +134,23 @@ def run_trials(library, shape: str, trials: int, seed: int, quiet: bool = False,
         start = random_start(cell, shape, direction, rng, seed=seed * 1000 + i)
         search, insertion = pair_for_direction(library, direction)
         t0, s0 = time.perf_counter(), cell.time
-        run = run_skill_pair(cell, search, insertion)
+        run = run_skill_pair(cell, search, insertion, peg_outline=cell.spec.peg_outline if slide else None)
         wall += time.perf_counter() - t0
         sim += cell.time - s0
         rows.append({"trial": i, "direction_deg": direction, **{k: round(v, 2) for k, v in start.items() if k != "seed"},
                      "skills": [search.skill_id, insertion.skill_id], "success": run.success, "reason": run.reason,
                      "steps": run.steps, "search_steps": run.search_steps, "insertion_steps": run.insertion_steps,
-                     "max_force_n": round(run.max_force_n, 1), "max_penetration_mm": round(run.max_penetration_mm, 4)})
+                     "max_force_n": round(run.max_force_n, 1), "max_penetration_mm": round(run.max_penetration_mm, 4),
+                     "search_slid_samples": run.search_slid_samples, "search_slide_found": run.search_slide_found})
         bar.update()
     bar.close()
     ok = [r for r in rows if r["success"]]
     per_direction = {f"{int(d)}": f"{sum(r['success'] for r in rows if r['direction_deg'] == d)}/"
                                   f"{sum(r['direction_deg'] == d for r in rows)}" for d in DIRECTIONS_DEG}
     return {
-        "shape": shape, "trials": trials, "seed": seed, "runner": "inprocess",
+        "shape": shape, "trials": trials, "seed": seed, "runner": "inprocess", "slide": bool(slide),
         "successes": len(ok), "per_direction": per_direction,
+        "slid_searches": sum(r["search_slid_samples"] > 0 for r in rows),
         "mean_steps": round(float(np.mean([r["steps"] for r in ok])), 1) if ok else None,
         "mean_search_steps": round(float(np.mean([r["search_steps"] for r in ok])), 1) if ok else None,
         "mean_insertion_steps": round(float(np.mean([r["insertion_steps"] for r in ok])), 1) if ok else None,
@@ -156,6 +161,7 @@ def run_trials(library, shape: str, trials: int, seed: int, quiet: bool = False,
                             "hole search + insertion, successful trials",
         "success_criterion": "peg tip within 0.5 mm of the hole's full depth, no safety stop",
         "failures": [r for r in rows if not r["success"]],
+        "rows": rows,
         "execution_config": execution_config_dict(),
     }
 
@@ -168,14 +174,15 @@ def run(args: argparse.Namespace) -> dict:
         from peghole_learner.graph_runner import run_trials_on_graph
 
         result = run_trials_on_graph(args.library, args.shape, args.trials, args.seed, quiet=args.quiet,
-                                     auto=args.auto)
+                                     auto=args.auto, slide=args.slide)
     else:
         if args.auto:
             raise ValueError("--auto needs --runner graph (the classifier node chooses the skill)")
-        result = run_trials(library, args.shape, args.trials, args.seed, quiet=args.quiet)
+        result = run_trials(library, args.shape, args.trials, args.seed, quiet=args.quiet, slide=args.slide)
     result["library"] = str(args.library)
     if not args.json:
-        print(f"{result['shape']}: {result['successes']}/{result['trials']} inserted ({result['runner']}), "
+        slid = f", {result['slid_searches']} searches slid" if result.get("slide") else ""
+        print(f"{result['shape']}: {result['successes']}/{result['trials']} inserted ({result['runner']}{slid}), "
               f"per direction {result['per_direction']}, mean steps {result['mean_steps']}, "
               f"max force {result['max_force_n']} N")
         for f in result["failures"]:
@@ -224,6 +231,10 @@ def add_parser(sub) -> None:
     rp.add_argument("--auto", action="store_true",
                     help="graph runner: goal 'auto' with the classifier node, which names the hole search at "
                     "first contact (each trial records the skill it chose)")
+    rp.add_argument("--slide", action="store_true",
+                    help="give the hole search the peg's outline (the shape's): a search whose tilt found no hole "
+                    "slides the tilted peg sideways, up to execution.search_sweep_distance to each side, until a "
+                    "corner drops in (default: the paper's tilt search, position held)")
     rp.add_argument("--quiet", action="store_true")
     rp.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     rp.set_defaults(func=run)
