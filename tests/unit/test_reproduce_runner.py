@@ -300,3 +300,27 @@ def test_settled_iterations_counts_up_to_the_last_change_plus_the_patience_that_
     assert settled_iterations([], 3) is None
     with pytest.raises(ValueError, match="patience"):
         settled_iterations(flags, 0)
+
+
+def test_a_cached_sweep_run_is_reused_only_under_the_same_slide_settings(tmp_path, monkeypatch):
+    # The slide's settings decide only the runs whose searches slide (RunSpec.sweep_search):
+    # when they change, those are run again and every other cached run stays valid.
+    from peghole_learner import skills
+
+    plain = _spec(tmp_path)
+    swept = replace(plain, sweep_search=True)
+    old = replace(plain, case="cached before the slide fingerprint", sweep_search=True)
+    with RolloutPool(1) as pool:
+        runner = Runner(Settings(library=str(tmp_path)), pool, cache_dir=tmp_path / "cache")
+        for spec in (plain, swept):
+            runner._store({"key": spec.key, "sweep_search": spec.sweep_search, "fingerprint": runner.fingerprint,
+                           **({"sweep_fingerprint": runner.sweep_fingerprint} if spec.sweep_search else {})})
+        runner._store({"key": old.key, "sweep_search": True, "fingerprint": runner.fingerprint})
+        same = Runner(Settings(library=str(tmp_path)), pool, cache_dir=tmp_path / "cache")
+        assert set(same.cache) == {plain.key, swept.key}
+        original = skills.execution_config
+        monkeypatch.setattr(skills, "execution_config",
+                            lambda: replace(original(), search_sweep_distance=0.004))
+        changed = Runner(Settings(library=str(tmp_path)), pool, cache_dir=tmp_path / "cache")
+    assert changed.fingerprint == runner.fingerprint and changed.sweep_fingerprint != runner.sweep_fingerprint
+    assert set(changed.cache) == {plain.key}

@@ -347,22 +347,28 @@ class Runner:
             del learner["length_exploration"]  # off, as before the setting existed: earlier caches stay valid
         execution = execution_config_dict()
         # The sideways slide acts only where a rollout gives the executor the peg's outline
-        # (RolloutContext.sweep_search), which no learning run does: it does not decide a run.
-        for name in ("search_sweep_distance", "search_sweep_speed", "search_found_depth"):
-            execution.pop(name, None)
+        # (RolloutContext.sweep_search): in the runs of a spec with sweep_search (Figures 10/11's
+        # insertions), not in any other. So its settings are left out of the fingerprint (the
+        # other runs' caches stay valid when they change) and make a second one, which a cached
+        # sweep run must match as well.
+        sweep = {name: execution.pop(name, None)
+                 for name in ("search_sweep_distance", "search_sweep_speed", "search_found_depth")}
         self.fingerprint = hashlib.sha256(json.dumps(
             {"learner": learner, "iterations": settings.iterations, "eval_starts": settings.eval_starts,
              "learning_yaml": settings.learning_yaml, "execution": execution, "format": 7,
              # only when it differs from the original verification: caches of insertion-verified runs stay valid
              **({"verification": settings.verification} if settings.verification != "insertion" else {})},
             sort_keys=True, default=str).encode()).hexdigest()[:16]
+        self.sweep_fingerprint = hashlib.sha256(json.dumps(
+            {"fingerprint": self.fingerprint, "sweep": sweep}, sort_keys=True, default=str).encode()).hexdigest()[:16]
         if self.cache_dir is not None and self.cache_dir.is_dir():
             for path in sorted(self.cache_dir.glob("*.json")):
                 try:
                     doc = json.loads(path.read_text())
                 except (OSError, json.JSONDecodeError):
                     continue
-                if doc.get("fingerprint") == self.fingerprint and "key" in doc:
+                if doc.get("fingerprint") == self.fingerprint and "key" in doc and (
+                        not doc.get("sweep_search") or doc.get("sweep_fingerprint") == self.sweep_fingerprint):
                     self.cache[doc["key"]] = doc
             if self.cache:
                 self.progress(f"resuming: {len(self.cache)} finished runs read from {self.cache_dir}")
@@ -508,6 +514,7 @@ class Runner:
             "initial_eval": initial_eval, "final_eval": final_eval, "row_evals": row_evals,
             "history": history, "wall_s": round(time.perf_counter() - started, 1),
             "fingerprint": self.fingerprint,
+            **({"sweep_fingerprint": self.sweep_fingerprint} if spec.sweep_search else {}),
         }
         with self._lock:
             self.cache[spec.key] = result
