@@ -100,6 +100,7 @@ skill_executor:
       deep_upright_first_deg: 2.0         # in the hole: push lightly while more than this off vertical (deg)
       upright_hold_speed: 0.0002          # insertion: the DMP's upright waits while the peg slides on this fast (m/s)
       search_sweep_distance: 0.006        # hole search given the peg's outline: slide this far to each side when the tilt found no hole (m; only with peg_outline_mm)
+      corner_align_deg: 10.0              # insertion given the peg's outline: turn push and tilt toward the vertex in the hole when it is this far off (deg; only with peg_outline_mm)
 
     # Safety limits (peghole_dmp.safety.SafetyLimits); any violation stops the arm through ruckig,
     # a force or moment violation within one command period of the sample's arrival.

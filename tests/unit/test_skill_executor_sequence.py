@@ -529,3 +529,36 @@ def test_the_feedback_phase_names_the_slide_of_a_search_that_found_no_hole(cell,
         cell.step(2)
     assert phases[:3] == ["approach", "search", "slide"], phases
     assert search.sweep_samples > 0 and search.sweep_found is False
+
+
+def _insertion_executor(seq, cell):
+    """Tick ``seq`` until its insertion stage's executor is running; that executor."""
+    for _ in range(40000):
+        if seq.stage == "peg_insertion" and seq.executor is not None and seq.executor.running:
+            return seq.executor
+        t = cell.time
+        out = seq.tick(t, cell.joint_positions(), cell.wrench(), t, t, t)
+        assert out is not None and not seq.done, "the goal ended before its insertion"
+        cell.command_joint_positions(*out)
+        cell.step(2)
+    raise AssertionError("no running insertion within 40000 ticks")
+
+
+def test_the_outline_reaches_the_insertion_of_a_goal_that_learns_nothing_only(cell, library):
+    from peghole_dmp.executor_params import parse_outline_mm
+    from peghole_dmp.skill_sequence import LearningOverride
+
+    rect = "15,10; -15,10; -15,-10; 15,-10"
+    settings = settings_from_parameters({"tcp_xyz_m": cell.tcp_transform[:3, 3].tolist(), "peg_outline_mm": rect,
+                                         "execution.corner_align_deg": 10.0})  # as config/skill_executor.yaml
+    _reset(cell)
+    insertion = _insertion_executor(SkillSequence(plan_goal("pair:d030", library), library, settings), cell)
+    # This library's search leaves the peg on the plate (no corner in, no offset measured), but
+    # the insertion has the outline to judge it by.
+    np.testing.assert_allclose(insertion.peg_outline, parse_outline_mm(rect))
+    assert insertion.corner_turned is False
+    _reset(cell)
+    learn = LearningOverride("hole_search_d030")
+    insertion = _insertion_executor(SkillSequence(plan_goal("pair:d030", library, learning=learn), library,
+                                                  settings), cell)
+    assert insertion.peg_outline is None and insertion.corner_offset_deg is None  # no outline

@@ -124,6 +124,12 @@ UPRIGHT_HOLD_MIN_TILT_RAD = math.radians(1.0)
 UPRIGHT_HOLD_PEAK_FRACTION = 0.9
 # ... and only while the DMP pushes sideways with at least this force (N).
 UPRIGHT_HOLD_MIN_PUSH_N = 0.5
+#: Peg insertion's corner alignment (ExecutionConfig.corner_align_deg): a bottom vertex counts
+#: as in the hole this far (m) below the plate (the cell's penetration pressing 20 N is
+#: 0.0012 mm, a real plate's flatness a few hundredths), and a peg leaning less than this
+#: (rad) off vertical has no lowered side to compare it with.
+CORNER_ALIGN_MIN_DEPTH_M = 0.0001
+CORNER_ALIGN_MIN_LEAN_RAD = math.radians(1.0)
 
 # Executor states.
 _INIT, _APPROACH, _RUNNING, _STOPPING, _DONE = "init", "approach", "running", "stopping", "done"
@@ -376,6 +382,26 @@ class ExecutionConfig:
     upright_hold_max_s : float
         The most seconds the DMP is held in all (a peg that slides on without ever meeting a
         wall must not hold it for ever); skills' time bounds add it to the horizon.
+    corner_align_deg : float
+        Peg insertion given a ``peg_outline``: when the bottom vertex the hole search left in
+        the hole (the lowest, at least 0.1 mm below the plate) lies this many degrees or more,
+        about the vertical, from the side the skill's tilt lowers, turn the skill's sideways
+        push and its tilt about the vertical by that angle for the whole insertion (the yaw
+        stays the reference's): the peg leans toward and pushes along the corner that is in the
+        hole, as a person's insertion does (the corner slides into the hole's matching corner,
+        whose two walls centre it; then upright). The measured DMP state is expressed in the
+        turned frame. Why: a skill learned on one peg leans toward that peg's corner, and on
+        another peg a different vertex is the one in the hole; the unturned push then drives
+        that vertex along the hole's wall instead of into its corner. Measured on the
+        rectangle's skills (the default library of ``reproduce all``, 100 staged trials, 20 per
+        shape, the sliding search), the vertex's offset: rect 6-9.6 degrees, pentagon 12-25,
+        hexagon 18-29, star 11-23, triangle 48-60 (from its edge-on starts) or 2-8; successes
+        rect/pentagon/hexagon/triangle/star 19/19/19/12/17 unturned, 19/19/19/19/19 at 10
+        degrees (the rect never turned), 19/19/18/19/19 at 15; turning the push alone, not the
+        tilt, 19/19/19/16/15. 0 = off; acts only where a caller passes the outline.
+    corner_align_ramp_s : float
+        The corner alignment's turn is ramped in over this long (s) from the insertion's start
+        (0: at once). Measured as above: 0 s 19/19/18/19/19, 0.5 and 1.0 s 19/19/19/19/19.
     sensor_in_flange : ndarray, shape (4, 4)
         FT sensor frame in the flange frame (identity: the FT300 frame as tool0_controller).
     safety : SafetyLimits
@@ -429,6 +455,8 @@ class ExecutionConfig:
     deep_upright_press: float = 2.0
     upright_hold_speed: float = 0.0
     upright_hold_max_s: float = 3.0
+    corner_align_deg: float = 0.0
+    corner_align_ramp_s: float = 0.5
     sensor_in_flange: np.ndarray = field(default_factory=lambda: np.eye(4))
     safety: SafetyLimits = field(default_factory=SafetyLimits)
     joint_limits: JointLimits = field(default_factory=lambda: UR3_LIMITS)
@@ -482,12 +510,16 @@ class ExecutionConfig:
                                   ("rim_stall_speed", False), ("rim_rock_deg", True),
                                   ("rim_min_press", True),
                                   ("deep_upright_first_deg", True), ("deep_upright_press", True),
-                                  ("upright_hold_speed", True), ("upright_hold_max_s", True)):
+                                  ("upright_hold_speed", True), ("upright_hold_max_s", True),
+                                  ("corner_align_deg", True), ("corner_align_ramp_s", True)):
             value = float(getattr(self, name))
             if not math.isfinite(value) or value < 0.0 or (value == 0.0 and not may_be_zero):
                 raise ValueError(f"ExecutionConfig.{name} must be a finite number > 0"
                                  f"{' (or 0)' if may_be_zero else ''}, got {value!r}")
             object.__setattr__(self, name, value)
+        if self.corner_align_deg > 180.0:
+            raise ValueError(f"ExecutionConfig.corner_align_deg must be in [0, 180] (0 = off), "
+                             f"got {self.corner_align_deg!r}")
         if self.approach_surface_z is not None:
             surface = float(self.approach_surface_z)
             if not math.isfinite(surface):
@@ -645,7 +677,8 @@ class ExecutionResult:
         return self.status in (STATUS_COMPLETED, STATUS_STOP_REQUESTED)
 
 
-def measured_dmp_state(skill_type: str, rotation, wrench, sensor_rotation, reference_rotation) -> np.ndarray:
+def measured_dmp_state(skill_type: str, rotation, wrench, sensor_rotation, reference_rotation,
+                       turn=None) -> np.ndarray:
     """The DMP state of a measured configuration (for logs, phase coupling and DMP fitting).
 
     Parameters
@@ -659,6 +692,10 @@ def measured_dmp_state(skill_type: str, rotation, wrench, sensor_rotation, refer
         Sensor orientation (world).
     reference_rotation : ndarray, shape (3, 3)
         The skill's reference orientation (world; usually the TCP orientation at the skill start).
+    turn : ndarray, shape (3, 3), optional
+        Insertion: a rotation about world z by which the skill's push and tilt are turned
+        (``ExecutionConfig.corner_align_deg``); the state is then the one in the turned frame:
+        the force in ``turn @ force_frame``, the rotation with its tilt turned back.
 
     Returns
     -------
@@ -669,10 +706,17 @@ def measured_dmp_state(skill_type: str, rotation, wrench, sensor_rotation, refer
     """
     if skill_type not in SKILL_TYPES:
         raise ValueError(f"skill_type must be one of {SKILL_TYPES}, got {skill_type!r}")
-    relative = rotvec_from_rotation_matrix(reference_rotation.T @ rotation)
-    if skill_type == "hole_search":
-        return relative
-    force = force_frame(reference_rotation).T @ (sensor_rotation @ np.asarray(wrench, dtype=float)[:3])
+    if turn is None or skill_type == "hole_search":
+        relative = rotvec_from_rotation_matrix(reference_rotation.T @ rotation)
+        if skill_type == "hole_search":
+            return relative
+        frame = force_frame(reference_rotation)
+    else:
+        # The inverse of the executor's turned command turn R_ref R(x) R_ref^T turn^T R_ref.
+        turned = turn @ reference_rotation
+        relative = rotvec_from_rotation_matrix(turned.T @ rotation @ reference_rotation.T @ turned)
+        frame = turn @ force_frame(reference_rotation)
+    force = frame.T @ (sensor_rotation @ np.asarray(wrench, dtype=float)[:3])
     return np.concatenate([force, relative])
 
 
@@ -747,6 +791,8 @@ class SkillExecutor:
         it the executor can tell whether the tilt has a corner in the hole (the lowest vertex
         below the plate where the probe met it) and, with
         ``ExecutionConfig.search_sweep_distance``, slides the peg sideways when it has not.
+        Peg insertion (with ``surface_height``): which vertex is in the hole, toward which
+        ``ExecutionConfig.corner_align_deg`` turns the skill's push and tilt.
 
     Attributes
     ----------
@@ -761,6 +807,13 @@ class SkillExecutor:
     sweep_found : bool or None
         Hole search with a ``peg_outline``: whether a corner was in the hole when the search
         ended (None: not judged, no outline or it did not end on its own).
+    corner_offset_deg : float or None
+        Peg insertion with a ``peg_outline``: the angle (deg, about world z, counter-clockwise)
+        from the side the skill's tilt lowered at its start to the vertex in the hole (None: no
+        vertex 0.1 mm in, or the peg upright).
+    corner_turned : bool
+        Whether the insertion turned its push and tilt by ``corner_offset_deg`` (see
+        ``ExecutionConfig.corner_align_deg``).
     """
 
     #: The admittance step, its pose and the IK in one compiled call
@@ -835,6 +888,9 @@ class SkillExecutor:
         self._sweep_origin = np.zeros(2)
         self._sweep_axis = np.zeros(2)
         self._sweep_max_samples = int(math.ceil(cfg.sweep_s / dmp.dt))
+        self.corner_offset_deg: float | None = None
+        self.corner_turned = False
+        self._corner_turn: np.ndarray | None = None  # world-z rotation of the push and tilt (corner_align_deg)
 
         self.safety = SafetyMonitor(cfg.safety)
         self.admittance: CartesianAdmittance | None = None
@@ -1064,6 +1120,8 @@ class SkillExecutor:
         else:
             self._reference = self._hold_rotation
         self._force_frame = force_frame(self._reference)
+        if self.skill_type == "peg_insertion":
+            self._align_to_corner(T_tcp)
         if self._start_override is not None:
             start = self._start_override
         else:
@@ -1094,6 +1152,40 @@ class SkillExecutor:
             self._rotational_stiffness = self.config.insertion_rotational_stiffness.copy()
             self._rotational_stiffness[2] = self.config.rim_yaw_stiffness
         self.state = _RUNNING
+
+    def _align_to_corner(self, T_tcp: np.ndarray) -> None:
+        """At the insertion's start: measure ``corner_offset_deg`` and, past
+        ``ExecutionConfig.corner_align_deg``, turn the force frame (and, in the tick, the tilt)
+        toward the vertex in the hole."""
+        if self._peg_outline is None or self._surface_height is None:
+            return
+        R = T_tcp[:3, :3]
+        heights = self._peg_outline @ R[2] + T_tcp[2, 3]
+        lowest = int(np.argmin(heights))
+        # The bottom leans away from its lowered side: the horizontal part of the TCP's z axis
+        # (pointing down the peg) points away from it (as in _sweep_step).
+        lowered = -R[:2, 2]
+        if self._surface_height - heights[lowest] < CORNER_ALIGN_MIN_DEPTH_M or \
+                math.hypot(lowered[0], lowered[1]) < math.sin(CORNER_ALIGN_MIN_LEAN_RAD):
+            return
+        vertex = R[:2] @ self._peg_outline[lowest]
+        offset = math.atan2(vertex[1], vertex[0]) - math.atan2(lowered[1], lowered[0])
+        offset = (offset + math.pi) % (2.0 * math.pi) - math.pi
+        self.corner_offset_deg = math.degrees(offset)
+        threshold = self.config.corner_align_deg
+        if threshold > 0.0 and abs(self.corner_offset_deg) >= threshold:
+            self.corner_turned = True
+            self._corner_offset = offset
+            self._unturned_force_frame = self._force_frame
+            self._turn_toward_corner(0)
+
+    def _turn_toward_corner(self, run_tick: int) -> None:
+        """The corner alignment's turn ``run_tick`` ticks into the insertion: ramped in over
+        ``ExecutionConfig.corner_align_ramp_s``."""
+        ramp = self.config.corner_align_ramp_s
+        fraction = 1.0 if ramp <= 0.0 else min(1.0, run_tick * self.config.command_period / ramp)
+        self._corner_turn = _rot_z(fraction * self._corner_offset)
+        self._force_frame = self._corner_turn @ self._unturned_force_frame
 
     def _release_flat_hold(self, T_tcp: np.ndarray) -> None:
         """End the settle's flat hold with the command continuous: its correction becomes part
@@ -1176,7 +1268,8 @@ class SkillExecutor:
         runner = self.runner
         if self._target_hold_left is not None and self._target_hold_left <= 0:
             return False  # the target hold is over (see hold_at_target)
-        measured = measured_dmp_state(self.skill_type, T_tcp[:3, :3], wrench, sensor_rotation, self._reference)
+        measured = measured_dmp_state(self.skill_type, T_tcp[:3, :3], wrench, sensor_rotation, self._reference,
+                                      turn=self._corner_turn)
         log = self._log
         log["time"].append(float(t))
         log["q"].append(q.copy())
@@ -1227,6 +1320,11 @@ class SkillExecutor:
         c[2] = 3.0 * delta - 2.0 * m0 - m1
         c[3] = -2.0 * delta + m0 + m1
         return True
+
+    @property
+    def peg_outline(self) -> np.ndarray | None:
+        """The peg's bottom outline (N, 2) the executor was given (m, TCP frame), or None."""
+        return None if self._peg_outline is None else self._peg_outline[:, :2].copy()
 
     def corner_depth(self, T_tcp: np.ndarray) -> float | None:
         """How far the peg's lowest bottom vertex is below the plate where the search met it (m,
@@ -1459,6 +1557,12 @@ class SkillExecutor:
                 exerted = self._press
             else:
                 reference_rotation = self._reference @ rotation_matrix_from_rotvec(x[3:])
+                if self._corner_turn is not None:
+                    # The tilt turned about the vertical, the yaw kept (see corner_align_deg).
+                    if self._run_tick * cfg.command_period <= cfg.corner_align_ramp_s:
+                        self._turn_toward_corner(self._run_tick)
+                    turn = self._corner_turn
+                    reference_rotation = turn @ reference_rotation @ self._reference.T @ turn.T @ self._reference
                 exerted = self._force_frame @ x[:3]
                 if not self._deep and self._surface_height is not None and \
                         T_tcp[2, 3] < self._surface_height - cfg.deep_insertion_depth:

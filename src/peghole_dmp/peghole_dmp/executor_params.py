@@ -48,9 +48,10 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "diagnostics_rate_hz": (1.0, "/diagnostics rate (Hz)"),
     "stop_record_dir": ("", "write the last 2 s of command ticks before each safety stop there (npz; '' = off)"),
     "tcp_xyz_m": ([0.0, 0.0, 0.2175], "TCP (peg tip) in the flange frame (m); the cell's: fingers 0.1675 + peg 0.05"),
-    "peg_outline_mm": ("", "hole search: the peg's bottom outline in the TCP frame, 'x,y; x,y; ...' (mm, >= 3 "
-                           "vertices); with it a pair goal's search whose tilt found no hole slides the peg sideways "
-                           "(execution.search_sweep_distance); '' = none (the paper's tilt search)"),
+    "peg_outline_mm": ("", "the peg's bottom outline in the TCP frame, 'x,y; x,y; ...' (mm, >= 3 vertices); with "
+                           "it a goal that learns nothing slides a search whose tilt found no hole sideways "
+                           "(execution.search_sweep_distance) and turns its insertion toward the vertex in the hole "
+                           "(execution.corner_align_deg); '' = none (the paper's tilt search)"),
     "wrench_timeout_s": (0.1, "stop when no wrench arrived for this long (s)"),
     "joint_state_timeout_s": (0.1, "stop when no joint state arrived for this long (s)"),
     "dwell_s": (1.8, "'auto': contact time before a classification counts (s): the settle and the whole probe"),

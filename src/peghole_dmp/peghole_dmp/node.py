@@ -325,8 +325,17 @@ class SkillExecutorNode(Node):
             f"skill executor ready: {n} skills from {p['library'] or '(none)'}, commands at "
             f"{p['command_rate_hz']:g} Hz on {p['command_topic']}, force limit {limits.max_force:g} N, "
             f"input timeouts {limits.wrench_timeout * 1e3:.0f}/{limits.joint_state_timeout * 1e3:.0f} ms, "
-            + (f"hole search slides with a {len(self.settings.peg_outline)}-vertex peg outline"
-               if self.settings.peg_outline is not None else "hole search tilts only (no peg_outline_mm)"))
+            + self._outline_summary())
+
+    def _outline_summary(self) -> str:
+        """The start-up line's account of what the peg's outline (peg_outline_mm) changes."""
+        s = self.settings
+        if s.peg_outline is None:
+            return "hole search tilts only (no peg_outline_mm)"
+        align = s.config.corner_align_deg
+        turn = (f", insertion turns toward the vertex in the hole ({align:g} deg or more off)" if align > 0
+                else ", insertion not turned (execution.corner_align_deg 0)")
+        return f"hole search slides with a {len(s.peg_outline)}-vertex peg outline" + turn
 
     # ------------------------------------------------------------------ parameters at run time
     def _on_set_parameters(self, parameters) -> SetParametersResult:

@@ -257,8 +257,9 @@ class SequenceSettings:
     peg_outline : ndarray, shape (N, 2), or None
         The peg's bottom outline (m, TCP frame). Given, the hole search of a goal that learns
         nothing gets it, so that a search whose tilt found no hole slides the peg sideways
-        (``ExecutionConfig.search_sweep_distance``); a learning goal's search never does, as
-        the in-process rollouts do not.
+        (``ExecutionConfig.search_sweep_distance``), and its insertion turns its push and tilt
+        toward the vertex in the hole (``ExecutionConfig.corner_align_deg``); a learning goal's
+        skills never get it, as the in-process learning rollouts do not.
     """
 
     config: ExecutionConfig = field(default_factory=ExecutionConfig)
@@ -587,8 +588,9 @@ class SkillSequence:
             if stage == STAGE_INSERTION and self._rotation_reference is not None:
                 kwargs["rotation_reference"] = self._rotation_reference
                 kwargs["surface_height"] = self._surface_height
-            if stage == STAGE_HOLE_SEARCH and s.peg_outline is not None and self.plan.learning is None:
-                kwargs["peg_outline"] = s.peg_outline  # may slide (see SequenceSettings.peg_outline)
+            if s.peg_outline is not None and self.plan.learning is None:
+                # The search may slide, the insertion turn to the corner (SequenceSettings.peg_outline).
+                kwargs["peg_outline"] = s.peg_outline
             if stage == STAGE_HOLE_SEARCH and self.plan.mode == "auto":
                 # The approach has just settled on and probed this contact: the search goes on
                 # from there, as a pair goal's search does after its probe, about the upright

@@ -346,13 +346,14 @@ class Runner:
         if not learner.get("length_exploration"):
             del learner["length_exploration"]  # off, as before the setting existed: earlier caches stay valid
         execution = execution_config_dict()
-        # The sideways slide acts only where a rollout gives the executor the peg's outline
-        # (RolloutContext.sweep_search): in the runs of a spec with sweep_search (Figures 10/11's
-        # insertions), not in any other. So its settings are left out of the fingerprint (the
-        # other runs' caches stay valid when they change) and make a second one, which a cached
-        # sweep run must match as well.
+        # The search's sideways slide and the insertion's corner alignment act only where a
+        # rollout gives the executors the peg's outline (RolloutContext.sweep_search): in the runs
+        # of a spec with sweep_search (Figures 10/11's insertions), not in any other. So their
+        # settings are left out of the fingerprint (the other runs' caches stay valid when they
+        # change) and make a second one, which a cached sweep run must match as well.
         sweep = {name: execution.pop(name, None)
-                 for name in ("search_sweep_distance", "search_sweep_speed", "search_found_depth")}
+                 for name in ("search_sweep_distance", "search_sweep_speed", "search_found_depth",
+                              "corner_align_deg")}
         self.fingerprint = hashlib.sha256(json.dumps(
             {"learner": learner, "iterations": settings.iterations, "eval_starts": settings.eval_starts,
              "learning_yaml": settings.learning_yaml, "execution": execution, "format": 7,
@@ -1359,8 +1360,13 @@ class Fig10_11(Experiment):
                    "not. The robot's executions here therefore slide the still tilted peg sideways when its "
                    "search ended with no corner in the hole (the executor judges it from its kinematics and the "
                    "peg's outline: `ExecutionConfig.search_sweep_distance`, up to 6 mm to each side) until a "
-                   "corner drops in; 'slid' counts those searches, and 'tilt only' is the same trials with the "
-                   "paper's search alone. The learning's rollouts never slide.", "", "## Result", "",
+                   "corner drops in; 'slid' counts those searches. Given the outline, their insertion also turns "
+                   "the skill's sideways push and tilt about the vertical toward the vertex that is in the hole "
+                   "when it lies 10 degrees or more from the side the skill's tilt lowers "
+                   "(`ExecutionConfig.corner_align_deg`; a skill learned on the rectangle leans toward the "
+                   "rectangle's corner). 'Tilt only' is the same trials with the paper's search alone and no "
+                   "outline. Apart from the insertion runs generalised here, which are staged by the sliding "
+                   "search, the learning's rollouts never get the outline.", "", "## Result", "",
                    "| shape | trials | tilt-reachable | before, tilt only | before successes (slid) | "
                    "failed searches / insertions before | "
                    "after successes | generalised searches (adopted) | generalised insertions (adopted) | "

@@ -419,13 +419,15 @@ def run_rollout(context: RolloutContext, request: RolloutRequest, cell=None) -> 
         surface = float(upright_position[2])
         pi = SkillExecutor("peg_insertion", dmp, tcp, n_steps=length, goal=target, config=config,
                            exploration=request.exploration, initial_command=cell.last_command,
-                           rotation_reference=vertical, surface_height=surface)
+                           rotation_reference=vertical, surface_height=surface,
+                           peg_outline=cell.spec.peg_outline if context.sweep_search else None)
         early = bool(request.stop_at_target)
         r2 = run_skill_in_process(cell, pi, skill_time_limit(length, config, context.max_time),
                                   stop_condition=lambda c, e: depth_goal_reached(c, e, early))
         reached = bool(r2.success and cell.peg_in_hole())
         if context.sweep_search:
-            info.update(search_sweep_samples=int(hs.sweep_samples), search_sweep_found=hs.sweep_found)
+            info.update(search_sweep_samples=int(hs.sweep_samples), search_sweep_found=hs.sweep_found,
+                        corner_offset_deg=pi.corner_offset_deg, corner_turned=pi.corner_turned)
         info.update(status=r2.status, reason=r2.reason, success=reached, steps=int(r2.n_steps),
                     search_steps=int(r1.n_steps), depth_mm=round(cell.insertion_depth_m() * 1e3, 3),
                     dmp_samples=int(r2.rollout.n_steps) if r2.rollout is not None else 0)
@@ -492,7 +494,8 @@ def run_rollout(context: RolloutContext, request: RolloutRequest, cell=None) -> 
     vertical, upright_position = hs.upright_pose
     pi = SkillExecutor("peg_insertion", partner_dmp, tcp, n_steps=partner_length, goal=partner_target,
                        config=config, initial_command=cell.last_command, rotation_reference=vertical,
-                       surface_height=float(upright_position[2]))
+                       surface_height=float(upright_position[2]),
+                       peg_outline=cell.spec.peg_outline if context.sweep_search else None)
     full = cell.spec.depth - 0.0005
     verify_depth = min(full, float(context.verify_depth_mm) * 1e-3) if context.verify_depth_mm > 0 else full
     r2 = run_skill_in_process(cell, pi, skill_time_limit(partner_length, config, context.max_time),
@@ -500,6 +503,8 @@ def run_rollout(context: RolloutContext, request: RolloutRequest, cell=None) -> 
     verified = bool(r2.success and cell.insertion_depth_m() >= verify_depth)
     info.update(success=verified, verified=verified, insertion_steps=int(r2.n_steps),
                 insertion_status=r2.status, depth_mm=round(cell.insertion_depth_m() * 1e3, 3))
+    if context.sweep_search:
+        info.update(corner_offset_deg=pi.corner_offset_deg, corner_turned=pi.corner_turned)
     return skill_outcome(r1, rows, request, verified, 1.0 if verified else context.verification_penalty, info)
 
 

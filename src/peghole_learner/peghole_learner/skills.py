@@ -220,6 +220,7 @@ def execution_config() -> ExecutionConfig:
                    contact_settle=0.4, contact_probe_deg=1.5, contact_probe_period=1.0, contact_probe_ramp=0.2,
                    rim_yaw_stiffness=2.0, rim_rock_deg=3.5, rim_min_press=4.0,
                    deep_upright_first_deg=2.0, upright_hold_speed=0.0002, search_sweep_distance=0.006,
+                   corner_align_deg=10.0,
                    safety=replace(cfg.safety, max_moment=6.0))
 
 
@@ -245,6 +246,8 @@ class SkillRun:
     logs: dict
     search_slid_samples: int = 0
     search_slide_found: bool | None = None
+    corner_offset_deg: float | None = None
+    corner_turned: bool = False
 
 
 def run_skill_pair(cell, search: MotorSkill, insertion: MotorSkill, config: ExecutionConfig | None = None,
@@ -254,8 +257,9 @@ def run_skill_pair(cell, search: MotorSkill, insertion: MotorSkill, config: Exec
     ``max_time`` (s of simulated time per skill) defaults to what the skill may need
     (:meth:`~peghole_dmp.execution.ExecutionConfig.time_limit`). ``peg_outline`` (N, 2), the
     peg's bottom outline in the TCP frame, lets the hole search slide the tilted peg sideways
-    when its tilt found no hole (``ExecutionConfig.search_sweep_distance``); None (default): the
-    paper's tilt search, as the imitation's self-reproduction runs it.
+    when its tilt found no hole (``ExecutionConfig.search_sweep_distance``) and the insertion
+    turn its push and tilt toward the vertex in the hole (``ExecutionConfig.corner_align_deg``);
+    None (default): the paper's tilt search, as the imitation's self-reproduction runs it.
     """
     config = config or execution_config()
     search_time = max_time or config.time_limit("hole_search", search.length, search.dmp.dt)
@@ -276,8 +280,9 @@ def run_skill_pair(cell, search: MotorSkill, insertion: MotorSkill, config: Exec
     vertical, surface = hs.upright_pose
     pi = SkillExecutor("peg_insertion", insertion.dmp, tcp, n_steps=insertion.length, goal=insertion.target,
                        config=config, initial_command=cell.last_command, rotation_reference=vertical,
-                       surface_height=float(surface[2]))
+                       surface_height=float(surface[2]), peg_outline=peg_outline)
     r2 = run_skill_in_process(cell, pi, insertion_time, stop_condition=reached_bottom)
+    slide.update(corner_offset_deg=pi.corner_offset_deg, corner_turned=pi.corner_turned)
     ok = r2.success and cell.peg_in_hole()
     reason = "" if ok else (f"insertion: {r2.status} {r2.reason}" if not r2.success else
                             f"peg at {cell.insertion_depth_m() * 1e3:.1f} mm of {cell.spec.depth * 1e3:.0f}")

@@ -117,8 +117,9 @@ def pair_for_direction(library, direction_deg: float):
 def run_trials(library, shape: str, trials: int, seed: int, quiet: bool = False, cell=None,
                slide: bool = False) -> dict:
     """Execute the library's skills ``trials`` times in process (direction i % 4). With ``slide``
-    the hole search is given the peg's outline (the cell's, as a real cell's CAD), so a search
-    whose tilt found no hole slides the tilted peg sideways (``search_sweep_distance``)."""
+    the skills are given the peg's outline (the cell's, as a real cell's CAD), so a search
+    whose tilt found no hole slides the tilted peg sideways (``search_sweep_distance``) and the
+    insertion turns toward the vertex in the hole (``corner_align_deg``)."""
     from peghole_learner.skills import execution_config_dict, random_start, run_skill_pair
     from peghole_sim_bridge.cell import Cell
 
@@ -141,7 +142,9 @@ def run_trials(library, shape: str, trials: int, seed: int, quiet: bool = False,
                      "skills": [search.skill_id, insertion.skill_id], "success": run.success, "reason": run.reason,
                      "steps": run.steps, "search_steps": run.search_steps, "insertion_steps": run.insertion_steps,
                      "max_force_n": round(run.max_force_n, 1), "max_penetration_mm": round(run.max_penetration_mm, 4),
-                     "search_slid_samples": run.search_slid_samples, "search_slide_found": run.search_slide_found})
+                     "search_slid_samples": run.search_slid_samples, "search_slide_found": run.search_slide_found,
+                     "corner_offset_deg": None if run.corner_offset_deg is None else round(run.corner_offset_deg, 1),
+                     "corner_turned": run.corner_turned})
         bar.update()
     bar.close()
     ok = [r for r in rows if r["success"]]
@@ -151,6 +154,7 @@ def run_trials(library, shape: str, trials: int, seed: int, quiet: bool = False,
         "shape": shape, "trials": trials, "seed": seed, "runner": "inprocess", "slide": bool(slide),
         "successes": len(ok), "per_direction": per_direction,
         "slid_searches": sum(r["search_slid_samples"] > 0 for r in rows),
+        "turned_insertions": sum(r["corner_turned"] for r in rows),
         "mean_steps": round(float(np.mean([r["steps"] for r in ok])), 1) if ok else None,
         "mean_search_steps": round(float(np.mean([r["search_steps"] for r in ok])), 1) if ok else None,
         "mean_insertion_steps": round(float(np.mean([r["insertion_steps"] for r in ok])), 1) if ok else None,
@@ -181,7 +185,11 @@ def run(args: argparse.Namespace) -> dict:
         result = run_trials(library, args.shape, args.trials, args.seed, quiet=args.quiet, slide=args.slide)
     result["library"] = str(args.library)
     if not args.json:
-        slid = f", {result['slid_searches']} searches slid" if result.get("slide") else ""
+        slid = ""
+        if result.get("slide"):
+            slid = f", {result['slid_searches']} searches slid"
+            if "turned_insertions" in result:  # the graph runner does not report the turn
+                slid += f", {result['turned_insertions']} insertions turned to the corner"
         print(f"{result['shape']}: {result['successes']}/{result['trials']} inserted ({result['runner']}{slid}), "
               f"per direction {result['per_direction']}, mean steps {result['mean_steps']}, "
               f"max force {result['max_force_n']} N")
@@ -232,9 +240,11 @@ def add_parser(sub) -> None:
                     help="graph runner: goal 'auto' with the classifier node, which names the hole search at "
                     "first contact (each trial records the skill it chose)")
     rp.add_argument("--slide", action="store_true",
-                    help="give the hole search the peg's outline (the shape's): a search whose tilt found no hole "
+                    help="give the skills the peg's outline (the shape's): a search whose tilt found no hole "
                     "slides the tilted peg sideways, up to execution.search_sweep_distance to each side, until a "
-                    "corner drops in (default: the paper's tilt search, position held)")
+                    "corner drops in, and the insertion turns its push and tilt toward the vertex in the hole "
+                    "when it is execution.corner_align_deg or more off the skill's lean (default: the paper's "
+                    "tilt search, position held, no turn)")
     rp.add_argument("--quiet", action="store_true")
     rp.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     rp.set_defaults(func=run)
