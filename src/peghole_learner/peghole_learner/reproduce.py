@@ -353,7 +353,7 @@ class Runner:
         # change) and make a second one, which a cached sweep run must match as well.
         sweep = {name: execution.pop(name, None)
                  for name in ("search_sweep_distance", "search_sweep_speed", "search_found_depth",
-                              "corner_align_deg")}
+                              "corner_align_deg", "corner_align_ramp_s")}
         self.fingerprint = hashlib.sha256(json.dumps(
             {"learner": learner, "iterations": settings.iterations, "eval_starts": settings.eval_starts,
              "learning_yaml": settings.learning_yaml, "execution": execution, "format": 7,
