@@ -302,9 +302,12 @@ def test_settled_iterations_counts_up_to_the_last_change_plus_the_patience_that_
         settled_iterations(flags, 0)
 
 
-def test_a_cached_sweep_run_is_reused_only_under_the_same_slide_settings(tmp_path, monkeypatch):
-    # The slide's settings decide only the runs whose searches slide (RunSpec.sweep_search):
-    # when they change, those are run again and every other cached run stays valid.
+@pytest.mark.parametrize("setting", [{"search_sweep_distance": 0.004}, {"corner_align_deg": 15.0},
+                                     {"corner_align_ramp_s": 1.0}])
+def test_a_cached_sweep_run_is_reused_only_under_the_same_slide_settings(tmp_path, monkeypatch, setting):
+    # The slide's and the corner alignment's settings decide only the runs whose executors get
+    # the peg's outline (RunSpec.sweep_search): when they change, those are run again and every
+    # other cached run stays valid.
     from peghole_learner import skills
 
     plain = _spec(tmp_path)
@@ -320,7 +323,7 @@ def test_a_cached_sweep_run_is_reused_only_under_the_same_slide_settings(tmp_pat
         assert set(same.cache) == {plain.key, swept.key}
         original = skills.execution_config
         monkeypatch.setattr(skills, "execution_config",
-                            lambda: replace(original(), search_sweep_distance=0.004))
+                            lambda: replace(original(), **setting))
         changed = Runner(Settings(library=str(tmp_path)), pool, cache_dir=tmp_path / "cache")
     assert changed.fingerprint == runner.fingerprint and changed.sweep_fingerprint != runner.sweep_fingerprint
     assert set(changed.cache) == {plain.key}
