@@ -327,3 +327,30 @@ def test_a_cached_sweep_run_is_reused_only_under_the_same_slide_settings(tmp_pat
         changed = Runner(Settings(library=str(tmp_path)), pool, cache_dir=tmp_path / "cache")
     assert changed.fingerprint == runner.fingerprint and changed.sweep_fingerprint != runner.sweep_fingerprint
     assert set(changed.cache) == {plain.key}
+
+
+def test_figure_10_11_keeps_a_new_search_only_if_it_also_does_better_sliding(tmp_path):
+    """A search's run (Table 3's) learned and was judged with the tilt search alone; the figure
+    executes it sliding, so the new search must beat its parent that way too, from the run's
+    own starts."""
+    calls = []
+
+    def trials(library, skill_id, shape, direction, seeds, parameters=None, sweep_search=False):
+        calls.append((shape, direction, parameters is None, tuple(seeds), sweep_search))
+        scripted = {("triangle", 30.0): (3, 3), ("star", 120.0): (1, 3)}[shape, direction]
+        wins = scripted[0] if parameters is None else scripted[1]
+        return [{"reached_target": i < wins} for i in range(len(seeds))]
+
+    runner = SimpleNamespace(trials=trials, eval_seeds=lambda spec: [spec.seed * 10 + i for i in range(4)])
+    fig = Fig10_11.__new__(Fig10_11)
+    fig.runner = runner
+    run = {"final_weights": [[0.0]], "final_target": [0.0], "final_length": 10}
+    specs = {("triangle", 30.0, "hole_search"): RunSpec("g", "gpower", "/l", "hole_search_d030", "triangle", 30.0, 0),
+             ("star", 120.0, "hole_search"): RunSpec("g", "gpower", "/l", "hole_search_d120", "star", 120.0, 1),
+             ("star", 120.0, "peg_insertion"): RunSpec("g", "gpower", "/l", "peg_insertion_d120", "star", 120.0, 1)}
+    learned = {k: run for k in specs}
+    checks = fig.check_searches_sliding(learned, specs)
+    assert checks == {("triangle", 30.0, "hole_search"): (3, 3, 4), ("star", 120.0, "hole_search"): (1, 3, 4)}
+    # The tie goes to the parent; the insertion (its run was staged sliding) is not re-checked.
+    assert set(learned) == {("star", 120.0, "hole_search"), ("star", 120.0, "peg_insertion")}
+    assert all(c[4] for c in calls) and {c[3] for c in calls} == {(0, 1, 2, 3), (10, 11, 12, 13)}

@@ -527,14 +527,18 @@ class Runner:
                       f"T {length} -> {learner.length_}, {result['wall_s']} s")
         return result
 
+    def eval_seeds(self, spec: RunSpec) -> list[int]:
+        """The start seeds of ``spec``'s evaluations (``eval_starts``, fixed by its learner seed)."""
+        return [int(np.random.SeedSequence([spec.seed, 0xE7A1, j]).generate_state(1, np.uint32)[0])
+                for j in range(self.settings.eval_starts)]
+
     def evaluate(self, spec: RunSpec, context: RolloutContext, weights, target, length: int,
                  stop_at_target: bool, hold_horizon: int | None = None) -> dict:
         """The noise-free policy from ``eval_starts`` starts fixed by the run's seed (the same
         starts for the initial and the final policy and for every case of that seed). "return" is
         the reported return (:func:`_reported_return`), "return_rows_mean" always the mean per row.
         An evaluation of the same policy in the same context from the same starts is run once."""
-        seeds = [int(np.random.SeedSequence([spec.seed, 0xE7A1, j]).generate_state(1, np.uint32)[0])
-                 for j in range(self.settings.eval_starts)]
+        seeds = self.eval_seeds(spec)
         weights, target = np.ascontiguousarray(weights, dtype=float), np.ascontiguousarray(target, dtype=float)
         key = (context, weights.shape, weights.tobytes(), target.tobytes(), int(length), bool(stop_at_target),
                hold_horizon, tuple(seeds))
@@ -1237,6 +1241,27 @@ def adopted(result: dict) -> bool:
 class Fig10_11(Experiment):
     name = "fig10_11"
 
+    def check_searches_sliding(self, learned: dict, specs: dict) -> dict:
+        """Drop from ``learned`` ((shape, direction, skill type) -> adopted run) every new search
+        that does not also succeed more often than its parent executed as the figure's trials are
+        (sliding, the insertion turned to the corner), from the run's own ``eval_starts`` starts
+        (not the trials). Why: a search's run is Table 3's, learned and evaluated with the paper's
+        tilt search (measured, 12-25: the triangle's d030 search, adopted on its own evaluation,
+        inserted 3 of the figure's 5 trials where its parent inserted 4). Returns per checked key
+        (parent successes, new successes, starts)."""
+        checks = {}
+        for key in [k for k in learned if k[2] == "hole_search"]:
+            spec, run = specs[key], learned[key]
+            seeds = self.runner.eval_seeds(spec)
+            new = (np.array(run["final_weights"]), np.array(run["final_target"]), int(run["final_length"]))
+            outcomes = [self.runner.trials(spec.library, spec.skill_id, spec.shape, spec.direction_deg, seeds,
+                                           parameters, sweep_search=True) for parameters in (None, new)]
+            parent, child = (sum(t["reached_target"] for t in o) for o in outcomes)
+            checks[key] = (parent, child, len(seeds))
+            if child <= parent:
+                del learned[key]
+        return checks
+
     def generalisation_spec(self, shape: str, j: int) -> RunSpec:
         """gPoWER of the initial rect hole search toward DIRECTIONS[j], learner seed seed + j: Table
         3's run i = j (direction i % 4, seed + i), so under `reproduce all` the triangle's and the
@@ -1298,6 +1323,7 @@ class Fig10_11(Experiment):
         results = self.runner.run_many(list(specs.values()))
         runs = {k: self.runner.cache[spec.key] for k, spec in specs.items()}
         learned = {k: r for k, r in runs.items() if adopted(r)}
+        in_use = self.check_searches_sliding(learned, specs)
 
         def params(r):
             return None if r is None else (np.array(r["final_weights"]), np.array(r["final_target"]),
@@ -1338,6 +1364,11 @@ class Fig10_11(Experiment):
                                 "generalised_searches": [d for d in DIRECTIONS if (shape, d, "hole_search") in runs],
                                 "generalised_insertions": [d for d in DIRECTIONS if (shape, d, "peg_insertion") in runs],
                                 "adopted_searches": [d for d in DIRECTIONS if (shape, d, "hole_search") in learned],
+                                "search_checks_sliding": {f"{d:.0f}": f"{in_use[shape, d, 'hole_search'][0]}/"
+                                                          f"{in_use[shape, d, 'hole_search'][2]} -> "
+                                                          f"{in_use[shape, d, 'hole_search'][1]}/"
+                                                          f"{in_use[shape, d, 'hole_search'][2]}"
+                                                          for d in DIRECTIONS if (shape, d, "hole_search") in in_use},
                                 "adopted_insertions": [d for d in DIRECTIONS if (shape, d, "peg_insertion") in learned],
                                 "per_direction_before": {f"{d:.0f}": count(before, d) for d in DIRECTIONS},
                                 "per_direction_after": {f"{d:.0f}": count(after, d) for d in DIRECTIONS}}
@@ -1352,7 +1383,9 @@ class Fig10_11(Experiment):
                    "'generalise ... from initial rect'; an insertion's rollouts are staged by the rectangle "
                    "search, sliding as in the trials). A new skill is adopted when its noise-free evaluation from the run's own "
                    f"{s.eval_starts} starts (not these trials) succeeds more often than its parent's (on a tie the "
-                   "rectangle skill stays); 'after' reruns "
+                   "rectangle skill stays); a new search, whose run learned and was evaluated with the paper's tilt "
+                   "search, must also do better from those starts executed as here (sliding, its insertion turned "
+                   "to the corner): 'search checks' shows parent -> new; 'after' reruns "
                    "the same trials with the adopted skills of those directions. "
                    "'Tilt-reachable': trials whose start has a corner of the peg's bottom (a vertex of its convex "
                    "hull) over the hole opening; from any other start no tilt puts a corner into the hole, so the "
@@ -1369,9 +1402,10 @@ class Fig10_11(Experiment):
                    "search, the learning's rollouts never get the outline.", "", "## Result", "",
                    "| shape | trials | tilt-reachable | before, tilt only | before successes (slid) | "
                    "failed searches / insertions before | "
-                   "after successes | generalised searches (adopted) | generalised insertions (adopted) | "
+                   "after successes | generalised searches (adopted) | search checks, sliding | "
+                   "generalised insertions (adopted) | "
                    "tilt-reachable per direction | before per direction | after per direction |",
-                   "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+                   "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for shape, v in per_shape.items():
             def dirs(key):
                 ran = ", ".join(f"{d:.0f}" for d in v[f"generalised_{key}"]) or "-"
@@ -1380,7 +1414,9 @@ class Fig10_11(Experiment):
             report.append(f"| {shape} | {v['trials']} | {v['tilt_reachable_trials']} | "
                           f"{v['before_tilt_only_successes']} | {v['before_successes']} ({v['before_slid_searches']}) | "
                           f"{v['before_failures']['hole_search']} / {v['before_failures']['peg_insertion']} | "
-                          f"{v['after_successes']} | {dirs('searches')} | {dirs('insertions')} | "
+                          f"{v['after_successes']} | {dirs('searches')} | "
+                          f"{', '.join(f'{d}: {c}' for d, c in v['search_checks_sliding'].items()) or '-'} | "
+                          f"{dirs('insertions')} | "
                           f"{v['per_direction_tilt_reachable']} | "
                           f"{v['per_direction_before']} | {v['per_direction_after']} |")
         goal = all(v["after_successes"] >= math.ceil(0.95 * n) for v in per_shape.values())
