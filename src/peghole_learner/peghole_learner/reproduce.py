@@ -1420,7 +1420,14 @@ class Fig10_11(Experiment):
                           f"{v['per_direction_tilt_reachable']} | "
                           f"{v['per_direction_before']} | {v['per_direction_after']} |")
         goal = all(v["after_successes"] >= math.ceil(0.95 * n) for v in per_shape.values())
-        report += ["", f"Goal (every shape >= 19 of 20 after gPoWER): {goal}.", "",
+        n_adopted = sum(len(v["adopted_searches"]) + len(v["adopted_insertions"]) for v in per_shape.values())
+        n_runs = sum(len(v["generalised_searches"]) + len(v["generalised_insertions"]) for v in per_shape.values())
+        report += ["", f"Goal (every shape >= 19 of 20 after gPoWER): {goal}. New skills adopted: {n_adopted} of "
+                   f"{n_runs} generalised" + ("" if n_adopted else
+                                             " (so 'after' is 'before': what the rectangle skills do here they do "
+                                             "through the executor's use of the peg's outline, the slide and the "
+                                             "turn to the corner, not through gPoWER; 'before, tilt only' is the "
+                                             "paper's execution)") + ".", "",
                    "Paper: Figure 10, the rectangle skills work on pentagon and hexagon (and some triangle/star "
                    "cases); Figure 11a, failures on triangle and star when finding the hole's direction; Figure 11b, "
                    "solved after gPoWER.", "", "![Figures 10 and 11](fig10_11.png)"]
