@@ -1447,17 +1447,17 @@ class Fig10_11(Experiment):
         shapes = list(per_shape)
         x = np.arange(len(shapes))
         ax.bar(x - 0.27, [per_shape[s]["before_tilt_only_successes"] for s in shapes], 0.27, color="silver",
-               label="rectangle skills, tilt search only")
+               label="rectangle skills, tilt search only (the paper's execution)")
         ax.bar(x, [per_shape[s]["before_successes"] for s in shapes], 0.27, color="tab:gray",
-               label="rectangle skills, with the slide (before)")
+               label="rectangle skills, with the outline: slide and turn (before)")
         ax.bar(x + 0.27, [per_shape[s]["after_successes"] for s in shapes], 0.27, color="tab:green",
                label="after gPoWER")
         ax.axhline(self.settings.trials, color="k", lw=0.8, ls="--")
         ax.set_xticks(x)
         ax.set_xticklabels(shapes)
         ax.set_ylabel(f"successes of {self.settings.trials}")
-        ax.set_ylim(0, 1.3 * self.settings.trials)  # room above the bars for the legend
-        ax.legend(fontsize=8, loc="upper center", ncol=3)
+        ax.set_ylim(0, 1.6 * self.settings.trials)  # room above the bars for the legend
+        ax.legend(fontsize=8, loc="upper center", ncol=1)
         fig.tight_layout()
         fig.savefig(self.out / "fig10_11.png", dpi=110)
         plt.close(fig)
