@@ -889,7 +889,6 @@ class SkillExecutor:
         self._sweep_axis = np.zeros(2)
         self._sweep_max_samples = int(math.ceil(cfg.sweep_s / dmp.dt))
         self.corner_offset_deg: float | None = None
-        self.corner_turned = False
         self._corner_turn: np.ndarray | None = None  # world-z rotation of the push and tilt (corner_align_deg)
 
         self.safety = SafetyMonitor(cfg.safety)
@@ -1160,7 +1159,7 @@ class SkillExecutor:
         if self._peg_outline is None or self._surface_height is None:
             return
         R = T_tcp[:3, :3]
-        heights = self._peg_outline @ R[2] + T_tcp[2, 3]
+        heights = self._vertex_heights(T_tcp)
         lowest = int(np.argmin(heights))
         # The bottom leans away from its lowered side: the horizontal part of the TCP's z axis
         # (pointing down the peg) points away from it (as in _sweep_step).
@@ -1172,11 +1171,9 @@ class SkillExecutor:
         offset = math.atan2(vertex[1], vertex[0]) - math.atan2(lowered[1], lowered[0])
         offset = (offset + math.pi) % (2.0 * math.pi) - math.pi
         self.corner_offset_deg = math.degrees(offset)
+        self._corner_offset_rad = offset  # exact (the degrees are for reading)
         threshold = self.config.corner_align_deg
         if threshold > 0.0 and abs(self.corner_offset_deg) >= threshold:
-            self.corner_turned = True
-            self._corner_offset = offset
-            self._unturned_force_frame = self._force_frame
             self._turn_toward_corner(0)
 
     def _turn_toward_corner(self, run_tick: int) -> None:
@@ -1184,8 +1181,12 @@ class SkillExecutor:
         ``ExecutionConfig.corner_align_ramp_s``."""
         ramp = self.config.corner_align_ramp_s
         fraction = 1.0 if ramp <= 0.0 else min(1.0, run_tick * self.config.command_period / ramp)
-        self._corner_turn = _rot_z(fraction * self._corner_offset)
-        self._force_frame = self._corner_turn @ self._unturned_force_frame
+        self._corner_turn = _rot_z(fraction * self._corner_offset_rad)
+        self._force_frame = self._corner_turn @ force_frame(self._reference)
+
+    @property
+    def corner_turned(self) -> bool:
+        return self._corner_turn is not None
 
     def _release_flat_hold(self, T_tcp: np.ndarray) -> None:
         """End the settle's flat hold with the command continuous: its correction becomes part
@@ -1332,8 +1333,11 @@ class SkillExecutor:
         outline or before the contact."""
         if self._peg_outline is None or self._upright_pose is None:
             return None
-        heights = self._peg_outline @ T_tcp[2, :3] + T_tcp[2, 3]
-        return float(self._upright_pose[1][2] - heights.min())
+        return float(self._upright_pose[1][2] - self._vertex_heights(T_tcp).min())
+
+    def _vertex_heights(self, T_tcp: np.ndarray) -> np.ndarray:
+        """World heights (m) of the ``peg_outline``'s vertices at the TCP pose ``T_tcp`` (4, 4)."""
+        return self._peg_outline @ T_tcp[2, :3] + T_tcp[2, 3]
 
     def _sweep_step(self, T_tcp: np.ndarray) -> bool:
         """Past the hole search's horizon: one sample of the sideways slide (see

@@ -1222,6 +1222,11 @@ def failed_skill(trial: dict, plate_penetration_mm: float) -> str | None:
     return "hole_search" if float(trial["corner_depth_mm"]) <= plate_penetration_mm else "peg_insertion"
 
 
+def final_parameters(result: dict) -> tuple:
+    """A learning run's final policy as :meth:`Runner.trials` takes it: (weights, target, length)."""
+    return np.array(result["final_weights"]), np.array(result["final_target"]), int(result["final_length"])
+
+
 def adopted(result: dict) -> bool:
     """Whether a generalisation run's new skill is used: its noise-free evaluation from the run's
     own starts (``eval_starts``, fixed by the learner seed, not the figure's trials) succeeds
@@ -1253,7 +1258,7 @@ class Fig10_11(Experiment):
         for key in [k for k in learned if k[2] == "hole_search"]:
             spec, run = specs[key], learned[key]
             seeds = self.runner.eval_seeds(spec)
-            new = (np.array(run["final_weights"]), np.array(run["final_target"]), int(run["final_length"]))
+            new = final_parameters(run)
             outcomes = [self.runner.trials(spec.library, spec.skill_id, spec.shape, spec.direction_deg, seeds,
                                            parameters, sweep_search=True) for parameters in (None, new)]
             parent, child = (sum(t["reached_target"] for t in o) for o in outcomes)
@@ -1289,6 +1294,7 @@ class Fig10_11(Experiment):
         # Before: the rectangle library's skills of the staged direction. With each trial, how far
         # its start has the peg over the hole (the most a search that only tilts can find; a cell
         # of its own: the pool's in-process cell may be running another experiment's rollout).
+        from peghole_learner.skills import execution_config
         from peghole_sim_bridge.cell import Cell
 
         reach_cell = Cell()
@@ -1326,8 +1332,7 @@ class Fig10_11(Experiment):
         in_use = self.check_searches_sliding(learned, specs)
 
         def params(r):
-            return None if r is None else (np.array(r["final_weights"]), np.array(r["final_target"]),
-                                           int(r["final_length"]))
+            return None if r is None else final_parameters(r)
 
         # After: the adopted new skills (the search's, the insertion's or both),
         # else the rectangle skills (the same outcome as before).
@@ -1364,11 +1369,8 @@ class Fig10_11(Experiment):
                                 "generalised_searches": [d for d in DIRECTIONS if (shape, d, "hole_search") in runs],
                                 "generalised_insertions": [d for d in DIRECTIONS if (shape, d, "peg_insertion") in runs],
                                 "adopted_searches": [d for d in DIRECTIONS if (shape, d, "hole_search") in learned],
-                                "search_checks_sliding": {f"{d:.0f}": f"{in_use[shape, d, 'hole_search'][0]}/"
-                                                          f"{in_use[shape, d, 'hole_search'][2]} -> "
-                                                          f"{in_use[shape, d, 'hole_search'][1]}/"
-                                                          f"{in_use[shape, d, 'hole_search'][2]}"
-                                                          for d in DIRECTIONS if (shape, d, "hole_search") in in_use},
+                                "search_checks_sliding": {f"{k[1]:.0f}": f"{p}/{n} -> {c}/{n}"
+                                                          for k, (p, c, n) in in_use.items() if k[0] == shape},
                                 "adopted_insertions": [d for d in DIRECTIONS if (shape, d, "peg_insertion") in learned],
                                 "per_direction_before": {f"{d:.0f}": count(before, d) for d in DIRECTIONS},
                                 "per_direction_after": {f"{d:.0f}": count(after, d) for d in DIRECTIONS}}
@@ -1395,7 +1397,8 @@ class Fig10_11(Experiment):
                    "peg's outline: `ExecutionConfig.search_sweep_distance`, up to 6 mm to each side) until a "
                    "corner drops in; 'slid' counts those searches. Given the outline, their insertion also turns "
                    "the skill's sideways push and tilt about the vertical toward the vertex that is in the hole "
-                   "when it lies 10 degrees or more from the side the skill's tilt lowers "
+                   f"when it lies {execution_config().corner_align_deg:g} degrees or more from the side the skill's "
+                   "tilt lowers "
                    "(`ExecutionConfig.corner_align_deg`; a skill learned on the rectangle leans toward the "
                    "rectangle's corner). 'Tilt only' is the same trials with the paper's search alone and no "
                    "outline. Apart from the insertion runs generalised here, which are staged by the sliding "
